@@ -1,0 +1,369 @@
+"""The bundle: the trainer ⇄ server contract (DESIGN §6).
+
+A directory::
+
+    manifest.json                     format version, env, spaces, algorithm, policy spec,
+                                      members, selection summary, default strategy, sha256 of files
+    policies/member-K.safetensors     exported policy weights of snapshot K
+    normalization.safetensors         per-member observation statistics (when training used them)
+    selection.json                    the full selection result
+
+No pickle anywhere: weights in safetensors, structure in JSON. :func:`write_bundle` builds the
+bundle in a temporary sibling directory and renames it into place, so a crash never leaves half a
+bundle; :func:`load_bundle` verifies the format version and every file's sha256 before it trusts
+anything, and refuses paths that leave the bundle (``..``, absolute paths, symlinks).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+import torch
+from safetensors.torch import load as safetensors_load
+from safetensors.torch import save as safetensors_save
+from torch import Tensor
+
+from seerl.ensemble import ObsNormalization, StackedEnsemble
+from seerl.policies import PolicySpec, build_member, check_compatible
+from seerl.spaces import Space, space_from_json
+
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+SELECTION = "selection.json"
+NORMALIZATION = "normalization.safetensors"
+MAX_JSON_BYTES = 64 * 1024 * 1024  # a manifest or selection file past this is not ours
+
+
+class BundleError(ValueError):
+    """A bundle that cannot be trusted or does not fit: the message names the file and the reason."""
+
+
+def member_file(index: int) -> str:
+    return f"policies/member-{index}.safetensors"
+
+
+def sha256_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def sha256_file(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+@dataclass
+class Bundle:
+    """A verified bundle in memory: the manifest and the weights of the members asked for."""
+
+    path: Path
+    manifest: dict
+    members: list[dict]  # manifest member records of the loaded members, in load order
+    tensors: list[dict[str, Tensor]]  # their weights, same order
+    normalization: ObsNormalization | None
+    selection: dict | None = None
+    observation_space: Space = field(init=False)
+    action_space: Space = field(init=False)
+    spec: PolicySpec = field(init=False)
+    _ensemble: StackedEnsemble | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.observation_space = space_from_json(self.manifest["observation_space"])
+        self.action_space = space_from_json(self.manifest["action_space"])
+        self.spec = PolicySpec.from_json(self.manifest["policy"])
+
+    @property
+    def id(self) -> str:
+        return self.manifest["bundle_id"]
+
+    @property
+    def member_indices(self) -> list[int]:
+        return [int(m["index"]) for m in self.members]
+
+    @property
+    def weights(self) -> list[float]:
+        return [float(m.get("weight", 0.0)) for m in self.members]
+
+    def ensemble(self) -> StackedEnsemble:
+        """The loaded members stacked into one fused forward (built once, then reused)."""
+        if self._ensemble is None:
+            self._ensemble = StackedEnsemble(
+                self.spec,
+                self.observation_space,
+                self.action_space,
+                self.tensors,
+                self.normalization,
+            )
+        return self._ensemble
+
+
+def _json_dumps(obj: Any) -> bytes:
+    return (json.dumps(obj, indent=2, sort_keys=False, allow_nan=False) + "\n").encode()
+
+
+def _fsync_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def write_bundle(
+    out_dir: str | os.PathLike,
+    manifest: Mapping[str, Any],
+    member_tensors: Mapping[int, Mapping[str, Tensor]],
+    *,
+    normalization: Mapping[int, tuple[Tensor, Tensor]] | None = None,
+    normalization_params: Mapping[str, float] | None = None,
+    selection: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write a bundle atomically and return its path.
+
+    ``manifest`` holds everything but ``format_version``, ``bundle_id`` and ``files``, which are
+    added here. ``member_tensors`` maps snapshot index -> its policy tensors (names of
+    ``seerl.policies``); every member listed in ``manifest["members"]`` needs its weights.
+    ``normalization`` maps snapshot index -> (mean, var) of its observation statistics.
+    An existing bundle at ``out_dir`` is replaced only once the new one is complete.
+    """
+    out = Path(out_dir)
+    man = dict(manifest)
+    members = list(man.get("members", []))
+    if not members:
+        raise BundleError("a bundle needs at least one member in manifest['members']")
+    indices = [int(m["index"]) for m in members]
+    if len(set(indices)) != len(indices):
+        raise BundleError(f"member indices must be unique, got {indices}")
+    missing = [i for i in indices if i not in member_tensors]
+    if missing:
+        raise BundleError(f"no weights given for members {missing}")
+    # Validate the weights against the spec before anything touches the disk.
+    obs_space = space_from_json(man["observation_space"])
+    action_space = space_from_json(man["action_space"])
+    spec = PolicySpec.from_json(man["policy"])
+    check_compatible(spec, obs_space, action_space)
+    for i in indices:
+        build_member(spec, obs_space, action_space, dict(member_tensors[i]))
+
+    blobs: dict[str, bytes] = {}
+    for i in indices:
+        tensors = {
+            k: v.detach().to(torch.float32).contiguous().cpu() for k, v in member_tensors[i].items()
+        }
+        blobs[member_file(i)] = safetensors_save(tensors, metadata={"member": str(i)})
+    if normalization is not None:
+        norm = {}
+        for i in indices:
+            mean, var = normalization[i]
+            norm[f"member-{i}.mean"] = torch.as_tensor(mean, dtype=torch.float32).contiguous()
+            norm[f"member-{i}.var"] = torch.as_tensor(var, dtype=torch.float32).contiguous()
+        blobs[NORMALIZATION] = safetensors_save(norm)
+        man["normalization"] = {
+            "clip_obs": 10.0,
+            "epsilon": 1e-8,
+            **dict(normalization_params or {}),
+        }
+    else:
+        man["normalization"] = None
+    if selection is not None:
+        blobs[SELECTION] = _json_dumps(dict(selection))
+    files = {name: sha256_bytes(data) for name, data in sorted(blobs.items())}
+    man["format_version"] = FORMAT_VERSION
+    man["bundle_id"] = _bundle_id(man, files)
+    man["files"] = files
+    ordered = {"format_version": FORMAT_VERSION, "bundle_id": man["bundle_id"]}
+    ordered.update({k: v for k, v in man.items() if k not in ordered})
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        for name, data in blobs.items():
+            _fsync_write(tmp / name, data)
+        _fsync_write(tmp / MANIFEST, _json_dumps(ordered))  # last: its presence means complete
+        _replace_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _bundle_id(manifest: Mapping[str, Any], files: Mapping[str, str]) -> str:
+    env = str(manifest.get("env", {}).get("id", "env")).replace("/", "-").lower()
+    algo = str(manifest.get("algorithm", {}).get("name", "policy")).lower()
+    content = hashlib.sha256()
+    for name, digest in sorted(files.items()):
+        content.update(f"{name}:{digest}\n".encode())
+    chosen = [m["index"] for m in manifest.get("members", []) if m.get("selected")]
+    content.update(json.dumps(chosen).encode())
+    return f"{env}-{algo}-{content.hexdigest()[:12]}"
+
+
+def _replace_dir(new: Path, target: Path) -> None:
+    """Move ``new`` to ``target``; an existing ``target`` is kept until ``new`` is in place."""
+    if not target.exists():
+        os.replace(new, target)
+        return
+    old = target.with_name(f".{target.name}.old-{os.getpid()}")
+    if old.exists():
+        shutil.rmtree(old)
+    os.replace(target, old)
+    try:
+        os.replace(new, target)
+    except BaseException:
+        os.replace(old, target)  # put the previous bundle back
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _safe_member_path(root: Path, name: str) -> Path:
+    """Resolve a manifest file name inside ``root``, refusing anything that could leave it."""
+    pure = PurePosixPath(name)
+    if pure.is_absolute() or ".." in pure.parts or "\\" in name or not name or name.startswith("~"):
+        raise BundleError(
+            f"{name!r}: file names in a manifest must be relative paths inside the bundle"
+        )
+    path = root.joinpath(*pure.parts)
+    cur = root
+    for part in pure.parts:
+        cur = cur / part
+        if cur.is_symlink():
+            raise BundleError(f"{name!r}: symlinks are not allowed inside a bundle")
+    if root.resolve() not in path.resolve().parents:
+        raise BundleError(f"{name!r}: resolves outside the bundle directory")
+    return path
+
+
+def _read_json(path: Path, label: str) -> Any:
+    if not path.is_file():
+        raise BundleError(f"{label}: missing ({path})")
+    if path.stat().st_size > MAX_JSON_BYTES:
+        raise BundleError(f"{label}: larger than {MAX_JSON_BYTES} bytes")
+    try:
+        return json.loads(path.read_bytes())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise BundleError(f"{label}: not valid JSON ({exc})") from exc
+
+
+def read_manifest(path: str | os.PathLike) -> dict:
+    """Read and check the manifest (version, required keys); does not hash the files."""
+    root = Path(path)
+    if not root.is_dir():
+        raise BundleError(f"{root}: not a bundle directory")
+    manifest = _read_json(root / MANIFEST, MANIFEST)
+    if not isinstance(manifest, dict):
+        raise BundleError(f"{MANIFEST}: expected a JSON object")
+    version = manifest.get("format_version")
+    if version != FORMAT_VERSION:
+        raise BundleError(
+            f"{MANIFEST}: unknown format_version {version!r}; this SEERL reads version {FORMAT_VERSION}"
+        )
+    required = (
+        "bundle_id",
+        "env",
+        "observation_space",
+        "action_space",
+        "algorithm",
+        "policy",
+        "members",
+        "files",
+    )
+    absent = [k for k in required if k not in manifest]
+    if absent:
+        raise BundleError(f"{MANIFEST}: missing keys {absent}")
+    if not isinstance(manifest["files"], dict) or not isinstance(manifest["members"], list):
+        raise BundleError(f"{MANIFEST}: 'files' must be an object and 'members' a list")
+    try:
+        space_from_json(manifest["observation_space"])
+        space_from_json(manifest["action_space"])
+        PolicySpec.from_json(manifest["policy"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise BundleError(f"{MANIFEST}: {exc}") from exc
+    return manifest
+
+
+def verify_bundle(path: str | os.PathLike) -> dict:
+    """Check the version and every file's sha256; return the manifest. Raises :class:`BundleError`."""
+    root = Path(path)
+    manifest = read_manifest(root)
+    for name, digest in manifest["files"].items():
+        file = _safe_member_path(root, name)
+        if not file.is_file():
+            raise BundleError(f"{name}: listed in the manifest but missing")
+        actual = sha256_file(file)
+        if actual != digest:
+            raise BundleError(
+                f"{name}: sha256 mismatch (manifest {str(digest)[:12]}…, file {actual[:12]}…)"
+            )
+    for record in manifest["members"]:
+        name = member_file(int(record["index"]))
+        if name not in manifest["files"]:
+            raise BundleError(
+                f"{name}: member {record['index']} has no weights file in the manifest"
+            )
+    return manifest
+
+
+def _load_safetensors(root: Path, name: str) -> dict[str, Tensor]:
+    data = _safe_member_path(root, name).read_bytes()
+    try:
+        return safetensors_load(data)
+    except Exception as exc:  # safetensors raises its own error types
+        raise BundleError(f"{name}: not a valid safetensors file ({exc})") from exc
+
+
+def load_bundle(path: str | os.PathLike, members: str | Iterable[int] = "selected") -> Bundle:
+    """Verify and load a bundle.
+
+    ``members``: ``"selected"`` (the selection's members; all when none is marked), ``"all"``, or
+    an iterable of snapshot indices.
+    """
+    root = Path(path)
+    manifest = verify_bundle(root)
+    records = manifest["members"]
+    if members == "all":
+        chosen = list(records)
+    elif members == "selected":
+        chosen = [r for r in records if r.get("selected")] or list(records)
+    else:
+        wanted = [int(i) for i in members]  # type: ignore[union-attr]
+        by_index = {int(r["index"]): r for r in records}
+        unknown = [i for i in wanted if i not in by_index]
+        if unknown:
+            raise BundleError(f"unknown members {unknown}; the bundle has {sorted(by_index)}")
+        chosen = [by_index[i] for i in wanted]
+    if not chosen:
+        raise BundleError("no members to load")
+    tensors = [_load_safetensors(root, member_file(int(r["index"]))) for r in chosen]
+    normalization = None
+    if manifest.get("normalization"):
+        if NORMALIZATION not in manifest["files"]:
+            raise BundleError(
+                f"{NORMALIZATION}: the manifest asks for normalisation but lists no file"
+            )
+        stats = _load_safetensors(root, NORMALIZATION)
+        try:
+            mean = torch.stack([stats[f"member-{int(r['index'])}.mean"] for r in chosen])
+            var = torch.stack([stats[f"member-{int(r['index'])}.var"] for r in chosen])
+        except KeyError as exc:
+            raise BundleError(f"{NORMALIZATION}: no statistics for {exc}") from exc
+        params = manifest["normalization"]
+        normalization = ObsNormalization(
+            mean, var, float(params.get("clip_obs", 10.0)), float(params.get("epsilon", 1e-8))
+        )
+    selection = _read_json(root / SELECTION, SELECTION) if SELECTION in manifest["files"] else None
+    bundle = Bundle(root, manifest, chosen, tensors, normalization, selection)
+    try:
+        bundle.ensemble()  # names and shapes must fit the spec
+    except ValueError as exc:
+        raise BundleError(f"{member_file(int(chosen[0]['index']))}: {exc}") from exc
+    return bundle

@@ -1,0 +1,73 @@
+"""The ``seerl`` console script.
+
+Each subcommand lives with its part of the project (``trainer``, ``server``, ``clients``) and is
+imported only when asked for, so ``seerl serve`` never imports a training library and
+``seerl --help`` imports nothing heavy. A command module provides
+``build_parser(command) -> argparse.ArgumentParser`` and ``run(command, args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from seerl import __version__
+
+# command -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "train": (
+        "trainer.cli",
+        "train one agent with a cyclic cosine learning rate; write snapshots and a bundle",
+    ),
+    "select": ("trainer.cli", "re-run policy selection on a run directory and write a new bundle"),
+    "serve": ("server.cli", "serve a bundle over HTTP (POST /act) with a per-request strategy"),
+    "evaluate": ("clients.cli", "step an environment against a server or a bundle, per strategy"),
+    "report": ("clients.cli", "plots of a run: LR schedule, training curve, KL heatmap, weights"),
+    "experiment": ("trainer.experiment", "run a grid of trainings/evaluations (locally or on Ray)"),
+}
+
+
+class CommandError(Exception):
+    """Raised by a command for a user error: printed as one line, exit status 2."""
+
+
+def _top_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="seerl",
+        description="SEERL: Sample Efficient Ensemble Reinforcement Learning (Saphal et al., 2021).",
+        epilog="Run 'seerl COMMAND --help' for the options of one command.",
+    )
+    parser.add_argument("--version", action="version", version=f"seerl {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (_, help_text) in COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in COMMANDS:
+        parser = _top_parser()
+        if not argv:
+            parser.print_help()
+            return 2
+        parser.parse_args(argv)  # prints help/version or an error naming the commands
+        return 2
+    command, rest = argv[0], argv[1:]
+    module = importlib.import_module(COMMANDS[command][0])
+    parser = module.build_parser(command)
+    args = parser.parse_args(rest)
+    try:
+        return int(module.run(command, args) or 0)
+    except (CommandError, ValueError, FileNotFoundError, FileExistsError) as exc:
+        print(f"seerl {command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"seerl {command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

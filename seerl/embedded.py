@@ -1,0 +1,29 @@
+"""The small real bundles shipped inside the package (``seerl serve`` with no bundle uses one).
+
+They are trained by ``scripts/make_embedded_bundles.py`` with the project's own trainer.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+EMBEDDED_DIR = Path(__file__).parent / "bundles"
+DEFAULT_BUNDLE = "pendulum-sac"
+
+
+def embedded_bundles() -> dict[str, Path]:
+    """Name -> path of every embedded bundle (a directory holding a manifest.json)."""
+    if not EMBEDDED_DIR.is_dir():
+        return {}
+    return {p.name: p for p in sorted(EMBEDDED_DIR.iterdir()) if (p / "manifest.json").is_file()}
+
+
+def embedded_bundle(name: str = DEFAULT_BUNDLE) -> Path:
+    """Path of the embedded bundle ``name``; a clear error names the ones that exist."""
+    bundles = embedded_bundles()
+    if name not in bundles:
+        raise FileNotFoundError(
+            f"no embedded bundle {name!r}; shipped: {sorted(bundles) or 'none'} "
+            "(regenerate them with scripts/make_embedded_bundles.py)"
+        )
+    return bundles[name]

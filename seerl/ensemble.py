@@ -1,0 +1,177 @@
+"""The stacked ensemble: m members' weights stacked so one forward computes every member's action.
+
+Why stacking: at batch 1 a loop over five 256x256 MLPs costs ~590 µs here, ``torch.func.vmap``
+~790 µs, while one ``torch.baddbmm`` per layer over weights stacked to (m, in, out) costs ~100 µs,
+about one member's price (DESIGN §7; ``benchmarks/serve_bench.py`` keeps measuring it).
+Conv layers stack the same way: the first conv sees the same image for every member, so its
+filters are concatenated into one conv with m times the channels; later convs are grouped
+(``groups=m``) so member k only sees its own channels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from seerl.policies import (
+    ACTIVATIONS,
+    NATURE_CONVS,
+    MemberPolicy,
+    PolicyOutput,
+    PolicySpec,
+    box_bounds,
+    build_member,
+    finish_action,
+    preprocess,
+)
+from seerl.spaces import BoxSpace, DiscreteSpace, Space
+
+
+@dataclass(frozen=True)
+class ObsNormalization:
+    """Running mean/var normalisation (SB3 ``VecNormalize``), one set of statistics per member.
+
+    Each snapshot keeps the statistics it was trained with, so ``mean``/``var`` are (m, D).
+    """
+
+    mean: Tensor  # (m, D)
+    var: Tensor  # (m, D)
+    clip: float = 10.0
+    epsilon: float = 1e-8
+
+    def __call__(self, x: Tensor) -> Tensor:
+        """(N, D) -> (m, N, D): each member's view of the batch."""
+        z = (x.unsqueeze(0) - self.mean.unsqueeze(1)) / torch.sqrt(
+            self.var.unsqueeze(1) + self.epsilon
+        )
+        return z.clamp(-self.clip, self.clip)
+
+    def member(self, k: int) -> ObsNormalization:
+        return ObsNormalization(self.mean[k : k + 1], self.var[k : k + 1], self.clip, self.epsilon)
+
+
+class StackedEnsemble(torch.nn.Module):
+    """All members in one forward; outputs carry a leading member axis (m, N, ...)."""
+
+    def __init__(
+        self,
+        spec: PolicySpec | dict,
+        obs_space: Space,
+        action_space: Space,
+        members: Sequence[dict[str, Tensor]],
+        normalization: ObsNormalization | None = None,
+    ) -> None:
+        super().__init__()
+        if not members:
+            raise ValueError("an ensemble needs at least one member")
+        self.spec = spec if isinstance(spec, PolicySpec) else PolicySpec.from_json(spec)
+        self.obs_space, self.action_space = obs_space, action_space
+        self.m = len(members)
+        # Build (and so validate) each member first: names and shapes must fit the spec.
+        self._reference = [build_member(self.spec, obs_space, action_space, t) for t in members]
+        states = [p.state_dict() for p in self._reference]
+        self.normalization = normalization
+        if normalization is not None and normalization.mean.shape[0] != self.m:
+            raise ValueError(
+                f"normalization has {normalization.mean.shape[0]} members, expected {self.m}"
+            )
+
+        def stack(name: str) -> Tensor:
+            return torch.stack([s[name] for s in states])
+
+        def linear(prefix: str) -> tuple[Tensor, Tensor]:
+            # (m, out, in) -> (m, in, out) so that x (m, N, in) @ W gives (m, N, out).
+            w = stack(f"{prefix}.weight").transpose(1, 2).contiguous()
+            b = stack(f"{prefix}.bias").unsqueeze(1)  # (m, 1, out)
+            return w, b
+
+        self.convs: list[tuple[Tensor, Tensor, int, int]] = []
+        if self.spec.features == "nature_cnn":
+            for i, (_, _, stride) in enumerate(NATURE_CONVS):
+                w = torch.cat([s[f"features.conv{i}.weight"] for s in states])  # (m*out, in, k, k)
+                b = torch.cat([s[f"features.conv{i}.bias"] for s in states])
+                self.convs.append((w, b, stride, 1 if i == 0 else self.m))
+            self.cnn_linear = linear("features.linear")
+        self.trunk = [linear(f"trunk.{i}") for i in range(len(self.spec.hidden))]
+        self.act = ACTIVATIONS[self.spec.activation]()
+        head = self.spec.head
+        self.heads: dict[str, tuple[Tensor, Tensor]] = {}
+        for name in {
+            "categorical": ["logits"],
+            "gaussian": ["mean"],
+            "squashed_gaussian": ["mean", "log_std"],
+            "deterministic": ["action"],
+            "qvalues": ["q"],
+        }[head]:
+            self.heads[name] = linear(f"head.{name}")
+        self.log_std_param = stack("head.log_std") if head == "gaussian" else None  # (m, d)
+        self.bounds = box_bounds(action_space)
+
+    def member_policy(self, k: int) -> MemberPolicy:
+        """Member k as a plain network (the reference the fused forward is tested against)."""
+        return self._reference[k]
+
+    def forward(self, obs: Tensor) -> PolicyOutput:
+        """obs (N, *obs_shape), raw (unnormalised) -> PolicyOutput with (m, N, ...) fields."""
+        n = obs.shape[0]
+        x = preprocess(obs, self.spec, self.obs_space)
+        if self.spec.features == "nature_cnn":
+            for w, b, stride, groups in self.convs:
+                x = torch.relu(torch.nn.functional.conv2d(x, w, b, stride=stride, groups=groups))
+            x = x.reshape(n, self.m, -1).transpose(0, 1)  # (m, N, flat)
+            w, b = self.cnn_linear
+            x = torch.relu(torch.baddbmm(b, x, w))
+        else:
+            x = x.reshape(n, -1)
+            if self.normalization is not None:
+                x = self.normalization(x)  # (m, N, D)
+            else:
+                x = x.unsqueeze(0).expand(self.m, n, x.shape[-1])
+        for w, b in self.trunk:
+            x = self.act(torch.baddbmm(b, x, w))
+        return self._heads(x)
+
+    def _heads(self, x: Tensor) -> PolicyOutput:
+        spec, shape = self.spec, tuple(self.action_space.shape)
+        m, n = x.shape[0], x.shape[1]
+
+        def out(name: str) -> Tensor:
+            w, b = self.heads[name]
+            return torch.baddbmm(b, x, w)
+
+        if spec.head == "categorical":
+            logits = out("logits")
+            return PolicyOutput(action=logits.argmax(-1), logits=logits)
+        if spec.head == "qvalues":
+            q = out("q").view(m, n, -1, spec.quantiles).mean(-1)
+            return PolicyOutput(action=q.argmax(-1), logits=q)
+        if spec.head == "deterministic":
+            raw = torch.tanh(out("action"))
+            sigma = float(spec.head_params.get("exploration_sigma", 0.1))
+            log_std = torch.full_like(raw, float(np.log(sigma)))
+            mean = raw
+        else:
+            mean = out("mean")
+            if spec.head == "gaussian":
+                log_std = self.log_std_param.unsqueeze(1).expand_as(mean)
+            else:
+                log_std = out("log_std").clamp(
+                    float(spec.head_params.get("log_std_min", -20.0)),
+                    float(spec.head_params.get("log_std_max", 2.0)),
+                )
+            raw = mean
+        action = finish_action(raw, spec, self.bounds).reshape(m, n, *shape)
+        return PolicyOutput(action=action, mean=mean, log_std=log_std)
+
+
+def action_kind(action_space: Space) -> str:
+    """'discrete' or 'continuous', the strategy kinds of ``seerl.strategies``."""
+    if isinstance(action_space, DiscreteSpace):
+        return "discrete"
+    if isinstance(action_space, BoxSpace):
+        return "continuous"
+    raise ValueError(f"unsupported action space {action_space!r}")

@@ -1,0 +1,156 @@
+"""Observation and action spaces as plain JSON, and checks of arrays against them.
+
+The bundle stores spaces as JSON so that the server and the clients never need gymnasium to know
+what an observation must look like. ``space_to_json`` duck-types gymnasium's ``Box``/``Discrete``
+(no import), so the core stays free of gymnasium.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class BoxSpace:
+    """A box of ``shape`` with per-element bounds (may be infinite)."""
+
+    shape: tuple[int, ...]
+    dtype: str
+    low: np.ndarray
+    high: np.ndarray
+    type: str = "box"
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape)) if self.shape else 1
+
+    @property
+    def bounded(self) -> bool:
+        return bool(np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high)))
+
+
+@dataclass(frozen=True)
+class DiscreteSpace:
+    """``n`` actions (or observations) ``0 .. n-1``."""
+
+    n: int
+    type: str = "discrete"
+    shape: tuple[int, ...] = ()
+    dtype: str = "int64"
+
+
+Space = BoxSpace | DiscreteSpace
+
+
+def _bound_to_json(values: np.ndarray) -> list:
+    # JSON has no infinity: keep them as strings a reader maps back.
+    def one(x: float) -> float | str:
+        if np.isposinf(x):
+            return "inf"
+        if np.isneginf(x):
+            return "-inf"
+        return float(x)
+
+    return [one(float(x)) for x in np.asarray(values, dtype=np.float64).ravel()]
+
+
+def _bound_from_json(values: Any, shape: tuple[int, ...]) -> np.ndarray:
+    flat = np.array([float(v) for v in np.asarray(values, dtype=object).ravel()], dtype=np.float64)
+    if flat.size == 1 and int(np.prod(shape)) != 1:
+        flat = np.full(int(np.prod(shape)), flat[0])
+    return flat.reshape(shape)
+
+
+def space_to_json(space: Any) -> dict:
+    """JSON form of a gymnasium ``Box``/``Discrete`` or of a :class:`BoxSpace`/:class:`DiscreteSpace`."""
+    if hasattr(space, "n") and not hasattr(space, "low"):
+        start = int(getattr(space, "start", 0))
+        if start != 0:
+            raise ValueError(f"discrete spaces must start at 0, got start={start}")
+        return {"type": "discrete", "n": int(space.n)}
+    if hasattr(space, "low") and hasattr(space, "high"):
+        shape = tuple(int(s) for s in space.shape)
+        return {
+            "type": "box",
+            "shape": list(shape),
+            "dtype": str(np.dtype(space.dtype)),
+            "low": _bound_to_json(np.broadcast_to(space.low, shape)),
+            "high": _bound_to_json(np.broadcast_to(space.high, shape)),
+        }
+    raise ValueError(
+        f"unsupported space {space!r}: SEERL handles Box and Discrete spaces "
+        "(flatten Dict/Tuple spaces with a wrapper first)"
+    )
+
+
+def space_from_json(spec: dict) -> Space:
+    """Inverse of :func:`space_to_json`, with a clear error on a malformed spec."""
+    if not isinstance(spec, dict) or "type" not in spec:
+        raise ValueError(f"a space must be a JSON object with a 'type', got {spec!r}")
+    kind = spec["type"]
+    if kind == "discrete":
+        n = int(spec["n"])
+        if n < 1:
+            raise ValueError(f"a discrete space needs n >= 1, got {n}")
+        return DiscreteSpace(n=n)
+    if kind == "box":
+        shape = tuple(int(s) for s in spec["shape"])
+        dtype = str(np.dtype(spec.get("dtype", "float32")))
+        return BoxSpace(
+            shape=shape,
+            dtype=dtype,
+            low=_bound_from_json(spec["low"], shape),
+            high=_bound_from_json(spec["high"], shape),
+        )
+    raise ValueError(f"unknown space type {kind!r}; expected 'box' or 'discrete'")
+
+
+def check_observations(obs: np.ndarray, space: Space, *, batched: bool) -> np.ndarray:
+    """Validate ``obs`` against ``space`` and return it as a (N, *shape) array.
+
+    Raises ``ValueError`` naming the expected shape/dtype when the array does not fit, contains
+    NaN/Inf, or (for integer images) lies outside the declared bounds.
+    """
+    arr = np.asarray(obs)
+    expected = (
+        space.shape if isinstance(space, BoxSpace) else ()
+    )  # a discrete observation is one integer
+    if not batched:
+        arr = arr[None, ...]
+    if arr.ndim != len(expected) + 1 or tuple(arr.shape[1:]) != tuple(expected):
+        want = f"(N, {', '.join(map(str, expected))})" if batched else f"{tuple(expected)}"
+        got = tuple(arr.shape[1:]) if not batched else tuple(arr.shape)
+        raise ValueError(
+            f"observation shape {got} does not match the observation space: expected {want}"
+        )
+    if arr.shape[0] == 0:
+        raise ValueError("empty batch: 'observations' needs at least one observation")
+    if arr.dtype == object or not (
+        np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.bool_)
+    ):
+        raise ValueError(f"observations must be numbers, got dtype {arr.dtype}")
+    if isinstance(space, DiscreteSpace):
+        if not np.issubdtype(arr.dtype, np.integer) and not np.all(np.mod(arr, 1) == 0):
+            raise ValueError(f"a discrete observation is an integer in [0, {space.n})")
+        arr = arr.astype(np.int64)
+        if np.any(arr < 0) or np.any(arr >= space.n):
+            raise ValueError(f"a discrete observation is an integer in [0, {space.n})")
+        return arr
+    target = np.dtype(space.dtype)
+    if np.issubdtype(target, np.integer):
+        # Images (Atari uint8): values must be integers inside the box.
+        if not np.issubdtype(arr.dtype, np.integer) and (
+            not np.all(np.isfinite(arr)) or not np.all(np.mod(arr, 1) == 0)
+        ):
+            raise ValueError(f"observations must be integers of dtype {target} (images)")
+        if np.any(arr < space.low) or np.any(arr > space.high):
+            lo, hi = float(np.min(space.low)), float(np.max(space.high))
+            raise ValueError(f"observation values must lie in [{lo:g}, {hi:g}] ({target})")
+        return arr.astype(target, copy=False)
+    arr = arr.astype(np.float32, copy=False)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("observations must be finite: found NaN or Inf")
+    return arr
