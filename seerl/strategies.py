@@ -296,12 +296,13 @@ def _numeric_array(value: Any, what: str) -> np.ndarray:
 def _integer_actions(value: Any, what: str, context: str) -> np.ndarray:
     """Integer actions as int64; floats are accepted only when every value is a whole number."""
     array = _numeric_array(value, what)
-    if np.issubdtype(array.dtype, np.floating):
-        if not (array == np.round(array)).all():
-            raise ValueError(
-                f"{context} needs integer actions; got non-integer floats in {what} "
-                f"(continuous strategies: {strategies_for('continuous')})"
-            )
+    # 2**62 keeps whole floats well inside int64, where the cast below is exact.
+    whole = (array == np.round(array)) & (np.abs(array) < 2.0**62)
+    if np.issubdtype(array.dtype, np.floating) and not whole.all():
+        raise ValueError(
+            f"{context} needs integer actions; got non-integer floats in {what} "
+            f"(continuous strategies: {strategies_for('continuous')})"
+        )
     return array.astype(np.int64)
 
 
@@ -372,11 +373,15 @@ def _check_bounds(
 
 
 def _check_members(array: np.ndarray, kind: Kind, context: str) -> None:
-    expected = "(m, N)" if kind == "discrete" else "(m, N, *action_shape)"
-    if array.ndim != 2 if kind == "discrete" else array.ndim < 2:
+    if kind == "discrete" and array.ndim != 2:
         raise ValueError(
-            f"{context} expects member_actions of shape {expected} (members, observations"
-            f"{'' if kind == 'discrete' else ', action dims'}); got shape {array.shape}"
+            f"{context} expects member_actions of shape (m, N) (members, observations); "
+            f"got shape {array.shape}"
+        )
+    if kind == "continuous" and array.ndim < 2:
+        raise ValueError(
+            f"{context} expects member_actions of shape (m, N, *action_shape) (members, "
+            f"observations, action dims); got shape {array.shape}"
         )
     if array.shape[0] == 0:
         raise ValueError(f"{context} needs at least one member; got an empty member set (m == 0)")
@@ -470,7 +475,8 @@ def aggregate(
     """
     strategy = get_strategy(name)
     actions = _numeric_array(member_actions, "member_actions")
-    if (actions.ndim != 1) if strategy.kind == "discrete" else (actions.ndim < 1):
+    wrong_ndim = actions.ndim != 1 if strategy.kind == "discrete" else actions.ndim < 1
+    if wrong_ndim:
         expected = "(m,)" if strategy.kind == "discrete" else "(m, *action_shape)"
         raise ValueError(
             f"strategy {name!r} expects member_actions of shape {expected} for one observation; "
@@ -491,7 +497,7 @@ def aggregate(
         params=params,
         seed=seed,
     )
-    return batched[0]
+    return batched[0, ...]  # the Ellipsis keeps a 0-d array (not a numpy scalar) for discrete
 
 
 def agreement_batch(

@@ -1,0 +1,19 @@
+"""SEERL training: cyclic cosine learning rate on base learners, snapshots, selection, export.
+
+Run directory layout (the contract between training, selection and export)::
+
+    RUN_DIR/
+      config.json                 the full TrainConfig (env spec, algo, T, M, lr_max, seed, n_envs,
+                                  hyperparameters) and the SEERL version that wrote it
+      progress.csv                SB3's CSV logger (time/total_timesteps, train/learning_rate, ...)
+      snapshots/cycle-{i}/        i = 1..M, one per cycle end, each written atomically
+        model.zip                 the learner's full SB3 state (trainer side only, never served)
+        normalization.json        VecNormalize statistics at that moment (when used)
+        snapshot.json             {"index": i-1, "cycle": i, "step": t, "train_return": ..., "lr": ...}
+      transitions.npz             the reservoir sample over the whole run: obs, actions, rewards,
+                                  next_obs, dones (raw observations; each snapshot normalises them
+                                  with its own statistics)
+      bundle/                     the exported bundle (seerl.bundle format)
+
+Dependency direction: ``trainer`` imports ``seerl`` (never ``server`` or ``clients``).
+"""
