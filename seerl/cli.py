@@ -21,7 +21,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "trainer.cli",
         "train one agent with a cyclic cosine learning rate; write snapshots and a bundle",
     ),
-    "select": ("trainer.select_run", "re-run policy selection on a run directory and write a new bundle"),
+    "select": (
+        "trainer.select_run",
+        "re-run policy selection on a run directory and write a new bundle",
+    ),
     "serve": ("server.cli", "serve a bundle over HTTP (POST /act) with a per-request strategy"),
     "evaluate": ("clients.cli", "step an environment against a server or a bundle, per strategy"),
     "report": ("clients.cli", "plots of a run: LR schedule, training curve, KL heatmap, weights"),

@@ -12,12 +12,24 @@ kernels.
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
+
+from seerl.agreement import agreement, agreement_batch
+from seerl.strategy_checks import (
+    Kind,
+    check_bounds,
+    check_members,
+    check_probs,
+    check_weights,
+    integer_actions,
+    normalise_kind,
+    numeric_array,
+    resolve_params,
+)
 
 __all__ = [
     "STRATEGIES",
@@ -31,7 +43,6 @@ __all__ = [
     "strategies_for",
 ]
 
-Kind = Literal["discrete", "continuous"]
 
 # Ties of float scores (soft_vote's mean probabilities, density's d_i) are decided with this
 # relative tolerance, so a different summation order cannot turn a tie into a win.
@@ -264,127 +275,10 @@ def get_strategy(name: str) -> Strategy:
     return STRATEGIES[name]
 
 
-def _normalise_kind(kind: str) -> Kind:
-    lowered = kind.lower() if isinstance(kind, str) else kind
-    if lowered == "discrete":
-        return "discrete"
-    if lowered in ("continuous", "box"):
-        return "continuous"
-    raise ValueError(f"unknown action kind {kind!r}; expected 'discrete', 'continuous' or 'box'")
-
-
 def strategies_for(kind: str) -> list[str]:
     """Names of the strategies that fit an action kind: "discrete", or "continuous" / "box"."""
-    wanted = _normalise_kind(kind)
+    wanted = normalise_kind(kind)
     return [name for name, s in STRATEGIES.items() if s.kind == wanted]
-
-
-def _numeric_array(value: Any, what: str) -> np.ndarray:
-    try:
-        array = np.asarray(value)
-    except ValueError as err:  # e.g. ragged nested lists
-        raise ValueError(f"{what} must be a rectangular numeric array: {err}") from None
-    if array.dtype == np.bool_ or not (
-        np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)
-    ):
-        raise ValueError(f"{what} must hold integers or floats; got dtype {array.dtype}")
-    if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
-        raise ValueError(f"{what} must be finite; got NaN or inf")
-    return array
-
-
-def _integer_actions(value: Any, what: str, context: str) -> np.ndarray:
-    """Integer actions as int64; floats are accepted only when every value is a whole number."""
-    array = _numeric_array(value, what)
-    # 2**62 keeps whole floats well inside int64, where the cast below is exact.
-    whole = (array == np.round(array)) & (np.abs(array) < 2.0**62)
-    if np.issubdtype(array.dtype, np.floating) and not whole.all():
-        raise ValueError(
-            f"{context} needs integer actions; got non-integer floats in {what} "
-            f"(continuous strategies: {strategies_for('continuous')})"
-        )
-    return array.astype(np.int64)
-
-
-def _resolve_params(strategy: Strategy, params: Mapping[str, Any] | None) -> dict[str, Any]:
-    if params is None:
-        return dict(strategy.params)
-    if not isinstance(params, Mapping):
-        raise ValueError(f"params must be a mapping; got {type(params).__name__}")
-    unknown = sorted(set(params) - set(strategy.params))
-    if unknown:
-        accepted = sorted(strategy.params) or "no params"
-        raise ValueError(f"strategy {strategy.name!r} accepts {accepted}; got unknown {unknown}")
-    resolved = {**strategy.params, **params}
-    if "bins" in resolved:
-        bins = resolved["bins"]
-        if isinstance(bins, bool) or not isinstance(bins, numbers.Integral) or bins < 1:
-            raise ValueError(f"bins must be an int >= 1; got {bins!r}")
-        resolved["bins"] = int(bins)
-    if "h" in resolved:
-        h = resolved["h"]
-        if isinstance(h, bool) or not isinstance(h, numbers.Real) or not np.isfinite(h) or h <= 0:
-            raise ValueError(f"h must be a finite float > 0; got {h!r}")
-        resolved["h"] = float(h)
-    return resolved
-
-
-def _check_probs(probs: Any, m: int, n_obs: int) -> np.ndarray:
-    array = _numeric_array(probs, "probs").astype(np.float64)
-    if array.ndim != 3 or array.shape[:2] != (m, n_obs) or array.shape[2] == 0:
-        raise ValueError(
-            f"probs must have shape (m, N, n_actions) = ({m}, {n_obs}, n_actions >= 1) to match "
-            f"the member actions; got {array.shape}"
-        )
-    return array
-
-
-def _check_weights(weights: Any, m: int) -> np.ndarray | None:
-    if weights is None:
-        return None
-    array = _numeric_array(weights, "weights").astype(np.float64)
-    if array.shape != (m,):
-        raise ValueError(f"weights must have shape (m,) = ({m},); got {array.shape}")
-    if (array < 0).any():
-        raise ValueError(f"weights must be >= 0; got {array.tolist()}")
-    return array
-
-
-def _check_bound(bound: Any, what: str, action_shape: tuple[int, ...], fill: float) -> np.ndarray:
-    """A bound as a flat (D,) float64 array; None means unbounded (filled with +-inf)."""
-    if bound is None:
-        return np.full(int(np.prod(action_shape)), fill)
-    array = np.asarray(bound, dtype=np.float64)
-    if array.shape != action_shape:
-        raise ValueError(f"{what} must have the action shape {action_shape}; got {array.shape}")
-    if np.isnan(array).any():
-        raise ValueError(f"{what} must not contain NaN (use +-inf for an unbounded dimension)")
-    return array.reshape(-1)
-
-
-def _check_bounds(
-    low: Any, high: Any, action_shape: tuple[int, ...]
-) -> tuple[np.ndarray, np.ndarray]:
-    low_flat = _check_bound(low, "low", action_shape, -np.inf)
-    high_flat = _check_bound(high, "high", action_shape, np.inf)
-    if (low_flat > high_flat).any():
-        raise ValueError("low must be <= high in every action dimension")
-    return low_flat, high_flat
-
-
-def _check_members(array: np.ndarray, kind: Kind, context: str) -> None:
-    if kind == "discrete" and array.ndim != 2:
-        raise ValueError(
-            f"{context} expects member_actions of shape (m, N) (members, observations); "
-            f"got shape {array.shape}"
-        )
-    if kind == "continuous" and array.ndim < 2:
-        raise ValueError(
-            f"{context} expects member_actions of shape (m, N, *action_shape) (members, "
-            f"observations, action dims); got shape {array.shape}"
-        )
-    if array.shape[0] == 0:
-        raise ValueError(f"{context} needs at least one member; got an empty member set (m == 0)")
 
 
 # --------------------------------------------------------------------------- public API
@@ -419,11 +313,11 @@ def aggregate_batch(
     """
     strategy = get_strategy(name)
     context = f"strategy {name!r}"
-    resolved = _resolve_params(strategy, params)
-    actions = _numeric_array(member_actions, "member_actions")
-    _check_members(actions, strategy.kind, context)
+    resolved = resolve_params(strategy, params)
+    actions = numeric_array(member_actions, "member_actions")
+    check_members(actions, strategy.kind, context)
     m, n_obs = actions.shape[:2]
-    checked_weights = _check_weights(weights, m)
+    checked_weights = check_weights(weights, m)
     rng = np.random.default_rng(seed)
 
     if strategy.kind == "discrete":
@@ -434,20 +328,21 @@ def aggregate_batch(
         ctx = Context(
             low=np.empty(0),
             high=np.empty(0),
-            probs=None if probs is None else _check_probs(probs, m, n_obs),
+            probs=None if probs is None else check_probs(probs, m, n_obs),
             weights=checked_weights,
             params=resolved,
             rng=rng,
         )
-        return strategy.fn(_integer_actions(actions, "member_actions", context), ctx)
+        return strategy.fn(integer_actions(actions, "member_actions", context), ctx)
 
     if probs is not None:
         raise ValueError(f"{context} is continuous; probs apply to discrete strategies")
     action_shape = actions.shape[2:]
-    low_flat, high_flat = _check_bounds(low, high, action_shape)
+    low_flat, high_flat = check_bounds(low, high, action_shape)
     out_dtype = actions.dtype if np.issubdtype(actions.dtype, np.floating) else np.float32
     ctx = Context(low_flat, high_flat, None, checked_weights, resolved, rng)
-    flat = actions.astype(np.float64).reshape(m, n_obs, -1)  # (m, N, D)
+    n_dims = low_flat.size  # D = prod(action_shape); explicit, as -1 fails when N == 0
+    flat = actions.astype(np.float64).reshape(m, n_obs, n_dims)
     result = np.clip(strategy.fn(flat, ctx), low_flat, high_flat)  # (N, D)
     return result.reshape((n_obs, *action_shape)).astype(out_dtype)
 
@@ -474,7 +369,7 @@ def aggregate(
         One action: shape action_shape (continuous) or a 0-d int64 array (discrete).
     """
     strategy = get_strategy(name)
-    actions = _numeric_array(member_actions, "member_actions")
+    actions = numeric_array(member_actions, "member_actions")
     wrong_ndim = actions.ndim != 1 if strategy.kind == "discrete" else actions.ndim < 1
     if wrong_ndim:
         expected = "(m,)" if strategy.kind == "discrete" else "(m, *action_shape)"
@@ -498,59 +393,3 @@ def aggregate(
         seed=seed,
     )
     return batched[0, ...]  # the Ellipsis keeps a 0-d array (not a numpy scalar) for discrete
-
-
-def agreement_batch(
-    kind: str, member_actions: Any, actions: Any, *, low: Any = None, high: Any = None
-) -> np.ndarray:
-    """How far the members agree with the returned actions, in [0, 1], per observation: (N,).
-
-    Discrete: the share of members that chose the returned action. Continuous: 1 minus the members'
-    mean Euclidean distance to the returned action over the diagonal of the action box, clipped to
-    [0, 1]. A dimension without finite bounds uses the extent of the members' own actions instead;
-    a zero diagonal is replaced by 1.
-
-    Args:
-        kind: "discrete", or "continuous" / "box".
-        member_actions: (m, N) integers or (m, N, *action_shape) numbers, as for aggregate_batch.
-        actions: the ensemble's actions, (N,) or (N, *action_shape).
-        low, high: action bounds of shape action_shape (continuous only).
-    """
-    wanted = _normalise_kind(kind)
-    context = f"agreement for {wanted} actions"
-    members = _numeric_array(member_actions, "member_actions")
-    _check_members(members, wanted, context)
-    m, n_obs = members.shape[:2]
-    chosen = _numeric_array(actions, "actions")
-    if chosen.shape != members.shape[1:]:
-        raise ValueError(
-            f"actions must have shape {members.shape[1:]} to match member_actions "
-            f"{members.shape}; got {chosen.shape}"
-        )
-    if wanted == "discrete":
-        if low is not None or high is not None:
-            raise ValueError(f"{context}: low/high apply to continuous actions")
-        members = _integer_actions(members, "member_actions", context)
-        chosen = _integer_actions(chosen, "actions", context)
-        return (members == chosen).mean(axis=0)
-
-    low_flat, high_flat = _check_bounds(low, high, members.shape[2:])
-    flat = members.astype(np.float64).reshape(m, n_obs, -1)  # (m, N, D)
-    chosen_flat = chosen.astype(np.float64).reshape(n_obs, -1)  # (N, D)
-    bounded = np.isfinite(low_flat) & np.isfinite(high_flat)
-    extent = np.where(bounded, high_flat - low_flat, flat.max(axis=0) - flat.min(axis=0))
-    diagonal = np.sqrt((extent**2).sum(axis=-1))  # (N,)
-    diagonal = np.where(diagonal > 0, diagonal, 1.0)
-    mean_dist = np.sqrt(((flat - chosen_flat) ** 2).sum(axis=-1)).mean(axis=0)  # (N,)
-    return np.clip(1.0 - mean_dist / diagonal, 0.0, 1.0)
-
-
-def agreement(
-    kind: str, member_actions: Any, action: Any, *, low: Any = None, high: Any = None
-) -> float:
-    """agreement_batch for one observation: member_actions (m,) or (m, *action_shape)."""
-    members = _numeric_array(member_actions, "member_actions")
-    if members.ndim < 1:
-        raise ValueError(f"member_actions must have shape (m, ...); got {members.shape}")
-    chosen = np.asarray(action)
-    return float(agreement_batch(kind, members[:, None], chosen[None], low=low, high=high)[0])

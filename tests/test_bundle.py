@@ -49,7 +49,7 @@ def test_flipped_byte_is_refused_naming_the_file(tmp_path):
     data = bytearray(f.read_bytes())
     data[-3] ^= 0xFF
     f.write_bytes(bytes(data))
-    with pytest.raises(BundleError, match="member-3.safetensors: sha256 mismatch"):
+    with pytest.raises(BundleError, match=r"member-3\.safetensors: sha256 mismatch"):
         load_bundle(path)
 
 
@@ -66,7 +66,7 @@ def test_missing_file_and_traversal_are_refused(tmp_path):
     path = make_bundle(tmp_path / "b")
     (path / "policies" / "member-2.safetensors").unlink()
     with pytest.raises(
-        BundleError, match="member-2.safetensors: listed in the manifest but missing"
+        BundleError, match=r"member-2\.safetensors: listed in the manifest but missing"
     ):
         verify_bundle(path)
     path = make_bundle(tmp_path / "c")
