@@ -1,0 +1,12 @@
+"""SEERL clients (DESIGN §2): talk to a server, evaluate ensembles, plot runs.
+
+- ``clients.client``: ``SeerlClient`` / ``AsyncSeerlClient`` (HTTP, JSON or msgpack) and the
+  WebSocket ``ActSession``; ``SeerlError`` carries the server's 4xx message.
+- ``clients.remote``: ``RemotePolicy`` / ``BundlePolicy``, SB3-style ``predict`` over an ensemble.
+- ``clients.local``: ``LocalEnsemble``, the server's /act computed in-process from a bundle.
+- ``clients.envs``: rebuild and check the env of a bundle.
+- ``clients.evaluate`` / ``clients.report`` / ``clients.plots``: ``seerl evaluate`` and
+  ``seerl report``.
+
+Clients import the core (``seerl``) and never the server or the trainer.
+"""

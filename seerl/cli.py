@@ -73,4 +73,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # ``python -m seerl.cli`` runs this file as __main__; go through the imported module so that
+    # its CommandError is the one the commands raise.
+    from seerl.cli import main as _main
+
+    raise SystemExit(_main())

@@ -1,0 +1,164 @@
+"""SEERL's training overhead: a plain SB3 learner vs the same learner under ``trainer.train``.
+
+Same env, seed, env steps and hyperparameters (the SEERL preset, resolved once); the plain run uses
+a constant learning rate and no callback, the SEERL run adds the Eq. 1 schedule, M snapshots
+(model + resume state, written atomically), the transition reservoir and progress.csv. Runs
+alternate plain/SEERL per repeat so machine-load drift hits both; the table reports medians of
+wall-clock and of process CPU time (the latter is less disturbed by other load on the machine).
+Target: overhead <= 3 %.
+
+    python benchmarks/train_overhead.py [--repeats 3] [--scale 1.0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from stable_baselines3.common.logger import Logger
+
+from trainer.envs import build_vec_env
+from trainer.learners import get_algo, sb3_kwargs
+from trainer.train import resolve_config, train
+
+# (name, env, algo, timesteps, cycles, overrides)
+CASES = [
+    ("CartPole A2C", "CartPole-v1", "a2c", 16_000, 5, {}),
+    ("CartPole PPO", "CartPole-v1", "ppo", 16_000, 5, {}),
+    ("Pendulum SAC", "Pendulum-v1", "sac", 2_000, 5, {}),
+]
+RESULTS = Path(__file__).parent / "results" / "train_overhead.json"
+
+
+def _clock() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def _since(start: tuple[float, float]) -> tuple[float, float]:
+    wall, cpu = _clock()
+    return wall - start[0], cpu - start[1]
+
+
+def plain_run(config) -> tuple[float, float]:
+    """The base learner alone: same env stack (minus the recorder), same kwargs, constant rate."""
+    spec = get_algo(config.algo)
+    venv = build_vec_env(
+        config.env, n_envs=config.n_envs, seed=config.seed, normalize=config.normalize
+    )
+    kwargs = sb3_kwargs(
+        {**config.hyperparameters, "action_noise_sigma": config.action_noise_sigma},
+        algo=spec.name,
+        action_space=venv.action_space,
+    )
+    start = _clock()
+    model = spec.cls(
+        config.policy,
+        venv,
+        learning_rate=config.lr_max,
+        seed=config.seed,
+        device="cpu",
+        verbose=0,
+        **kwargs,
+    )
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    model.learn(total_timesteps=config.timesteps)
+    elapsed = _since(start)
+    venv.close()
+    return elapsed
+
+
+def seerl_run(config) -> tuple[float, float]:
+    with tempfile.TemporaryDirectory() as tmp:
+        start = _clock()
+        train(config, Path(tmp) / "run")
+        return _since(start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3, help="runs per side and case")
+    parser.add_argument("--scale", type=float, default=1.0, help="multiply every case's steps")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (1 = less noise)")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    rows = []
+    for name, env_id, algo, steps, cycles, overrides in CASES:
+        config = resolve_config(
+            env_id,
+            algo,
+            int(steps * args.scale),
+            cycles=cycles,
+            settings=overrides,
+            progress_bar=False,
+        )
+        plain, seerl = [], []
+        for _ in range(args.repeats):
+            plain.append(plain_run(config))
+            seerl.append(seerl_run(config))
+        med = {
+            key: statistics.median(x[i] for x in runs)
+            for key, runs in (("plain", plain), ("seerl", seerl))
+            for i, key in ((0, f"{key}_wall"), (1, f"{key}_cpu"))
+        }
+        row = {
+            "case": name,
+            "env": env_id,
+            "algo": algo,
+            "timesteps": config.timesteps,
+            "cycles": cycles,
+            "n_envs": config.n_envs,
+            "plain_wall_s": [x[0] for x in plain],
+            "seerl_wall_s": [x[0] for x in seerl],
+            "plain_cpu_s": [x[1] for x in plain],
+            "seerl_cpu_s": [x[1] for x in seerl],
+            **{f"{k}_median_s": v for k, v in med.items()},
+            "overhead_wall_pct": 100.0 * (med["seerl_wall"] / med["plain_wall"] - 1),
+            "overhead_cpu_pct": 100.0 * (med["seerl_cpu"] / med["plain_cpu"] - 1),
+        }
+        rows.append(row)
+        print(
+            f"{name}: wall {med['plain_wall']:.2f}s -> {med['seerl_wall']:.2f}s "
+            f"({row['overhead_wall_pct']:+.1f}%), cpu {med['plain_cpu']:.2f}s -> "
+            f"{med['seerl_cpu']:.2f}s ({row['overhead_cpu_pct']:+.1f}%)",
+            flush=True,
+        )
+    header = (
+        "| case | T | M | n_envs | plain wall (s) | SEERL wall (s) | wall overhead "
+        "| plain CPU (s) | SEERL CPU (s) | CPU overhead |\n|---|---|---|---|---|---|---|---|---|---|"
+    )
+    lines = [header] + [
+        f"| {r['case']} | {r['timesteps']} | {r['cycles']} | {r['n_envs']} | "
+        f"{r['plain_wall_median_s']:.2f} | {r['seerl_wall_median_s']:.2f} | "
+        f"{r['overhead_wall_pct']:+.1f}% | {r['plain_cpu_median_s']:.2f} | "
+        f"{r['seerl_cpu_median_s']:.2f} | {r['overhead_cpu_pct']:+.1f}% |"
+        for r in rows
+    ]
+    print("\n".join(lines))
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(
+        json.dumps(
+            {
+                "benchmark": "train_overhead",
+                "repeats": args.repeats,
+                "threads": args.threads,
+                "machine": platform.platform(),
+                "python": platform.python_version(),
+                "torch": torch.__version__,
+                "target_overhead_pct": 3.0,
+                "results": rows,
+                "table": "\n".join(lines),
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+
+
+if __name__ == "__main__":
+    main()

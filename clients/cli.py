@@ -1,0 +1,195 @@
+"""``seerl evaluate`` and ``seerl report`` (DESIGN §8); ``seerl.cli`` imports this lazily."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from seerl.cli import CommandError
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows a default only where there is one worth showing (not None or False)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        if action.default in (None, False, argparse.SUPPRESS):
+            return action.help or ""
+        return super()._get_help_string(action) or ""
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated member indices, got {text!r}"
+        ) from None
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one member index")
+    return values
+
+
+def _evaluate_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="seerl evaluate",
+        description="Step the bundle's env against a server or a bundle: N episodes per strategy on "
+        "the same seeds, plus each single member and the last snapshot alone as references.",
+        formatter_class=_HelpFormatter,
+    )
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument(
+        "--server", metavar="URL", help="a running `seerl serve`, e.g. http://127.0.0.1:8000"
+    )
+    source.add_argument(
+        "--bundle", metavar="DIR", help="a bundle directory, run in-process (no server)"
+    )
+    p.add_argument(
+        "--env",
+        metavar="ENV_ID",
+        default=None,
+        help="env id instead of the bundle's (its wrappers are kept)",
+    )
+    p.add_argument("--episodes", type=int, required=True, help="episodes per strategy")
+    p.add_argument(
+        "--strategies", default="all", help="'all' (those fitting the action space) or a comma list"
+    )
+    p.add_argument(
+        "--members",
+        type=_int_list,
+        default=None,
+        help="members to aggregate (comma list); default all loaded",
+    )
+    p.add_argument("--seed", type=int, default=0, help="episode i starts from env seed SEED + i")
+    p.add_argument(
+        "--n-envs", type=int, default=1, help="envs stepped side by side (subprocesses when > 1)"
+    )
+    p.add_argument(
+        "--max-episode-steps", type=int, default=None, help="cut episodes at this many steps"
+    )
+    p.add_argument(
+        "--no-references", action="store_true", help="skip the single-member and last-snapshot rows"
+    )
+    p.add_argument(
+        "--codec",
+        choices=("json", "msgpack"),
+        default="msgpack",
+        help="request encoding (--server)",
+    )
+    p.add_argument(
+        "--transport", choices=("ws", "http"), default="ws",
+        help="--server: one WebSocket for the whole run (faster), or one POST /act per step",
+    )  # fmt: skip
+    p.add_argument("--timeout", type=float, default=30.0, help="seconds per request (--server)")
+    p.add_argument(
+        "--bundle-members", choices=("selected", "all"), default="selected",
+        help="members loaded from --bundle, as `seerl serve --members`",
+    )  # fmt: skip
+    p.add_argument(
+        "--json", metavar="PATH", default=None, help="write the results as JSON (atomically)"
+    )
+    p.add_argument(
+        "--plot", metavar="PATH", default=None, help="write a bar plot (PNG) of the returns"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def _report_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="seerl report",
+        description="PNG plots of a run (LR schedule, training curve, KL heatmap, selection "
+        "weights, evaluation bars) and a report.md linking them.",
+        formatter_class=_HelpFormatter,
+    )
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a `seerl train` run directory")
+    p.add_argument(
+        "--out", metavar="DIR", default=None, help="output directory (default RUN_DIR/report)"
+    )
+    p.add_argument(
+        "--eval", metavar="PATH", default=None,
+        help="an evaluation JSON of `seerl evaluate` (default RUN_DIR/eval.json when present)",
+    )  # fmt: skip
+    return p
+
+
+def build_parser(command: str) -> argparse.ArgumentParser:
+    if command == "evaluate":
+        return _evaluate_parser()
+    if command == "report":
+        return _report_parser()
+    raise ValueError(f"clients.cli has no command {command!r}")
+
+
+def run(command: str, args: argparse.Namespace) -> int:
+    from clients.client import SeerlError
+
+    try:
+        if command == "evaluate":
+            return _run_evaluate(args)
+        if command == "report":
+            return _run_report(args)
+    except SeerlError as exc:
+        raise CommandError(str(exc)) from exc
+    raise ValueError(f"clients.cli has no command {command!r}")
+
+
+def _run_evaluate(args: argparse.Namespace) -> int:
+    from clients.evaluate import EvalConfig, evaluate, format_table, write_json_atomic
+
+    strategies = (
+        "all"
+        if args.strategies == "all"
+        else [s.strip() for s in args.strategies.split(",") if s.strip()]
+    )
+    config = EvalConfig(
+        episodes=args.episodes,
+        strategies=strategies,
+        members=args.members,
+        seed=args.seed,
+        n_envs=args.n_envs,
+        env_id=args.env,
+        max_episode_steps=args.max_episode_steps,
+        references=not args.no_references,
+        progress=not args.quiet and sys.stderr.isatty(),
+    )
+    if config.episodes < 1:  # before connecting or loading anything
+        raise ValueError(f"--episodes must be at least 1, got {config.episodes}")
+    if args.server:
+        from clients.client import SeerlClient
+
+        source = {"server": args.server, "codec": args.codec, "transport": args.transport}
+        with SeerlClient(args.server, codec=args.codec, timeout=args.timeout) as client:
+            client.info()  # fail fast (with retries) before opening a WebSocket
+            if args.transport == "ws":
+                with client.session() as session:
+                    document = evaluate(session, config, source=source)
+            else:
+                document = evaluate(client, config, source=source)
+    else:
+        from clients.local import LocalEnsemble
+
+        backend = LocalEnsemble(args.bundle, members=args.bundle_members)
+        document = evaluate(backend, config, source={"bundle": str(args.bundle)})
+    print(format_table(document))
+    if args.json:
+        print(f"wrote {write_json_atomic(args.json, document)}")
+    if args.plot:
+        from clients.plots import plot_evaluation
+
+        print(f"wrote {plot_evaluation(document, args.plot)}")
+    return 0
+
+
+def _run_report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from clients.report import write_report
+
+    out = args.out or Path(args.run_dir) / "report"
+    result = write_report(args.run_dir, out, eval_path=args.eval)
+    for path in result.plots.values():
+        print(f"wrote {path}")
+    for name, why in result.skipped.items():
+        print(f"skipped {name}: {why}")
+    print(f"wrote {result.markdown}")
+    return 0

@@ -1,0 +1,82 @@
+"""Request/response bodies for the server's two content types (DESIGN §7): JSON and msgpack.
+
+JSON carries arrays as nested lists. msgpack carries them as raw bytes with dtype and shape,
+``{"__ndarray__": true, "dtype": "uint8", "shape": [4, 84, 84], "data": b"..."}`` (C order,
+little-endian), which is what makes a 4x84x84 Atari frame cheap to send. Decoding accepts both
+forms everywhere, so a server that answers with plain lists is understood too.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Literal
+
+import msgpack
+import numpy as np
+
+Codec = Literal["json", "msgpack"]
+CODECS: dict[str, str] = {"json": "application/json", "msgpack": "application/msgpack"}
+NDARRAY_KEY = "__ndarray__"
+
+
+def check_codec(codec: str) -> Codec:
+    if codec not in CODECS:
+        raise ValueError(f"unknown codec {codec!r}; choose from {sorted(CODECS)}")
+    return codec  # type: ignore[return-value]
+
+
+def _to_plain(value: Any) -> Any:
+    """numpy scalars/arrays -> Python lists and numbers, recursively (for JSON)."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {k: _to_plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_to_plain(v) for v in value]
+    return value
+
+
+def _pack_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        array = np.require(value, requirements="C")  # keeps 0-d arrays 0-d
+        if array.dtype.byteorder == ">":
+            array = array.astype(array.dtype.newbyteorder("<"))
+        return {
+            NDARRAY_KEY: True,
+            "dtype": array.dtype.name,
+            "shape": list(array.shape),
+            "data": array.tobytes(),
+        }
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot encode {type(value).__name__} as msgpack")
+
+
+def _unpack_hook(obj: dict) -> Any:
+    if obj.get(NDARRAY_KEY) is True:
+        dtype = np.dtype(obj["dtype"]).newbyteorder("<")
+        return np.frombuffer(obj["data"], dtype=dtype).reshape(obj["shape"]).copy()
+    return obj
+
+
+def encode(body: dict, codec: Codec) -> bytes:
+    """A request body in ``codec``; numpy arrays become lists (JSON) or raw bytes (msgpack)."""
+    if codec == "json":
+        return json.dumps(_to_plain(body), allow_nan=False).encode()
+    return msgpack.packb(body, default=_pack_default, use_bin_type=True)
+
+
+def decode(data: bytes | str, codec: Codec) -> Any:
+    """A response body; msgpack ndarray maps come back as numpy arrays."""
+    if codec == "json" or isinstance(data, str):
+        return json.loads(data)
+    return msgpack.unpackb(data, object_hook=_unpack_hook, raw=False)
+
+
+def decode_response(data: bytes, content_type: str | None) -> Any:
+    """Decode by the response's own content type (errors may come back as JSON either way)."""
+    if content_type and "msgpack" in content_type:
+        return decode(data, "msgpack")
+    return decode(data, "json")

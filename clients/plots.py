@@ -1,0 +1,158 @@
+"""The plots of ``seerl report`` and ``seerl evaluate --plot``: matplotlib (Agg), one PNG each.
+
+Every figure has the same pixel size (``FIGSIZE`` at ``DPI``) so a report reads as a set.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+FIGSIZE = (8.0, 4.5)  # inches
+DPI = 100  # -> 800 x 450 pixels
+CHOSEN_COLOR, OTHER_COLOR = "tab:orange", "tab:gray"
+KIND_COLORS = {"strategy": "tab:blue", "member": "tab:gray", "last_snapshot": "tab:red"}
+
+
+def _figure(size: tuple[float, float] = FIGSIZE):
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=size, dpi=DPI, layout="constrained")
+    return plt, fig, ax
+
+
+def _save(plt, fig, path: str | os.PathLike) -> Path:
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=DPI)
+    plt.close(fig)
+    return out
+
+
+def _snapshot_marks(ax, steps: Sequence[float], label: str = "snapshot") -> None:
+    for i, step in enumerate(steps):
+        ax.axvline(
+            step, color="tab:red", ls="--", lw=0.8, alpha=0.7, label=label if i == 0 else None
+        )
+
+
+def plot_lr_schedule(
+    steps: np.ndarray,
+    lrs: np.ndarray,
+    path: str | os.PathLike,
+    *,
+    snapshot_steps: Sequence[float] = (),
+    source: str = "progress.csv",
+    schedule: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Path:
+    """Learning rate against env step, with a dashed line at each snapshot; ``schedule`` (t, lr)
+    overlays Eq. 1 computed from the run's config."""
+    plt, fig, ax = _figure()
+    if schedule is not None:
+        ax.plot(*schedule, color="tab:gray", lw=1.0, alpha=0.8, label="Eq. 1 (config.json)")
+    ax.plot(steps, lrs, color="tab:blue", lw=1.5, marker="." if len(steps) < 200 else None,
+            label=f"learning rate ({source})")  # fmt: skip
+    _snapshot_marks(ax, snapshot_steps)
+    ax.set(xlabel="env step", ylabel="learning rate", title="Cyclic cosine learning rate")
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 3))
+    ax.legend(loc="upper right")
+    ax.grid(alpha=0.3)
+    return _save(plt, fig, path)
+
+
+def plot_training_curve(
+    steps: np.ndarray,
+    returns: np.ndarray,
+    path: str | os.PathLike,
+    *,
+    cycle_steps: Sequence[float] = (),
+    snapshot_returns: Sequence[tuple[float, float]] = (),
+) -> Path:
+    """Mean training episode return against env step, cycle boundaries dashed, snapshots dotted."""
+    plt, fig, ax = _figure()
+    ax.plot(steps, returns, color="tab:blue", lw=1.5, label="mean episode return")
+    _snapshot_marks(ax, cycle_steps, label="cycle end (snapshot)")
+    if snapshot_returns:
+        xs, ys = zip(*snapshot_returns, strict=True)
+        ax.scatter(xs, ys, color="tab:red", zorder=3, label="snapshot return")
+    ax.set(xlabel="env step", ylabel="return", title="Training return")
+    ax.legend(loc="lower right")
+    ax.grid(alpha=0.3)
+    return _save(plt, fig, path)
+
+
+def plot_kl_heatmap(
+    kl: np.ndarray, labels: Sequence[str], path: str | os.PathLike, *, title: str = ""
+) -> Path:
+    """Mean KL(pi_i || pi_k) between members as an annotated heatmap (Eq. 8)."""
+    plt, fig, ax = _figure()
+    image = ax.imshow(kl, cmap="viridis")
+    fig.colorbar(image, ax=ax, label="mean KL(row || column)")
+    ax.set_xticks(range(len(labels)), labels=labels)
+    ax.set_yticks(range(len(labels)), labels=labels)
+    threshold = float(np.nanmax(kl)) / 2 if kl.size else 0.0
+    if len(labels) <= 12:
+        for i in range(kl.shape[0]):
+            for k in range(kl.shape[1]):
+                color = "black" if kl[i, k] > threshold else "white"
+                ax.text(k, i, f"{kl[i, k]:.2g}", ha="center", va="center", color=color, fontsize=8)
+    ax.set(title=title or "KL divergence between members", xlabel="member", ylabel="member")
+    return _save(plt, fig, path)
+
+
+def plot_selection_weights(
+    weights: Sequence[float],
+    labels: Sequence[str],
+    chosen: Sequence[bool],
+    path: str | os.PathLike,
+) -> Path:
+    """QP weights w per snapshot; the chosen members highlighted (Eq. 10)."""
+    plt, fig, ax = _figure()
+    colors = [CHOSEN_COLOR if c else OTHER_COLOR for c in chosen]
+    bars = ax.bar(labels, weights, color=colors)
+    ax.bar_label(bars, fmt="%.3f", fontsize=8)
+    from matplotlib.patches import Patch
+
+    ax.legend(
+        handles=[
+            Patch(color=CHOSEN_COLOR, label="chosen"),
+            Patch(color=OTHER_COLOR, label="not chosen"),
+        ]
+    )
+    ax.set(xlabel="member (snapshot)", ylabel="selection weight w", title="Policy selection")
+    ax.grid(axis="y", alpha=0.3)
+    return _save(plt, fig, path)
+
+
+def plot_evaluation(document: dict, path: str | os.PathLike) -> Path:
+    """Mean ± std return per strategy and reference, from an evaluation document."""
+    rows = document["results"]
+    plt, fig, ax = _figure()
+    names = [r["name"] for r in rows]
+    means = [r["mean_return"] for r in rows]
+    stds = [r["std_return"] for r in rows]
+    colors = [KIND_COLORS.get(r.get("kind", "strategy"), "tab:blue") for r in rows]
+    ax.bar(names, means, yerr=stds, capsize=4, color=colors)
+    ax.tick_params(axis="x", rotation=30)
+    for label in ax.get_xticklabels():
+        label.set_ha("right")
+    env = document.get("env", {}).get("id", "")
+    ax.set(
+        ylabel="episode return (mean ± std)",
+        title=f"{env}: {document.get('episodes', '?')} episodes per bar, same seeds",
+    )
+    from matplotlib.patches import Patch
+
+    present = {r.get("kind", "strategy") for r in rows}
+    handles = [
+        Patch(color=c, label=k.replace("_", " ")) for k, c in KIND_COLORS.items() if k in present
+    ]
+    ax.legend(handles=handles, loc="best")
+    ax.grid(axis="y", alpha=0.3)
+    return _save(plt, fig, path)

@@ -1,0 +1,144 @@
+"""From one stacked forward to the ensemble's answer: member actions, aggregation, agreement.
+
+Shared by the server's ``POST /act`` and the clients' in-process ``--bundle`` mode, so both give
+the same actions on the same seeds. Seeds: vote ties are drawn from ``default_rng(seed)`` (the
+stream ``seerl.strategies.aggregate_batch(seed=seed)`` uses; a deterministic request without a
+seed uses 0, so it repeats exactly); sampled member actions from ``default_rng([seed,
+SAMPLING_STREAM])`` (fresh randomness without a seed).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+
+from seerl.agreement import agreement_batch
+from seerl.ensemble import StackedEnsemble
+from seerl.strategies import STRATEGIES, aggregate_batch
+
+SAMPLING_STREAM = 1
+
+
+class MemberOutputs(NamedTuple):
+    """One stacked forward as numpy, every field with a leading member axis (m, N, ...)."""
+
+    action: np.ndarray  # (m, N) int64 or (m, N, *action_shape) float32
+    logits: np.ndarray | None  # (m, N, n): categorical logits or Q-values
+    mean: np.ndarray | None  # (m, N, d): Gaussian mean (pre-squash for SAC)
+    log_std: np.ndarray | None  # (m, N, d)
+
+    def rows(self, start: int, stop: int) -> MemberOutputs:
+        """Observations start..stop of every field (a micro-batch split back per request)."""
+        return MemberOutputs(*(None if f is None else f[:, start:stop] for f in self))
+
+
+class Combined(NamedTuple):
+    actions: np.ndarray  # (N,) int64 or (N, *action_shape) float32
+    agreement: np.ndarray  # (N,) in [0, 1]
+    member_actions: np.ndarray  # (m, N, ...) the members' actions that were combined
+
+
+def member_outputs(ensemble: StackedEnsemble, obs: np.ndarray) -> MemberOutputs:
+    """obs (N, *obs_shape), already validated -> every member's outputs. Thread-safe."""
+    if not obs.flags.writeable:
+        obs = obs.copy()  # torch refuses to share read-only buffers (e.g. msgpack frombuffer)
+    with torch.inference_mode():
+        out = ensemble(torch.from_numpy(obs))
+
+    def numpy(t: torch.Tensor | None) -> np.ndarray | None:
+        return None if t is None else t.numpy()
+
+    return MemberOutputs(out.action.numpy(), numpy(out.logits), numpy(out.mean), numpy(out.log_std))
+
+
+def softmax(logits: np.ndarray) -> np.ndarray:
+    z = logits.astype(np.float64)
+    z = np.exp(z - z.max(axis=-1, keepdims=True))
+    return z / z.sum(axis=-1, keepdims=True)
+
+
+def sample_members(
+    out: MemberOutputs,
+    *,
+    head: str,
+    low: np.ndarray | None,
+    high: np.ndarray | None,
+    action_shape: tuple[int, ...],
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Each member's action sampled from its distribution: (m, N) or (m, N, *action_shape).
+
+    Categorical (softmax of logits, or of Q for Q-learners); a Gaussian of the head's mean and
+    std, tanh-squashed and rescaled for SAC, clipped to the bounds otherwise (deterministic
+    actors use their exploration sigma in the tanh space, clipped to [-1, 1], then rescaled).
+    """
+    if out.logits is not None and head in ("categorical", "qvalues"):
+        cdf = np.cumsum(softmax(out.logits), axis=-1)  # (m, N, n)
+        u = rng.random((*cdf.shape[:-1], 1)) * cdf[..., -1:]
+        return np.minimum((cdf < u).sum(axis=-1), cdf.shape[-1] - 1).astype(np.int64)
+    assert out.mean is not None and out.log_std is not None and low is not None and high is not None
+    mean, std = out.mean.astype(np.float64), np.exp(out.log_std.astype(np.float64))
+    u = mean + std * rng.standard_normal(mean.shape)  # (m, N, d)
+    lo, hi = low.reshape(-1), high.reshape(-1)
+    if head == "squashed_gaussian":
+        action = lo + 0.5 * (np.tanh(u) + 1.0) * (hi - lo)
+    elif head == "deterministic":
+        action = lo + 0.5 * (np.clip(u, -1.0, 1.0) + 1.0) * (hi - lo)
+    else:
+        action = np.clip(u, lo, hi)
+    m, n = mean.shape[:2]
+    return action.astype(np.float32).reshape(m, n, *action_shape)
+
+
+def combine(
+    out: MemberOutputs,
+    *,
+    kind: str,
+    head: str,
+    action_shape: tuple[int, ...],
+    rows: np.ndarray,
+    strategy: str,
+    weights: np.ndarray,
+    low: np.ndarray | None = None,
+    high: np.ndarray | None = None,
+    params: dict[str, Any] | None = None,
+    deterministic: bool = True,
+    seed: int | None = None,
+) -> Combined:
+    """Aggregate the members ``rows`` of one forward with ``strategy``.
+
+    ``weights`` are the selection weights of those rows. Raises ``ValueError`` (from the core's
+    checks) for strategy parameters it does not accept.
+    """
+    if deterministic:
+        member_actions = out.action[rows]
+        tie_seed = 0 if seed is None else seed
+    else:
+        stream = None if seed is None else [seed, SAMPLING_STREAM]
+        sampled = sample_members(
+            out,
+            head=head,
+            low=low,
+            high=high,
+            action_shape=action_shape,
+            rng=np.random.default_rng(stream),
+        )
+        member_actions, tie_seed = sampled[rows], seed
+    probs = None
+    if STRATEGIES[strategy].needs_probs:
+        assert out.logits is not None
+        probs = softmax(out.logits[rows])
+    actions = aggregate_batch(
+        strategy,
+        member_actions,
+        low=low,
+        high=high,
+        probs=probs,
+        weights=weights,
+        params=params,
+        seed=tie_seed,
+    )
+    agreement = agreement_batch(kind, member_actions, actions, low=low, high=high)
+    return Combined(actions, agreement, member_actions)

@@ -1,0 +1,126 @@
+"""The FastAPI app: ``create_app(settings)``; the bundle is loaded in the lifespan, not at import."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import torch
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from seerl import __version__
+from server.batching import DirectForwarder, MicroBatcher
+from server.codecs import CodecError
+from server.inference import ApiError
+from server.limits import InFlight, LimitsMiddleware
+from server.metrics import ServerMetrics
+from server.routes import act, admin, health, info
+from server.runtime import Runtime, resolve_bundle_path
+from server.settings import ServerSettings
+from server.state import ServerState
+
+log = logging.getLogger("seerl.server")
+
+
+def _error(status: int, detail: str, headers: dict[str, str] | None = None) -> JSONResponse:
+    return JSONResponse({"detail": detail, "status": status}, status_code=status, headers=headers)
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Every error is JSON {detail, status}; unexpected ones are a 500 without internals."""
+
+    @app.exception_handler(ApiError)
+    async def api_error(_: Request, exc: ApiError) -> JSONResponse:
+        return _error(exc.status, exc.detail, exc.headers)
+
+    @app.exception_handler(CodecError)
+    async def codec_error(_: Request, exc: CodecError) -> JSONResponse:
+        return _error(exc.status, str(exc))
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
+        parts = [
+            f"{'.'.join(str(p) for p in e.get('loc', ())) or 'body'}: {e.get('msg', 'invalid')}"
+            for e in exc.errors()
+        ]
+        return _error(422, "; ".join(parts) or "invalid request")
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        return _error(exc.status_code, str(exc.detail), getattr(exc, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        return _error(500, "internal server error")
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    """Load the bundle before serving; on shutdown, drain in-flight requests, then stop."""
+    state: ServerState = app.state.seerl
+    settings = state.settings
+    torch.set_num_threads(settings.torch_threads)
+    state.runtime.draining = False  # a lifespan may run again on the same app (test clients)
+    loaded = await state.runtime.load(resolve_bundle_path(settings.bundle))
+    state.metrics.set_bundle(loaded.id)
+    await state.forwarder.start()
+    try:
+        yield
+    finally:
+        state.runtime.draining = True  # /readyz turns 503 so balancers stop sending
+        if not await state.in_flight.wait_idle(settings.drain_timeout_s):
+            log.warning("shutdown: requests still in flight after %.1f s", settings.drain_timeout_s)
+        await state.forwarder.stop()
+
+
+def create_app(settings: ServerSettings | None = None) -> FastAPI:
+    """Build the app from settings (the environment's ``SEERL_*`` when none are given)."""
+    settings = settings or ServerSettings()
+    metrics = ServerMetrics()
+    in_flight = InFlight()
+    metrics.in_flight.set_function(lambda: in_flight.act)
+    forwarder = (
+        MicroBatcher(
+            metrics,
+            window_s=settings.batch_window_ms / 1000.0,
+            max_observations=settings.batch_max_observations,
+            pending=lambda: in_flight.before_forward,
+            inline_max_elements=settings.inline_forward_max_elements,
+        )
+        if settings.batching
+        else DirectForwarder(metrics, inline_max_elements=settings.inline_forward_max_elements)
+    )
+    app = FastAPI(
+        title="SEERL server",
+        version=__version__,
+        description="Serves a SEERL bundle: the selected snapshots of one training run, "
+        "combined per request by an ensemble strategy (DESIGN §7).",
+        lifespan=lifespan,
+    )
+    app.state.seerl = ServerState(
+        settings=settings,
+        runtime=Runtime(settings.members, settings.strategy),
+        metrics=metrics,
+        in_flight=in_flight,
+        forwarder=forwarder,
+    )
+    app.include_router(act.router)
+    app.include_router(info.router)
+    app.include_router(health.router)
+    if settings.token_bytes():
+        app.include_router(admin.router)
+    install_error_handlers(app)
+    app.add_middleware(
+        LimitsMiddleware,
+        max_body_bytes=settings.max_body_bytes,
+        max_concurrency=settings.max_concurrency,
+        retry_after_s=settings.retry_after_s,
+        in_flight=in_flight,
+        metrics=metrics,
+    )
+    return app

@@ -1,0 +1,152 @@
+"""``seerl serve``: run the FastAPI app under uvicorn (DESIGN §8).
+
+Flags become ``SEERL_*`` environment variables, so every uvicorn worker builds the same app from
+``server.app:create_app``. The bundle is checked here first, so a wrong path fails at once with a
+clear message instead of inside a worker.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from seerl.cli import CommandError
+from server.settings import MiB, ServerSettings
+
+_DEFAULTS = ServerSettings.model_fields
+
+
+class ServeError(CommandError, ValueError):
+    """A user error of ``seerl serve`` (also a ValueError, so ``python -m seerl.cli`` reports it)."""
+
+
+def _default(name: str) -> object:
+    return _DEFAULTS[name].default
+
+
+def build_parser(command: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=f"seerl {command}",
+        description="Serve a SEERL bundle over HTTP: POST /act (JSON or msgpack), WS /act/ws, "
+        "GET /info, /healthz, /readyz, /metrics, POST /admin/reload. Every flag can also be set "
+        "as SEERL_<NAME> in the environment (e.g. SEERL_TOKEN).",
+    )
+    parser.add_argument(
+        "bundle",
+        nargs="?",
+        default=None,
+        metavar="BUNDLE_DIR",
+        help="bundle directory (default: the embedded default bundle shipped with the package)",
+    )
+    parser.add_argument("--host", default=None, help=f"interface (default {_default('host')})")
+    parser.add_argument("--port", type=int, default=None, help=f"port (default {_default('port')})")
+    parser.add_argument(
+        "--strategy", default=None, help="default strategy (default: the bundle's default_strategy)"
+    )
+    parser.add_argument(
+        "--members",
+        choices=["selected", "all"],
+        default=None,
+        help="which members to load (default selected)",
+    )
+    parser.add_argument(
+        "--token", default=None, help="bearer token of /admin/reload; without one it is off"
+    )
+    parser.add_argument(
+        "--api-key", default=None, help="require this X-API-Key on /act, /act/ws and /info"
+    )
+    parser.add_argument("--workers", type=int, default=None, help="uvicorn worker processes (1)")
+    parser.add_argument(
+        "--max-body-bytes",
+        type=int,
+        default=None,
+        help=f"largest request body, 413 beyond (default {4 * MiB})",
+    )
+    parser.add_argument(
+        "--max-batch", type=int, default=None, help="most observations per request (1024)"
+    )
+    parser.add_argument(
+        "--max-concurrency",
+        type=int,
+        default=None,
+        help="requests in flight before 503 + Retry-After (64)",
+    )
+    parser.add_argument(
+        "--batching",
+        choices=["on", "off"],
+        default=None,
+        help="micro-batch concurrent requests into one forward (on)",
+    )
+    parser.add_argument(
+        "--batch-window-ms", type=float, default=None, help="micro-batch wait window (1.0)"
+    )
+    parser.add_argument("--torch-threads", type=int, default=None, help="torch threads (1)")
+    parser.add_argument(
+        "--no-access-log", action="store_true", help="turn uvicorn's access log off"
+    )
+    parser.add_argument("--log-level", default=None, help="uvicorn log level (info)")
+    parser.add_argument(
+        "--ray", action="store_true", help="run as a Ray Serve deployment (not available yet)"
+    )
+    parser.add_argument("--replicas", type=int, default=None, help="Ray Serve replicas (--ray)")
+    return parser
+
+
+def _environment(args: argparse.Namespace) -> dict[str, str]:
+    """The SEERL_* variables the flags set (only the ones given)."""
+    values: dict[str, object | None] = {
+        "bundle": args.bundle,
+        "host": args.host,
+        "port": args.port,
+        "strategy": args.strategy,
+        "members": args.members,
+        "token": args.token,
+        "api_key": args.api_key,
+        "workers": args.workers,
+        "max_body_bytes": args.max_body_bytes,
+        "max_batch": args.max_batch,
+        "max_concurrency": args.max_concurrency,
+        "batching": None if args.batching is None else args.batching == "on",
+        "batch_window_ms": args.batch_window_ms,
+        "torch_threads": args.torch_threads,
+        "access_log": False if args.no_access_log else None,
+        "log_level": args.log_level,
+    }
+    return {f"SEERL_{k.upper()}": str(v) for k, v in values.items() if v is not None}
+
+
+def run(command: str, args: argparse.Namespace) -> int:
+    if args.ray or args.replicas is not None:
+        raise ServeError(
+            "--ray/--replicas: the Ray Serve deployment is not available yet (issue 8); "
+            "use --workers N for several processes"
+        )
+    import uvicorn
+
+    from seerl.bundle import BundleError, verify_bundle
+    from server.runtime import resolve_bundle_path
+
+    os.environ.update(_environment(args))
+    settings = ServerSettings()
+    try:
+        bundle = resolve_bundle_path(settings.bundle)
+    except FileNotFoundError as exc:
+        raise ServeError(f"no BUNDLE_DIR given and {exc}") from None
+    try:
+        verify_bundle(bundle)
+    except BundleError as exc:
+        raise ServeError(f"cannot serve {bundle}: {exc}") from None
+    os.environ["SEERL_BUNDLE"] = str(bundle.resolve())
+    uvicorn.run(
+        "server.app:create_app",
+        factory=True,
+        host=settings.host,
+        port=settings.port,
+        workers=settings.workers,
+        lifespan="on",
+        ws_max_size=settings.max_body_bytes + 64 * 1024,
+        timeout_graceful_shutdown=int(settings.drain_timeout_s) or None,
+        access_log=settings.access_log,
+        log_level=settings.log_level,
+    )
+    return 0

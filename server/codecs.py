@@ -1,0 +1,160 @@
+"""Request/response codecs: JSON and msgpack (DESIGN §7).
+
+msgpack carries numpy arrays as raw bytes with their dtype and shape, as a map::
+
+    {"__ndarray__": true, "dtype": "uint8", "shape": [4, 84, 84], "data": <bin, C order>}
+
+``dtype`` is a numpy dtype string (``"uint8"``, ``"float32"``, ``"<f4"`` ...); only booleans,
+integers and floats are accepted, and ``len(data)`` must equal ``prod(shape) * itemsize``. Plain
+msgpack arrays (lists) are accepted too. Responses to msgpack requests encode their arrays the same
+way (little-endian), so a client decodes both directions with one hook. JSON carries nested lists;
+``NaN``/``Infinity`` literals parse (and are then refused by validation with a clear message).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import msgpack
+import numpy as np
+
+JSON = "application/json"
+MSGPACK = "application/msgpack"
+# Media types accepted as msgpack (there is no single registered one).
+MSGPACK_TYPES = frozenset(
+    {MSGPACK, "application/x-msgpack", "application/vnd.msgpack", "application/vnd.msgpack+binary"}
+)
+JSON_TYPES = frozenset({JSON, "text/json"})
+ACCEPTED_TYPES = (JSON, MSGPACK, "application/x-msgpack")
+NDARRAY_KEY = "__ndarray__"
+MAX_NDIM = 16
+
+
+class CodecError(ValueError):
+    """A body that cannot be decoded; ``status`` is the HTTP status to answer with."""
+
+    def __init__(self, message: str, status: int = 400) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def media_type(content_type: str | None) -> str:
+    """The codec for a Content-Type header: JSON or MSGPACK; missing means JSON.
+
+    Raises CodecError(415) for anything else, naming the accepted types.
+    """
+    if not content_type:
+        return JSON
+    base = content_type.split(";", 1)[0].strip().lower()
+    if base in JSON_TYPES or (base.startswith("application/") and base.endswith("+json")):
+        return JSON
+    if base in MSGPACK_TYPES:
+        return MSGPACK
+    raise CodecError(
+        f"unsupported Content-Type {base!r}; send one of {list(ACCEPTED_TYPES)}", status=415
+    )
+
+
+def _ndarray_from_map(obj: dict) -> np.ndarray:
+    try:
+        dtype = np.dtype(obj["dtype"])
+        shape = tuple(obj["shape"])
+        data = obj["data"]
+    except (KeyError, TypeError) as exc:
+        raise CodecError(
+            "an __ndarray__ map needs 'dtype' (e.g. 'uint8'), 'shape' (list of ints) and "
+            f"'data' (bytes): {exc}"
+        ) from None
+    if dtype.kind not in "biuf" or dtype.hasobject:
+        raise CodecError(
+            f"__ndarray__ dtype {dtype.str!r}: expected a bool, integer or float dtype"
+        )
+    if len(shape) > MAX_NDIM or not all(
+        isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape
+    ):
+        raise CodecError(f"__ndarray__ shape {list(shape)!r}: expected a list of ints >= 0")
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise CodecError("__ndarray__ 'data' must be msgpack bin (raw bytes in C order)")
+    expected = math.prod(shape) * dtype.itemsize
+    if len(data) != expected:
+        raise CodecError(
+            f"__ndarray__ data has {len(data)} bytes; shape {list(shape)} of {dtype.name} needs "
+            f"{expected}"
+        )
+    return np.frombuffer(data, dtype=dtype).reshape(shape)
+
+
+def _msgpack_hook(obj: dict) -> Any:
+    if obj.get(NDARRAY_KEY) is True:
+        return _ndarray_from_map(obj)
+    return obj
+
+
+def decode(body: bytes, codec: str) -> dict[str, Any]:
+    """Body bytes -> a dict of request keys; arrays stay numpy (msgpack) or lists (JSON)."""
+    if not body:
+        raise CodecError(
+            f"empty body: expected a {codec} object with 'observation' or 'observations'"
+        )
+    try:
+        if codec == MSGPACK:
+            payload = msgpack.unpackb(
+                body, raw=False, object_hook=_msgpack_hook, strict_map_key=True
+            )
+        else:
+            payload = json.loads(body)
+    except CodecError:
+        raise
+    except RecursionError:
+        raise CodecError(f"malformed {codec} body: nested too deeply") from None
+    except Exception as exc:  # json/msgpack raise several types (ValueError, ExtraData, StackError)
+        raise CodecError(f"malformed {codec} body: {type(exc).__name__}: {exc}"[:500]) from None
+    if not isinstance(payload, dict):
+        raise CodecError(
+            f"the {codec} body must be an object (map) with 'observation' or 'observations', "
+            f"got {type(payload).__name__}"
+        )
+    return payload
+
+
+def _to_json(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot encode {type(obj).__name__} as JSON")
+
+
+def _to_msgpack(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        arr = obj if obj.flags.c_contiguous else obj.copy(order="C")  # keeps 0-d arrays 0-d
+        if arr.dtype.byteorder == ">":
+            arr = arr.astype(arr.dtype.newbyteorder("<"))
+        return {
+            NDARRAY_KEY: True,
+            "dtype": arr.dtype.name,
+            "shape": list(arr.shape),
+            "data": arr.tobytes(),
+        }
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot encode {type(obj).__name__} as msgpack")
+
+
+def encode(payload: Any, codec: str) -> bytes:
+    """A response payload (dicts, lists, numbers, numpy arrays) -> body bytes."""
+    if codec == MSGPACK:
+        return msgpack.packb(payload, default=_to_msgpack, use_bin_type=True)
+    return json.dumps(payload, default=_to_json, separators=(",", ":"), allow_nan=False).encode()
+
+
+def pack_array(array: np.ndarray) -> dict[str, Any]:
+    """The msgpack map of one array (what a client sends as an observation)."""
+    return _to_msgpack(np.asarray(array))
+
+
+def unpack_array(obj: dict[str, Any]) -> np.ndarray:
+    """Inverse of :func:`pack_array`."""
+    return _ndarray_from_map(obj)

@@ -1,0 +1,213 @@
+"""/act semantics (DESIGN §7), transport-free: decode -> predict -> encode, LitServe style.
+
+:func:`parse_act` validates a decoded body against the loaded bundle and yields an
+:class:`ActQuery`; the stacked forward runs elsewhere (inline or micro-batched); :func:`answer`
+turns the members' outputs into the response payload. Every failure the client can cause is an
+:class:`ApiError` with a 4xx status and a message that says what was expected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from seerl.combine import combine
+from seerl.spaces import BoxSpace, check_observations
+from seerl.strategies import STRATEGIES
+from server.runtime import LoadedBundle, MemberOutputs
+from server.schemas import ActRequest
+
+_OBS_TYPES = (list, tuple, int, float, bool, np.ndarray, np.generic)
+
+
+class ApiError(Exception):
+    """A request the server refuses: HTTP ``status`` and a message saying what was expected."""
+
+    def __init__(self, status: int, detail: str, headers: dict[str, str] | None = None) -> None:
+        super().__init__(detail)
+        self.status = status
+        self.detail = detail
+        self.headers = headers
+
+
+@dataclass(frozen=True)
+class ActQuery:
+    """A validated /act request, bound to the bundle it was validated against."""
+
+    observations: np.ndarray  # (N, *obs_shape), dtype of the space
+    batched: bool
+    strategy: str
+    params: dict[str, Any] | None
+    rows: np.ndarray  # rows of the member stack to use, in request order
+    members: list[int]  # their snapshot indices
+    deterministic: bool
+    seed: int | None
+    return_members: bool
+
+
+def validation_message(exc: ValidationError) -> str:
+    """Pydantic errors as one readable line: 'field: what was expected; ...'."""
+    accepted = sorted(ActRequest.model_fields)
+    parts = []
+    for err in exc.errors(include_url=False):
+        loc = ".".join(str(p) for p in err["loc"]) or "body"
+        if err["type"] == "extra_forbidden":
+            parts.append(f"unknown field {loc!r}; accepted fields: {accepted}")
+        else:
+            parts.append(f"{loc}: {err['msg']}")
+    return "; ".join(parts)
+
+
+def _observations(value: Any, loaded: LoadedBundle, *, batched: bool, max_batch: int) -> np.ndarray:
+    space = loaded.observation_space
+    key = "observations" if batched else "observation"
+    shape = tuple(space.shape) if isinstance(space, BoxSpace) else ()
+    want = f"(N, {', '.join(map(str, shape))})" if batched else str(shape)
+    dtype = space.dtype if isinstance(space, BoxSpace) else "int64"
+    if not isinstance(value, _OBS_TYPES):
+        raise ApiError(
+            422,
+            f"{key} must be an array of shape {want} and dtype {dtype} (nested lists, or an "
+            f"__ndarray__ map in msgpack); got {type(value).__name__}",
+        )
+    try:
+        arr = np.asarray(value)
+    except (ValueError, TypeError, OverflowError) as exc:
+        raise ApiError(
+            422, f"{key} must be a rectangular array of shape {want}: {str(exc)[:200]}"
+        ) from None
+    if batched:
+        if arr.ndim == 0:
+            raise ApiError(422, f"observations must be a batch of shape {want}; got a scalar")
+        if arr.shape[0] == 0:
+            raise ApiError(422, f"empty batch: observations needs at least one observation {want}")
+        if arr.shape[0] > max_batch:
+            raise ApiError(
+                422,
+                f"batch of {arr.shape[0]} observations exceeds this server's limit of {max_batch}; "
+                "split it into several requests",
+            )
+    try:
+        return check_observations(arr, space, batched=batched)
+    except (ValueError, TypeError) as exc:
+        message = str(exc)
+        prefix = "" if message.startswith("observation") else f"{key}: "
+        raise ApiError(422, f"{prefix}{message} (expected dtype {dtype})") from None
+
+
+def _strategy(name: str | None, loaded: LoadedBundle) -> str:
+    if name is None:
+        return loaded.default_strategy
+    valid = list(loaded.strategies)
+    if name not in STRATEGIES:
+        raise ApiError(
+            422, f"unknown strategy {name!r}; valid for this {loaded.kind} action space: {valid}"
+        )
+    if name not in loaded.strategies:
+        raise ApiError(
+            422,
+            f"strategy {name!r} does not fit this bundle's {loaded.kind} action space; "
+            f"choose from {valid}",
+        )
+    return name
+
+
+def _params(strategy: str, params: dict[str, Any] | None) -> dict[str, Any] | None:
+    if not params:
+        return None
+    accepted = STRATEGIES[strategy].params
+    unknown = sorted(set(params) - set(accepted))
+    if unknown:
+        defaults = accepted or "no params"
+        raise ApiError(
+            422, f"unknown params {unknown} for strategy {strategy!r}; it accepts {defaults}"
+        )
+    return dict(params)
+
+
+def _members(members: list[int] | None, loaded: LoadedBundle) -> tuple[np.ndarray, list[int]]:
+    loaded_indices = list(loaded.member_indices)
+    if members is None:
+        return np.arange(len(loaded_indices)), loaded_indices
+    if not members:
+        raise ApiError(422, f"members must not be empty; loaded members: {loaded_indices}")
+    if len(set(members)) != len(members):
+        raise ApiError(422, f"members must not repeat, got {members}; loaded: {loaded_indices}")
+    unknown = [i for i in members if i not in loaded.position]
+    if unknown:
+        raise ApiError(
+            422, f"unknown members {unknown}; this server has loaded members {loaded_indices}"
+        )
+    return np.array([loaded.position[i] for i in members]), list(members)
+
+
+def parse_act(payload: dict[str, Any], loaded: LoadedBundle, *, max_batch: int) -> ActQuery:
+    """A decoded body -> ActQuery; ApiError(422) naming what was expected otherwise."""
+    try:
+        request = ActRequest.model_validate(payload)
+    except ValidationError as exc:
+        raise ApiError(422, validation_message(exc)) from None
+    has_one, has_batch = request.observation is not None, request.observations is not None
+    if has_one == has_batch:
+        raise ApiError(
+            422,
+            "send exactly one of 'observation' (one observation) or 'observations' (a batch "
+            f"with a leading axis N); got {'both' if has_one else 'neither'}",
+        )
+    obs = _observations(
+        request.observations if has_batch else request.observation,
+        loaded,
+        batched=has_batch,
+        max_batch=max_batch,
+    )
+    strategy = _strategy(request.strategy, loaded)
+    rows, members = _members(request.members, loaded)
+    return ActQuery(
+        observations=obs,
+        batched=has_batch,
+        strategy=strategy,
+        params=_params(strategy, request.params),
+        rows=rows,
+        members=members,
+        deterministic=request.deterministic,
+        seed=request.seed,
+        return_members=request.return_members,
+    )
+
+
+def answer(loaded: LoadedBundle, query: ActQuery, out: MemberOutputs) -> dict[str, Any]:
+    """Aggregate the members' outputs for ``query`` into the /act response payload."""
+    try:
+        combined = combine(
+            out,
+            kind=loaded.kind,
+            head=loaded.bundle.spec.head,
+            action_shape=tuple(loaded.action_space.shape),
+            rows=query.rows,
+            strategy=query.strategy,
+            weights=loaded.weights[query.rows],
+            low=loaded.low,
+            high=loaded.high,
+            params=query.params,
+            deterministic=query.deterministic,
+            seed=query.seed,
+        )
+    except ValueError as exc:  # bad params values: the core's message says what it accepts
+        raise ApiError(422, f"strategy {query.strategy!r}: {exc}") from None
+    actions, agreement, member_actions = combined
+    payload: dict[str, Any] = {}
+    if query.batched:
+        payload["actions"] = actions
+        payload["agreement"] = agreement
+    else:
+        payload["action"] = int(actions[0]) if loaded.kind == "discrete" else actions[0]
+        payload["agreement"] = float(agreement[0])
+    payload["strategy"] = query.strategy
+    payload["members"] = query.members
+    if query.return_members:
+        payload["member_actions"] = member_actions if query.batched else member_actions[:, 0]
+    payload["bundle"] = loaded.id
+    return payload

@@ -1,0 +1,164 @@
+"""Request limits as one plain ASGI middleware: body size (413), concurrency (503 + Retry-After).
+
+FastAPI ignores Starlette's body size setting, so the body is read here, counted chunk by chunk
+(a chunked body without Content-Length included), and replayed to the app only when it fits.
+The same middleware counts in-flight requests, which graceful shutdown waits for.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import Awaitable, Callable, MutableMapping
+from typing import Any
+
+from server.metrics import ServerMetrics
+
+Scope = MutableMapping[str, Any]
+Message = MutableMapping[str, Any]
+Receive = Callable[[], Awaitable[Message]]
+Send = Callable[[Message], Awaitable[None]]
+ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
+
+BODY_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+KNOWN_ROUTES = frozenset({"/act", "/act/ws", "/info", "/admin/reload", "/healthz", "/readyz"})
+
+
+def route_label(path: str) -> str:
+    return path if path in KNOWN_ROUTES else "other"
+
+
+class InFlight:
+    """Counts requests being processed: all HTTP requests, and /act work (HTTP and WS messages)."""
+
+    def __init__(self) -> None:
+        self.total = 0
+        self.act = 0
+        self.before_forward = 0  # act work admitted whose forward has not returned yet
+
+    async def wait_idle(self, timeout: float) -> bool:
+        """Wait until nothing is in flight (True) or ``timeout`` seconds pass (False)."""
+        deadline = time.monotonic() + timeout
+        while self.total > 0 or self.act > 0:
+            if time.monotonic() >= deadline:
+                return False
+            await asyncio.sleep(0.01)
+        return True
+
+
+async def send_error(
+    send: Send, status: int, detail: str, headers: dict[str, str] | None = None
+) -> None:
+    """A JSON error answer straight over ASGI (used before the app is reached)."""
+    body = json.dumps({"detail": detail, "status": status}).encode()
+    raw_headers = [
+        (b"content-type", b"application/json"),
+        (b"content-length", str(len(body)).encode()),
+    ]
+    raw_headers += [(k.lower().encode(), v.encode()) for k, v in (headers or {}).items()]
+    await send({"type": "http.response.start", "status": status, "headers": raw_headers})
+    await send({"type": "http.response.body", "body": body})
+
+
+class LimitsMiddleware:
+    """Body size limit for every request, concurrency limit for the ``limited`` paths."""
+
+    def __init__(
+        self,
+        app: ASGIApp,
+        *,
+        max_body_bytes: int,
+        max_concurrency: int,
+        retry_after_s: int,
+        in_flight: InFlight,
+        metrics: ServerMetrics,
+        limited: frozenset[str] = frozenset({"/act"}),
+    ) -> None:
+        self.app = app
+        self.max_body_bytes = max_body_bytes
+        self.max_concurrency = max_concurrency
+        self.retry_after_s = retry_after_s
+        self.in_flight = in_flight
+        self.metrics = metrics
+        self.limited = limited
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        path = scope.get("path", "")
+        limited = path in self.limited
+        if limited and self.in_flight.act >= self.max_concurrency:
+            self.metrics.errors.labels(route=route_label(path), status="503").inc()
+            await send_error(
+                send,
+                503,
+                f"server busy: {self.max_concurrency} requests in flight; retry after "
+                f"{self.retry_after_s} s",
+                {"Retry-After": str(self.retry_after_s)},
+            )
+            return
+        self.in_flight.total += 1
+        if limited:
+            self.in_flight.act += 1
+        try:
+            if scope.get("method") in BODY_METHODS:
+                body = await self._read_body(scope, receive, send, path)
+                if body is None:
+                    return
+                receive = _replay(body, receive)
+            await self.app(scope, receive, send)
+        finally:
+            self.in_flight.total -= 1
+            if limited:
+                self.in_flight.act -= 1
+
+    async def _read_body(
+        self, scope: Scope, receive: Receive, send: Send, path: str
+    ) -> bytes | None:
+        """The whole body, or None after answering 413/400 (or when the client went away)."""
+        limit = self.max_body_bytes
+        too_large = (
+            f"request body larger than this server's limit of {limit} bytes; send smaller "
+            "batches (or msgpack, which is ~5x smaller than JSON for arrays)"
+        )
+        for name, value in scope.get("headers", []):
+            if name == b"content-length":
+                try:
+                    declared = int(value)
+                except ValueError:
+                    await send_error(send, 400, "Content-Length must be an integer")
+                    return None
+                if declared > limit:
+                    self.metrics.errors.labels(route=route_label(path), status="413").inc()
+                    await send_error(send, 413, too_large)
+                    return None
+        chunks: list[bytes] = []
+        size = 0
+        while True:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return None
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > limit:  # a chunked body (no Content-Length) that keeps coming
+                self.metrics.errors.labels(route=route_label(path), status="413").inc()
+                await send_error(send, 413, too_large)
+                return None
+            chunks.append(chunk)
+            if not message.get("more_body", False):
+                return b"".join(chunks)
+
+
+def _replay(body: bytes, receive: Receive) -> Receive:
+    sent = False
+
+    async def replay() -> Message:
+        nonlocal sent
+        if not sent:
+            sent = True
+            return {"type": "http.request", "body": body, "more_body": False}
+        return await receive()  # later calls: disconnect detection as usual
+
+    return replay

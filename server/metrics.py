@@ -1,0 +1,89 @@
+"""Prometheus metrics on a per-app registry (two apps in one process never share counters)."""
+
+from __future__ import annotations
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+
+from seerl.strategies import STRATEGIES
+
+# Sub-millisecond buckets: a fused forward of small MLPs takes ~100 µs.
+LATENCY_BUCKETS = (
+    0.0001,
+    0.00025,
+    0.0005,
+    0.001,
+    0.0025,
+    0.005,
+    0.01,
+    0.025,
+    0.05,
+    0.1,
+    0.25,
+    0.5,
+    1.0,
+    2.5,
+)
+BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024)
+
+
+def strategy_label(name: object) -> str:
+    """Only registered names become label values (a client cannot blow up the cardinality)."""
+    return name if isinstance(name, str) and name in STRATEGIES else "invalid"
+
+
+class ServerMetrics:
+    """The server's counters and histograms, registered on their own :class:`CollectorRegistry`."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        r = self.registry
+        self.requests = Counter(
+            "seerl_requests",
+            "act requests answered, by transport, strategy and status code",
+            ["transport", "strategy", "status"],
+            registry=r,
+        )
+        self.latency = Histogram(
+            "seerl_request_latency_seconds",
+            "act latency from the decoded body to the answer payload (codecs excluded), by strategy",
+            ["transport", "strategy"],
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.forward = Histogram(
+            "seerl_forward_seconds",
+            "time of one stacked ensemble forward",
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.batch_size = Histogram(
+            "seerl_forward_batch_observations",
+            "observations per stacked forward (micro-batches merge requests)",
+            buckets=BATCH_BUCKETS,
+            registry=r,
+        )
+        self.requests_per_forward = Histogram(
+            "seerl_forward_requests",
+            "requests merged into one stacked forward",
+            buckets=BATCH_BUCKETS,
+            registry=r,
+        )
+        self.errors = Counter(
+            "seerl_errors",
+            "refused or failed requests, by route and status code",
+            ["route", "status"],
+            registry=r,
+        )
+        self.in_flight = Gauge(
+            "seerl_in_flight_requests", "act requests being processed (HTTP and WS)", registry=r
+        )
+        self.bundle = Gauge(
+            "seerl_bundle_info", "the bundle being served (value 1)", ["bundle"], registry=r
+        )
+        self.reloads = Counter(
+            "seerl_reloads", "bundle reloads, by outcome", ["outcome"], registry=r
+        )
+
+    def set_bundle(self, bundle_id: str) -> None:
+        self.bundle.clear()
+        self.bundle.labels(bundle=bundle_id).set(1)

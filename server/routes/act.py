@@ -1,0 +1,151 @@
+"""POST /act and WS /act/ws: decode -> validate -> stacked forward -> aggregate -> encode."""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+from fastapi import APIRouter, Request, Response, WebSocket, WebSocketDisconnect
+
+from server.codecs import JSON, MSGPACK, CodecError, decode, encode, media_type
+from server.inference import ApiError, answer, parse_act
+from server.metrics import strategy_label
+from server.schemas import ActRequest, ActResponse, ErrorResponse
+from server.state import API_KEY_HEADER, ServerState, check_api_key, current_bundle
+
+log = logging.getLogger("seerl.server")
+router = APIRouter(tags=["act"])
+
+_BODY_SCHEMA = ActRequest.model_json_schema(ref_template="#/components/schemas/{model}")
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorResponse, "description": text}
+    for code, text in {
+        400: "malformed JSON/msgpack body",
+        401: "missing or wrong API key (when one is configured)",
+        413: "body larger than the server's limit",
+        415: "unsupported Content-Type",
+        422: "the request does not fit the bundle (shape, dtype, strategy, members, params)",
+        503: "not ready, or too many requests in flight (see Retry-After)",
+    }.items()
+}
+_OPENAPI_BODY = {
+    "requestBody": {
+        "required": True,
+        "description": "JSON, or application/msgpack with the same keys (arrays as "
+        "{__ndarray__: true, dtype, shape, data: bin}); the answer uses the same type.",
+        "content": {JSON: {"schema": _BODY_SCHEMA}, MSGPACK: {"schema": _BODY_SCHEMA}},
+    }
+}
+
+
+async def run_act(state: ServerState, payload: dict[str, Any], transport: str) -> dict[str, Any]:
+    """One decoded request -> the response payload; ApiError for anything the client got wrong."""
+    start = time.perf_counter()
+    label = strategy_label(payload.get("strategy")) if isinstance(payload, dict) else "invalid"
+    status = "200"
+    try:
+        loaded = current_bundle(state)
+        if payload.get("strategy") is None:
+            label = loaded.default_strategy
+        state.in_flight.before_forward += 1  # the micro-batcher waits for these
+        try:
+            query = parse_act(payload, loaded, max_batch=state.settings.max_batch)
+            out = await state.forwarder.forward(loaded, query.observations)
+        finally:
+            state.in_flight.before_forward -= 1
+        return answer(loaded, query, out)
+    except ApiError as exc:
+        status = str(exc.status)
+        raise
+    except Exception:
+        status = "500"
+        raise
+    finally:
+        metrics = state.metrics
+        metrics.requests.labels(transport=transport, strategy=label, status=status).inc()
+        if status == "200":
+            metrics.latency.labels(transport=transport, strategy=label).observe(
+                time.perf_counter() - start
+            )
+        else:
+            metrics.errors.labels(
+                route="/act/ws" if transport == "ws" else "/act", status=status
+            ).inc()
+
+
+@router.post(
+    "/act",
+    response_model=ActResponse,
+    response_model_exclude_none=True,
+    responses=_ERRORS,
+    openapi_extra=_OPENAPI_BODY,
+    summary="Ensemble action for one observation or a batch",
+)
+async def act(request: Request) -> Response:
+    """Send `observation` (one) or `observations` (a batch); choose the strategy, params, members,
+    sampling and seed per request. The answer names the bundle that produced it."""
+    # The hot path resolves no FastAPI dependencies: each costs ~50 µs per request here.
+    state: ServerState = request.app.state.seerl
+    check_api_key(state, request.headers.get(API_KEY_HEADER))
+    codec = media_type(request.headers.get("content-type"))
+    payload = decode(await request.body(), codec)
+    result = await run_act(state, payload, "http")
+    return Response(encode(result, codec), media_type=codec)
+
+
+def _error_payload(status: int, detail: str) -> dict[str, Any]:
+    return {"detail": detail, "status": status}
+
+
+@router.websocket("/act/ws")
+async def act_ws(websocket: WebSocket) -> None:
+    """The /act request/response per message: text frames are JSON, binary frames msgpack.
+
+    A bad message gets an error message ({detail, status}) and the connection stays open.
+    """
+    state: ServerState = websocket.app.state.seerl
+    given = websocket.headers.get("x-api-key") or websocket.query_params.get("api_key")
+    try:
+        check_api_key(state, given)
+    except ApiError:
+        await websocket.close(code=1008, reason="missing or wrong API key (X-API-Key header)")
+        return
+    await websocket.accept()
+    settings, in_flight = state.settings, state.in_flight
+    try:
+        while True:
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            data, text = message.get("bytes"), message.get("text")
+            codec = MSGPACK if data is not None else JSON
+            raw = data if data is not None else (text or "").encode()
+            try:
+                if len(raw) > settings.max_body_bytes:
+                    raise ApiError(
+                        413,
+                        f"message larger than this server's limit of {settings.max_body_bytes} bytes",
+                    )
+                if in_flight.act >= settings.max_concurrency:
+                    raise ApiError(503, "server busy: too many requests in flight; retry")
+                in_flight.act += 1
+                try:
+                    reply = await run_act(state, decode(raw, codec), "ws")
+                finally:
+                    in_flight.act -= 1
+            except (ApiError, CodecError) as exc:
+                status = exc.status
+                reply = _error_payload(
+                    status, exc.detail if isinstance(exc, ApiError) else str(exc)
+                )
+            except Exception:
+                log.exception("unexpected error in /act/ws")
+                reply = _error_payload(500, "internal server error")
+            body = encode(reply, codec)
+            if codec == MSGPACK:
+                await websocket.send_bytes(body)
+            else:
+                await websocket.send_text(body.decode())
+    except WebSocketDisconnect:
+        return

@@ -1,0 +1,76 @@
+"""POST /admin/reload: swap to another verified bundle (DESIGN §7). Mounted only with a token."""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import APIRouter, Request
+from pydantic import ValidationError
+
+from seerl.bundle import BundleError
+from server.codecs import decode, media_type
+from server.inference import ApiError
+from server.schemas import ErrorResponse, ReloadRequest, ReloadResponse
+from server.state import State, secret_matches
+
+log = logging.getLogger("seerl.server")
+router = APIRouter(prefix="/admin", tags=["admin"])
+
+_BODY = ReloadRequest.model_json_schema(ref_template="#/components/schemas/{model}")
+
+
+def _check_token(request: Request, expected: bytes) -> None:
+    header = request.headers.get("authorization", "")
+    scheme, _, given = header.partition(" ")
+    if scheme.lower() != "bearer" or not given:
+        raise ApiError(
+            401,
+            "admin routes need 'Authorization: Bearer <token>'",
+            {"WWW-Authenticate": "Bearer"},
+        )
+    if not secret_matches(given.strip(), expected):
+        raise ApiError(403, "wrong admin token")
+
+
+@router.post(
+    "/reload",
+    response_model=ReloadResponse,
+    responses={
+        code: {"model": ErrorResponse, "description": text}
+        for code, text in {
+            400: "malformed body",
+            401: "no bearer token",
+            403: "wrong token",
+            422: "the bundle failed verification; the old one still serves",
+        }.items()
+    },
+    openapi_extra={
+        "requestBody": {"required": True, "content": {"application/json": {"schema": _BODY}}}
+    },
+)
+async def reload(request: Request, state: State) -> ReloadResponse:
+    """Load another bundle atomically: the old one serves until the new one is verified."""
+    expected = state.settings.token_bytes()
+    assert expected is not None  # the router is only mounted with a token
+    _check_token(request, expected)
+    codec = media_type(request.headers.get("content-type"))
+    try:
+        body = ReloadRequest.model_validate(decode(await request.body(), codec))
+    except ValidationError as exc:
+        msg = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+        raise ApiError(422, f"expected {{'bundle': '<path on the server>'}}: {msg}") from None
+    previous = state.runtime.current
+    previous_id = previous.id if previous is not None else ""
+    try:
+        loaded = await state.runtime.load(body.bundle)
+    except (BundleError, OSError, ValueError) as exc:
+        state.metrics.reloads.labels(outcome="refused").inc()
+        log.warning("reload of %s refused: %s", body.bundle, exc)
+        raise ApiError(
+            422, f"bundle refused, still serving {previous_id or 'nothing'}: {exc}"
+        ) from None
+    state.metrics.reloads.labels(outcome="ok").inc()
+    state.metrics.set_bundle(loaded.id)
+    return ReloadResponse(
+        bundle=loaded.id, previous=previous_id, members=list(loaded.member_indices)
+    )

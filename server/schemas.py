@@ -1,0 +1,122 @@
+"""Pydantic models of the HTTP API (DESIGN §7): request validation and the OpenAPI docs."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
+
+MAX_SEED = 2**64 - 1
+_ARRAY_DOC = (
+    "nested lists (JSON) or, in msgpack, a map {__ndarray__: true, dtype, shape, data: bin}"
+)
+
+
+class ActRequest(BaseModel):
+    """Body of POST /act and of each WS /act/ws message: exactly one of observation/observations."""
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+
+    observation: Any = Field(
+        default=None, description=f"one observation of the observation space: {_ARRAY_DOC}"
+    )
+    observations: Any = Field(
+        default=None, description=f"a batch, leading axis N >= 1: {_ARRAY_DOC}"
+    )
+    strategy: str | None = Field(
+        default=None, description="ensemble strategy (GET /info lists those valid here)"
+    )
+    params: dict[str, Any] | None = Field(
+        default=None, description="strategy parameters, e.g. {'bins': 5} or {'h': 1e-4}"
+    )
+    members: list[StrictInt] | None = Field(
+        default=None, description="subset of the loaded members (their snapshot indices)"
+    )
+    deterministic: StrictBool = Field(
+        default=True,
+        description="true: each member's deterministic action; false: sample each member's "
+        "action from its distribution with the request seed",
+    )
+    seed: StrictInt | None = Field(
+        default=None,
+        ge=0,
+        le=MAX_SEED,
+        description="seeds sampling and vote tie breaks; deterministic requests default to 0",
+    )
+    return_members: StrictBool = Field(
+        default=False, description="also return each member's action (member_actions)"
+    )
+
+
+class ActResponse(BaseModel):
+    """Answer of /act: `action` for one observation, `actions` for a batch."""
+
+    action: Any = Field(default=None, description="the ensemble action (single observation)")
+    actions: Any = Field(default=None, description="the ensemble actions, one per observation")
+    strategy: str
+    members: list[int] = Field(description="snapshot indices of the members used, in order")
+    agreement: float | list[float] = Field(
+        description="discrete: share of members choosing the returned action; continuous: 1 - "
+        "mean member distance to it over the action box diagonal; per observation"
+    )
+    member_actions: Any = Field(
+        default=None,
+        description="when return_members: shape (m, ...) for one observation, (m, N, ...) for a "
+        "batch, members in the order of `members`",
+    )
+    bundle: str = Field(description="id of the bundle that produced this answer")
+
+
+class ErrorResponse(BaseModel):
+    """Every 4xx/5xx answer: a message that says what was expected."""
+
+    detail: str
+    status: int
+
+
+class StrategyInfo(BaseModel):
+    name: str
+    description: str
+    params: dict[str, Any]
+
+
+class MemberInfo(BaseModel):
+    index: int
+    cycle: int | None = None
+    step: int | None = None
+    weight: float
+    train_return: float | None = None
+    selected: bool
+
+
+class InfoResponse(BaseModel):
+    """GET /info: the manifest summary of the loaded bundle."""
+
+    bundle: str
+    format_version: int
+    env: dict[str, Any]
+    observation_space: dict[str, Any]
+    action_space: dict[str, Any]
+    algorithm: dict[str, Any]
+    policy: dict[str, Any]
+    members: list[MemberInfo]
+    strategies: list[StrategyInfo]
+    default_strategy: str
+    limits: dict[str, int]
+
+
+class ReloadRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    bundle: str = Field(min_length=1, description="path of a bundle directory on the server")
+
+
+class ReloadResponse(BaseModel):
+    bundle: str
+    previous: str
+    members: list[int]
+
+
+class HealthResponse(BaseModel):
+    status: str
+    bundle: str | None = None

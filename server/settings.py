@@ -1,0 +1,84 @@
+"""Server configuration: typed settings from flags and ``SEERL_``-prefixed environment variables.
+
+``seerl serve`` turns its flags into these variables so that every uvicorn worker builds the same
+app from ``create_app()``; tests pass a :class:`ServerSettings` directly.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+MiB = 1024 * 1024
+
+
+class ServerSettings(BaseSettings):
+    """Everything the server reads at start-up; each field is also ``SEERL_<NAME>`` in the env."""
+
+    model_config = SettingsConfigDict(env_prefix="SEERL_", extra="ignore", frozen=True)
+
+    bundle: Path | None = Field(
+        default=None, description="bundle directory; None serves the embedded default bundle"
+    )
+    host: str = Field(default="127.0.0.1", description="interface to listen on")
+    port: int = Field(default=8000, ge=0, le=65535, description="TCP port")
+    workers: int = Field(default=1, ge=1, description="uvicorn worker processes")
+    strategy: str | None = Field(
+        default=None, description="default strategy; None takes the bundle's default_strategy"
+    )
+    members: Literal["selected", "all"] = Field(
+        default="selected", description="load the selected members or every member of the bundle"
+    )
+    token: SecretStr | None = Field(
+        default=None, description="bearer token of /admin/*; without one the admin routes are off"
+    )
+    api_key: SecretStr | None = Field(
+        default=None, description="when set, /act, /act/ws and /info need the X-API-Key header"
+    )
+    max_body_bytes: int = Field(
+        default=4 * MiB,
+        ge=1024,
+        description="largest request body (or WebSocket message); 413 beyond",
+    )
+    max_batch: int = Field(default=1024, ge=1, description="most observations in one request")
+    max_concurrency: int = Field(
+        default=64, ge=1, description="requests processed at once; 503 + Retry-After beyond"
+    )
+    retry_after_s: int = Field(default=1, ge=0, description="Retry-After of a 503 when full")
+    batching: bool = Field(
+        default=True, description="micro-batch concurrent requests into one stacked forward"
+    )
+    batch_window_ms: float = Field(
+        default=1.0,
+        ge=0.0,
+        le=100.0,
+        description="how long a micro-batch waits for more requests while others are in flight",
+    )
+    batch_max_observations: int = Field(
+        default=256, ge=1, description="most observations gathered into one micro-batch"
+    )
+    inline_forward_max_elements: int = Field(
+        default=4096,
+        ge=0,
+        description="MLP forwards of at most this many input numbers run on the event loop "
+        "(cheaper than a thread hop); larger ones and CNNs run in a worker thread; 0: always thread",
+    )
+    torch_threads: int = Field(
+        default=1, ge=1, description="torch intra-op threads (1 is fastest for small MLPs)"
+    )
+    drain_timeout_s: float = Field(
+        default=30.0, ge=0.0, description="graceful shutdown: wait this long for in-flight requests"
+    )
+    access_log: bool = Field(default=True, description="uvicorn access log")
+    log_level: str = Field(default="info", description="uvicorn log level")
+
+    def token_bytes(self) -> bytes | None:
+        """The admin token, or None when admin routes are off (unset or empty)."""
+        return self.token.get_secret_value().encode() if self.token else None
+
+    def api_key_bytes(self) -> bytes | None:
+        """The API key, or None when /act needs none (unset or empty)."""
+        return self.api_key.get_secret_value().encode() if self.api_key else None

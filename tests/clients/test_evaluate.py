@@ -1,0 +1,126 @@
+"""In-process evaluation (`seerl evaluate --bundle`), env rebuilding, BundlePolicy, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from clients.envs import check_spaces, make_checked_env, make_checked_vec_env
+from clients.evaluate import EvalConfig, evaluate
+from clients.local import LocalEnsemble
+from clients.remote import BundlePolicy
+from seerl.cli import main
+
+
+def test_rebuilt_atari_env_gives_the_bundles_frames(env_bundles) -> None:
+    info = LocalEnsemble(env_bundles["pong"]).info()
+    env = make_checked_vec_env(info, n_envs=2)
+    try:
+        obs, _ = env.reset(seed=[0, 1])
+        assert obs.shape == (2, 4, 84, 84) and obs.dtype == np.uint8
+    finally:
+        env.close()
+
+
+def test_space_mismatch_names_both_spaces(env_bundles) -> None:
+    info = LocalEnsemble(env_bundles["pendulum"]).info()
+    with pytest.raises(ValueError) as err:
+        make_checked_env(info, "CartPole-v1")
+    message = str(err.value)
+    assert "CartPole-v1" in message and "Pendulum-v1" in message
+    assert "Box((4,), float32" in message and "Box((3,), float32" in message
+    env = make_checked_env(info)
+    info_bad = {**info, "action_space": {**info["action_space"], "low": [-1.0], "high": [1.0]}}
+    with pytest.raises(ValueError, match=r"action space is Box\(\(1,\), float32, \[-2.0, 2.0\]\)"):
+        check_spaces(env.observation_space, env.action_space, info_bad, "Pendulum-v1")
+
+
+@pytest.mark.parametrize("case", ["pendulum", "cartpole"])
+def test_bundle_policy_drives_sb3_evaluate_policy(env_bundles, case: str) -> None:
+    policy = BundlePolicy(env_bundles[case])
+    env = make_checked_env(policy.info)
+    mean, std = evaluate_policy(policy, env, n_eval_episodes=2, deterministic=True)
+    assert np.isfinite(mean) and std >= 0
+    single, _ = policy.predict(env.reset(seed=0)[0])
+    batch, _ = policy.predict(np.stack([env.reset(seed=s)[0] for s in range(3)]))
+    assert single.shape == policy.action_space.shape and batch.shape == (3, *single.shape)
+
+
+def test_every_strategy_sees_the_same_episode_starts(env_bundles) -> None:
+    # One member aggregated: every strategy returns that member's action, so the rows can only
+    # agree (with each other and with the member-3 reference of a full run) on the same seeds.
+    local = LocalEnsemble(env_bundles["pendulum"])
+    cut = {"max_episode_steps": 60, "progress": False}
+    config = EvalConfig(episodes=2, members=[3], seed=11, n_envs=2, **cut)
+    doc = evaluate(local, config)
+    rows = {r["name"]: r for r in doc["results"]}
+    strategies = ["average", "binning", "density", "elimination", "weighted_average"]
+    assert set(rows) == {*strategies, "last snapshot (4)"}
+    for name in strategies:
+        np.testing.assert_allclose(rows[name]["returns"], rows["average"]["returns"], rtol=1e-5)
+    assert doc["episode_seeds"] == [11, 12]
+    assert rows["average"]["returns"][0] != rows["average"]["returns"][1]
+    full = evaluate(local, EvalConfig(episodes=2, seed=11, strategies=["average"], **cut))
+    member3 = next(r for r in full["results"] if r["name"] == "member 3")
+    np.testing.assert_allclose(member3["returns"], rows["average"]["returns"], rtol=1e-5)
+    assert rows["last snapshot (4)"]["members"] == [4]
+
+
+def test_vectorised_envs_give_the_same_returns(env_bundles) -> None:
+    local = LocalEnsemble(env_bundles["cartpole"])
+    base = EvalConfig(episodes=5, strategies=["majority_vote"], references=False, progress=False)
+    one = evaluate(local, base)
+    three = evaluate(local, EvalConfig(**{**base.__dict__, "n_envs": 3}))
+    assert one["results"][0]["returns"] == three["results"][0]["returns"]
+    assert one["results"][0]["lengths"] == three["results"][0]["lengths"]
+
+
+def test_evaluate_cli_on_a_bundle_writes_table_json_and_plot(
+    env_bundles, tmp_path: Path, capsys
+) -> None:
+    out_json, out_png = tmp_path / "eval.json", tmp_path / "eval.png"
+    code = main(
+        ["evaluate", "--bundle", str(env_bundles["cartpole"]), "--episodes", "3", "--seed", "5",
+         "--n-envs", "2", "--json", str(out_json), "--plot", str(out_png)]
+    )  # fmt: skip
+    assert code == 0
+    table = capsys.readouterr().out
+    assert "majority_vote" in table and "soft_vote" in table and "last snapshot (4)" in table
+    doc = json.loads(out_json.read_text())
+    names = [r["name"] for r in doc["results"]]
+    assert names == [
+        "majority_vote",
+        "soft_vote",
+        "member 2",
+        "member 3",
+        "member 4",
+        "last snapshot (4)",
+    ]
+    assert all(len(r["returns"]) == 3 and r["actions_per_s"] > 0 for r in doc["results"])
+    assert all(0.0 <= r["mean_agreement"] <= 1.0 for r in doc["results"])
+    assert out_png.stat().st_size > 5_000
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--episodes", "0"], "--episodes must be at least 1"),
+        (["--episodes", "1", "--env", "NoSuchEnv-v9"], "NoSuchEnv-v9"),
+        (["--episodes", "1", "--env", "CartPole-v1"], "does not fit bundle"),
+        (["--episodes", "1", "--strategies", "majority_vote"], "do not fit this bundle"),
+        (["--episodes", "1", "--members", "0"], "loaded members are [2, 3, 4]"),
+    ],
+)
+def test_bad_input_is_a_clear_message_and_exit_2(env_bundles, capsys, args, message) -> None:
+    code = main(["evaluate", "--bundle", str(env_bundles["pendulum"]), "--quiet", *args])
+    assert code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_missing_bundle_is_exit_2(tmp_path: Path, capsys) -> None:
+    assert main(["evaluate", "--bundle", str(tmp_path / "nope"), "--episodes", "1"]) == 2
+    assert "not a bundle directory" in capsys.readouterr().err

@@ -1,0 +1,111 @@
+"""`seerl report` on a synthetic run directory laid out as trainer/__init__.py describes."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from clients import plots
+from clients.report import PLOTS, cyclic_lr
+from seerl.cli import main
+
+TOTAL, CYCLES, LR_MAX = 10_000, 5, 3e-4
+
+
+def make_run_dir(root: Path, bundle: Path) -> Path:
+    """progress.csv, config.json, snapshots/cycle-*/snapshot.json, bundle/, eval.json."""
+    run = root / "run"
+    (run / "snapshots").mkdir(parents=True)
+    steps = np.arange(100, TOTAL + 1, 100)
+    lrs = cyclic_lr(steps, LR_MAX, TOTAL, CYCLES)
+    with open(run / "progress.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(
+            ["time/total_timesteps", "train/learning_rate", "rollout/ep_rew_mean", "train/loss"]
+        )
+        for i, (t, lr) in enumerate(zip(steps, lrs, strict=True)):
+            ret = "" if i == 0 else f"{-1500 + 0.1 * t:.3f}"  # SB3 leaves cells blank before data
+            writer.writerow([int(t), f"{lr:.8g}", ret, "0.5"])
+    config = {
+        "env_id": "Pendulum-v1",
+        "algo": "sac",
+        "timesteps": TOTAL,
+        "cycles": CYCLES,
+        "lr_max": LR_MAX,
+    }
+    (run / "config.json").write_text(json.dumps(config))
+    for i in range(1, CYCLES + 1):
+        snap = run / "snapshots" / f"cycle-{i}"
+        snap.mkdir()
+        record = {
+            "index": i - 1,
+            "cycle": i,
+            "step": i * TOTAL // CYCLES,
+            "train_return": -1500 + 200.0 * i,
+            "lr": 1e-8,
+        }
+        (snap / "snapshot.json").write_text(json.dumps(record))
+    shutil.copytree(bundle, run / "bundle")
+    results = [
+        {"name": name, "kind": kind, "mean_return": mean, "std_return": 20.0, "mean_length": 200.0, "mean_agreement": 0.9}
+        for name, kind, mean in [("average", "strategy", -300.0), ("density", "strategy", -280.0),
+                                 ("member 4", "member", -350.0), ("last snapshot (4)", "last_snapshot", -350.0)]
+    ]  # fmt: skip
+    evaluation = {"env": {"id": "Pendulum-v1"}, "episodes": 5, "results": results}
+    (run / "eval.json").write_text(json.dumps(evaluation))
+    return run
+
+
+def test_report_writes_every_plot_and_a_markdown_page(env_bundles, tmp_path: Path, capsys) -> None:
+    run = make_run_dir(tmp_path, env_bundles["pendulum"])
+    out = tmp_path / "report"
+    assert main(["report", str(run), "--out", str(out)]) == 0
+    for name in PLOTS:
+        path = out / name
+        assert path.is_file() and path.stat().st_size > 10_000, name
+        with Image.open(path) as image:
+            assert image.format == "PNG"
+            assert image.size == (
+                int(plots.FIGSIZE[0] * plots.DPI),
+                int(plots.FIGSIZE[1] * plots.DPI),
+            )
+    page = (out / "report.md").read_text()
+    assert all(f"]({name})" in page for name in PLOTS)
+    assert "Skipped" not in page and "selected members: [2, 3, 4]" in page
+    assert "run: sac on Pendulum-v1" in page
+    assert "| density | -280.00 ± 20.00" in page
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_missing_pieces_skip_only_their_plots(env_bundles, tmp_path: Path) -> None:
+    run = make_run_dir(tmp_path, env_bundles["pendulum"])
+    (run / "eval.json").unlink()
+    (run / "progress.csv").unlink()
+    shutil.rmtree(run / "bundle")
+    assert main(["report", str(run)]) == 0
+    out = run / "report"
+    written = {p.name for p in out.glob("*.png")}
+    assert written == {"lr_schedule.png"}  # drawn from config.json with Eq. 1
+    page = (out / "report.md").read_text()
+    for name in ("training_curve.png", "kl_heatmap.png", "selection_weights.png", "evaluation.png"):
+        assert f"- {name}:" in page
+
+
+def test_report_on_a_missing_run_dir_is_exit_2(tmp_path: Path, capsys) -> None:
+    assert main(["report", str(tmp_path / "nope")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("t", [1, 2000, 2001, 10_000])
+def test_cyclic_lr_follows_eq_1(t: int) -> None:
+    c = 2000
+    expected = LR_MAX / 2 * (np.cos(np.pi * ((t - 1) % c) / c) + 1)
+    assert cyclic_lr(np.array([t]), LR_MAX, TOTAL, CYCLES)[0] == pytest.approx(expected)
+    if t in (1, 2001):
+        assert expected == pytest.approx(LR_MAX)

@@ -1,0 +1,202 @@
+"""`seerl select` on tiny real runs trained by `seerl train`: bundle contents, isolation, bad input."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from seerl.bundle import load_bundle
+from seerl.cli import main
+from trainer.learners import ALGOS
+from trainer.select_run import build_parser, select_and_export
+from trainer.selection import solve_weights
+
+
+@pytest.fixture(scope="module")
+def a2c_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    run_dir = tmp_path_factory.mktemp("runs") / "a2c-cartpole"
+    argv = ["train", "CartPole-v1", "--algo", "a2c", "--timesteps", "2000", "--cycles", "5"]
+    assert main([*argv, "--seed", "0", "--no-progress", "--out", str(run_dir)]) == 0
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def sac_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from tests.trainer.helpers import tiny_config
+    from trainer.train import train
+
+    run_dir = tmp_path_factory.mktemp("runs") / "sac-pendulum"
+    train(tiny_config("sac", timesteps=450, cycles=3, members=2), run_dir)
+    return run_dir
+
+
+def tree_state(root: Path, skip: str | None = "bundle") -> dict[str, tuple[str, int]]:
+    """sha256 and mtime of every file under root (except the top-level `skip` directory)."""
+    state = {}
+    for path in sorted(root.rglob("*")):
+        rel = path.relative_to(root)
+        if path.is_file() and (skip is None or rel.parts[0] != skip):
+            state[str(rel)] = (
+                hashlib.sha256(path.read_bytes()).hexdigest(),
+                path.stat().st_mtime_ns,
+            )
+    return state
+
+
+def copy_run(run_dir: Path, tmp_path: Path) -> Path:
+    target = tmp_path / "run"
+    shutil.copytree(run_dir, target, ignore=shutil.ignore_patterns("bundle"))
+    return target
+
+
+def test_train_writes_a_qp_selection(a2c_run: Path) -> None:
+    selection = json.loads((a2c_run / "bundle" / "selection.json").read_text())
+    manifest = json.loads((a2c_run / "bundle" / "manifest.json").read_text())
+    assert selection["selector"] == "qp" and selection["m"] == 3
+    assert len(selection["chosen"]) == 3 and selection["chosen"] == sorted(selection["chosen"])
+    w = np.array(selection["w"])
+    assert w.shape == (5,) and w.min() >= 0 and w.sum() == pytest.approx(1.0)
+    B = np.array(selection["B"])
+    assert B.shape == (5, 5) and np.allclose(B, B.T)
+    assert float(w @ B @ w) == pytest.approx(float(solve_weights(B) @ B @ solve_weights(B)))
+    kl = np.array(selection["kl_mean"])
+    assert kl.shape == (5, 5) and np.all(np.diag(kl) == 0) and kl.min() >= 0
+    assert selection["t_err"] > 0 and len(selection["error_rate"]) == 5
+    assert selection["mean_return"] is not None
+    selected = [m["index"] for m in manifest["members"] if m["selected"]]
+    assert selected == selection["chosen"]
+    assert [m["weight"] for m in manifest["members"]] == pytest.approx(selection["w"])
+    bundle = load_bundle(a2c_run / "bundle")  # sha256 and format verified
+    assert [m["index"] for m in bundle.members] == selection["chosen"]
+
+
+def test_select_rewrites_only_the_bundle(a2c_run: Path, tmp_path: Path) -> None:
+    run_dir = copy_run(a2c_run, tmp_path)
+    assert main(["select", str(run_dir), "--quiet"]) == 0
+    before = tree_state(run_dir)
+    first = (run_dir / "bundle" / "selection.json").read_text()
+    argv = ["select", str(run_dir), "--members", "2", "--beta", "1.5", "--selector", "top-return"]
+    assert main([*argv, "--quiet"]) == 0
+    assert tree_state(run_dir) == before  # snapshots, transitions, config, logs untouched
+    second = json.loads((run_dir / "bundle" / "selection.json").read_text())
+    assert second != json.loads(first)
+    assert second["selector"] == "top-return" and second["beta"] == 1.5 and second["m"] == 2
+    returns = np.array([-np.inf if r is None else r for r in second["returns"]])
+    assert set(second["chosen"]) == set(np.argsort(returns)[-2:].tolist())
+    manifest = json.loads((run_dir / "bundle" / "manifest.json").read_text())
+    assert [m["index"] for m in manifest["members"] if m["selected"]] == second["chosen"]
+
+
+@pytest.mark.parametrize("selector", ["qp", "last-m", "all", "random"])
+def test_select_to_another_directory(a2c_run: Path, tmp_path: Path, selector: str) -> None:
+    before = tree_state(a2c_run, skip=None)
+    out = tmp_path / "bundle-b"
+    path = select_and_export(a2c_run, members=2, selector=selector, out_dir=out, progress=False)
+    assert path == out and (out / "manifest.json").is_file()
+    assert tree_state(a2c_run, skip=None) == before  # the run's own bundle too
+    selection = json.loads((out / "selection.json").read_text())
+    expected = {"last-m": [3, 4], "all": [0, 1, 2, 3, 4]}.get(selector)
+    if expected is not None:
+        assert selection["chosen"] == expected
+    again = select_and_export(a2c_run, members=2, selector=selector, out_dir=tmp_path / "c",
+                              progress=False)  # fmt: skip
+    assert json.loads((again / "selection.json").read_text()) == selection  # deterministic
+
+
+def test_continuous_run(sac_run: Path, tmp_path: Path) -> None:
+    out = select_and_export(sac_run, members=2, out_dir=tmp_path / "b", progress=False)
+    selection = json.loads((out / "selection.json").read_text())
+    assert selection["strategy"] == "average" and selection["epsilon"] > 0
+    assert len(selection["chosen"]) == 2 and len(selection["w"]) == 3
+    with pytest.raises(ValueError, match="does not fit a continuous"):
+        select_and_export(sac_run, strategy="majority_vote", out_dir=tmp_path / "x", progress=False)
+    assert not (tmp_path / "x").exists()
+
+
+BAD = [
+    (["--members", "6"], r"members m must be in \[1, M=5\]"),
+    (["--members", "0"], r"members m must be in \[1, M=5\]"),
+    (["--beta", "10.5"], r"beta must be in \[0, 10\]"),
+    (["--beta", "-1"], r"beta must be in \[0, 10\]"),
+    (["--strategy", "nope"], "unknown strategy"),
+    (["--strategy", "average"], "does not fit a discrete"),
+]
+
+
+@pytest.mark.parametrize(("extra", "message"), BAD)
+def test_bad_input_writes_nothing(
+    a2c_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture, extra: list[str], message: str
+) -> None:
+    before = tree_state(a2c_run, skip=None)
+    out = tmp_path / "out"
+    assert main(["select", str(a2c_run), "--quiet", "--out", str(out), *extra]) == 2
+    assert capsys.readouterr().err.startswith("seerl select: error:")
+    assert not out.exists()
+    assert tree_state(a2c_run, skip=None) == before
+    with pytest.raises(ValueError, match=message):
+        args = build_parser().parse_args([str(a2c_run), "--out", str(out), *extra])
+        select_and_export(args.run_dir, members=args.members, beta=args.beta,
+                          strategy=args.strategy, out_dir=args.out, progress=False)  # fmt: skip
+    assert not out.exists()
+
+
+def test_unknown_selector(a2c_run: Path, tmp_path: Path) -> None:
+    with pytest.raises(SystemExit):  # argparse choices
+        build_parser().parse_args([str(a2c_run), "--selector", "best"])
+    with pytest.raises(ValueError, match="unknown selector 'best'"):
+        select_and_export(a2c_run, selector="best", out_dir=tmp_path / "o", progress=False)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("remove", ["transitions.npz", "snapshots"])
+def test_run_without_transitions_or_snapshots(a2c_run: Path, tmp_path: Path, remove: str) -> None:
+    run_dir = copy_run(a2c_run, tmp_path)
+    target = run_dir / remove
+    shutil.rmtree(target) if target.is_dir() else target.unlink()
+    before = tree_state(run_dir, skip=None)
+    with pytest.raises(
+        ValueError, match="transitions" if "npz" in remove else "no complete snapshot"
+    ):
+        select_and_export(run_dir, progress=False)
+    assert not (run_dir / "bundle").exists()
+    assert tree_state(run_dir, skip=None) == before
+
+
+def test_out_must_not_replace_the_run(a2c_run: Path, tmp_path: Path) -> None:
+    for out in (a2c_run, a2c_run.parent, a2c_run / "snapshots", a2c_run / "snapshots" / "cycle-1"):
+        with pytest.raises(ValueError, match="would overwrite the run directory"):
+            select_and_export(a2c_run, out_dir=out, progress=False)
+    (tmp_path / "precious").mkdir()
+    (tmp_path / "precious" / "notes.txt").write_text("keep")
+    with pytest.raises(FileExistsError, match="is not a bundle"):
+        select_and_export(a2c_run, out_dir=tmp_path / "precious", progress=False)
+    assert (tmp_path / "precious" / "notes.txt").read_text() == "keep"
+
+
+def test_help_lists_defaults(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit):
+        main(["select", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for option in ("--members", "--beta", "--selector", "--strategy", "--seed", "--out"):
+        assert option in text
+    assert "(default: 1.0)" in text and "RUN_DIR/bundle" in text and "(default: None)" not in text
+
+
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_every_learner_end_to_end(algo: str, tmp_path: Path) -> None:
+    """A tiny real run per registered learner: train (2 cycles), then select into a new bundle."""
+    from tests.trainer.helpers import tiny_config
+    from trainer.train import train
+
+    run_dir = tmp_path / algo
+    train(tiny_config(algo, timesteps=300, cycles=2, members=1), run_dir)
+    out = select_and_export(run_dir, members=1, beta=2.0, out_dir=tmp_path / "b", progress=False)
+    selection = json.loads((out / "selection.json").read_text())
+    assert selection["algo"] == algo and len(selection["chosen"]) == 1
+    assert np.isfinite(selection["B"]).all() and sum(selection["w"]) == pytest.approx(1.0)
+    assert len(load_bundle(out).members) == 1

@@ -1,0 +1,177 @@
+"""Fixtures of the server tests: bundles of every head type, in-process clients, a real uvicorn."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import httpx
+import numpy as np
+import pytest
+import torch
+
+from seerl.bundle import load_bundle
+from seerl.strategies import STRATEGIES, aggregate_batch
+from server.app import create_app
+from server.settings import ServerSettings
+from tests.factories import HEAD_CASES, make_bundle, random_observations
+
+if TYPE_CHECKING:
+    from fastapi.testclient import TestClient
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # Starlette's httpx-based TestClient is what FastAPI documents; its deprecation note is noise.
+    config.addinivalue_line("filterwarnings", "ignore:.*starlette.testclient.*")
+
+
+CASES = sorted(HEAD_CASES)
+TOKEN = "test-admin-token"
+
+
+@pytest.fixture(scope="session")
+def bundles(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """One bundle per head case (5 members, 2..4 selected; the CNN one 3 members, all selected),
+    a normalised one, and a second squashed_gaussian bundle with other weights (for reloads)."""
+    root = tmp_path_factory.mktemp("bundles")
+    out = {}
+    for case in CASES:
+        if case == "cnn_categorical":
+            out[case] = make_bundle(root / case, case, m_total=3, selected=(0, 1, 2))
+        else:
+            out[case] = make_bundle(root / case, case)
+    out["normalized"] = make_bundle(root / "normalized", "gaussian", normalize=True)
+    out["other"] = make_bundle(root / "other", "squashed_gaussian", seed=7)
+    return out
+
+
+@contextlib.contextmanager
+def serve_in_process(bundle: Path, **settings) -> Iterator[TestClient]:
+    """A TestClient with the lifespan run (bundle loaded), closed at the end."""
+    from fastapi.testclient import TestClient  # imported late: see pytest_configure
+
+    app = create_app(ServerSettings(bundle=bundle, **settings))
+    with TestClient(app, raise_server_exceptions=False) as client:
+        yield client
+
+
+@pytest.fixture(scope="module")
+def clients(bundles) -> Iterator[dict[str, TestClient]]:
+    """In-process clients, one per head case (plus 'normalized'), shared by a test module."""
+    with contextlib.ExitStack() as stack:
+        yield {
+            name: stack.enter_context(serve_in_process(path))
+            for name, path in bundles.items()
+            if name != "other"
+        }
+
+
+def observations(case: str, n: int, seed: int = 0) -> np.ndarray:
+    return random_observations("gaussian" if case == "normalized" else case, n, seed).numpy()
+
+
+def core_answer(
+    bundle: Path,
+    obs: np.ndarray,
+    strategy: str,
+    *,
+    members: list[int] | None = None,
+    params: dict | None = None,
+    seed: int = 0,
+    load: str = "selected",
+) -> tuple[np.ndarray, np.ndarray]:
+    """The core's direct computation: StackedEnsemble forward + aggregate_batch.
+
+    Returns (ensemble actions (N, ...), member actions (m, N, ...)).
+    """
+    b = load_bundle(bundle, load)
+    with torch.inference_mode():
+        out = b.ensemble()(torch.as_tensor(obs))
+    rows = (
+        list(range(len(b.members)))
+        if members is None
+        else [b.member_indices.index(i) for i in members]
+    )
+    actions = out.action.numpy()[rows]
+    probs = None
+    if STRATEGIES[strategy].needs_probs:
+        probs = torch.softmax(out.logits.double(), -1).numpy()[rows]
+    low = high = None
+    if b.action_space.type == "box":
+        low, high = b.action_space.low, b.action_space.high
+    result = aggregate_batch(
+        strategy,
+        actions,
+        low=low,
+        high=high,
+        probs=probs,
+        weights=np.asarray(b.weights)[rows],
+        params=params,
+        seed=seed,
+    )
+    return result, actions
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class LiveServer:
+    """``seerl serve`` in a subprocess on 127.0.0.1, stopped with SIGTERM (then SIGKILL)."""
+
+    def __init__(self, bundle: Path, *args: str, env: dict[str, str] | None = None) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        cmd = [sys.executable, "-m", "seerl.cli", "serve", str(bundle), "--port", str(self.port)]
+        cmd += ["--no-access-log", "--log-level", "warning", *args]
+        child_env = {k: v for k, v in os.environ.items() if not k.startswith("SEERL_")}
+        child_env["PYTHONPATH"] = str(REPO)
+        child_env.update(env or {})
+        self.proc = subprocess.Popen(
+            cmd, cwd=REPO, env=child_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+        )
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"server exited: {self.proc.stdout.read().decode()[-2000:]}")
+            try:
+                if httpx.get(f"{self.url}/readyz", timeout=1).status_code == 200:
+                    return
+            except httpx.TransportError:
+                pass
+            time.sleep(0.1)
+        self.stop()
+        raise RuntimeError("server did not become ready in 60 s")
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        return self.proc.returncode
+
+
+@pytest.fixture(scope="module")
+def live(bundles) -> Iterator[LiveServer]:
+    """A real uvicorn serving the squashed_gaussian bundle, with an admin token."""
+    server = LiveServer(bundles["squashed_gaussian"], "--token", TOKEN)
+    try:
+        yield server
+    finally:
+        server.stop()

@@ -1,0 +1,79 @@
+"""``seerl serve``: flags, clear errors before uvicorn starts."""
+
+from __future__ import annotations
+
+import pytest
+
+from seerl.cli import main
+from server.cli import _environment, build_parser
+
+
+def test_no_bundle_and_no_embedded_bundle_is_a_clear_error(capsys, monkeypatch):
+    monkeypatch.setattr("seerl.embedded.EMBEDDED_DIR", __import__("pathlib").Path("/nonexistent"))
+    assert main(["serve"]) == 2
+    err = capsys.readouterr().err
+    assert "no embedded bundle" in err and "BUNDLE_DIR" in err
+
+
+def test_a_directory_that_is_not_a_bundle(capsys, tmp_path):
+    assert main(["serve", str(tmp_path)]) == 2
+    assert "manifest.json: missing" in capsys.readouterr().err
+
+
+def test_ray_is_not_available_yet(capsys, bundles):
+    assert main(["serve", str(bundles["squashed_gaussian"]), "--ray", "--replicas", "2"]) == 2
+    assert "issue 8" in capsys.readouterr().err
+
+
+def test_flags_become_environment():
+    args = build_parser("serve").parse_args(
+        [
+            "/b",
+            "--port",
+            "9000",
+            "--members",
+            "all",
+            "--token",
+            "t",
+            "--batching",
+            "off",
+            "--no-access-log",
+        ]
+    )
+    env = _environment(args)
+    assert env == {
+        "SEERL_BUNDLE": "/b",
+        "SEERL_PORT": "9000",
+        "SEERL_MEMBERS": "all",
+        "SEERL_TOKEN": "t",
+        "SEERL_BATCHING": "False",
+        "SEERL_ACCESS_LOG": "False",
+    }
+
+
+def test_settings_read_the_environment(monkeypatch):
+    from server.settings import ServerSettings
+
+    monkeypatch.setenv("SEERL_PORT", "9001")
+    monkeypatch.setenv("SEERL_BATCHING", "False")
+    monkeypatch.setenv("SEERL_TOKEN", "")
+    s = ServerSettings()
+    assert s.port == 9001 and s.batching is False and s.token_bytes() is None
+    assert s.host == "127.0.0.1" and s.max_body_bytes == 4 * 1024 * 1024
+
+
+def test_help_lists_the_flags(capsys):
+    with pytest.raises(SystemExit):
+        main(["serve", "--help"])
+    out = capsys.readouterr().out
+    for flag in (
+        "--host",
+        "--port",
+        "--strategy",
+        "--members",
+        "--token",
+        "--api-key",
+        "--workers",
+        "--ray",
+    ):
+        assert flag in out

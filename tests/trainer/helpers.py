@@ -1,0 +1,55 @@
+"""Tiny-run settings shared by the trainer tests: small nets, short rollouts, small buffers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from trainer.config import TrainConfig
+from trainer.learners import ALGOS
+from trainer.train import resolve_config
+
+
+def tiny_settings(algo: str, **extra) -> dict:
+    settings: dict = {"policy_kwargs": {"net_arch": [16, 16]}}
+    if ALGOS[algo].on_policy:
+        settings["n_steps"] = 32
+    if algo == "ppo":
+        settings.update(batch_size=32, n_epochs=2)
+    if algo == "trpo":
+        settings.update(batch_size=32, n_critic_updates=2)
+    if ALGOS[algo].off_policy:
+        settings.update(learning_starts=50, buffer_size=2000, batch_size=32)
+    if algo in ("dqn", "qrdqn"):
+        settings.update(train_freq=4, gradient_steps=1)
+    if algo == "qrdqn":
+        settings["policy_kwargs"]["n_quantiles"] = 5
+    settings.update(extra)
+    return settings
+
+
+def default_env(algo: str) -> str:
+    return "CartPole-v1" if ALGOS[algo].discrete else "Pendulum-v1"
+
+
+def tiny_config(
+    algo: str, timesteps: int = 600, cycles: int = 2, env_id: str | None = None, **kwargs
+) -> TrainConfig:
+    settings = tiny_settings(algo, **kwargs.pop("settings", {}))
+    kwargs.setdefault("n_envs", 1)
+    kwargs.setdefault("members", min(2, cycles))
+    return resolve_config(
+        env_id or default_env(algo),
+        algo,
+        timesteps,
+        cycles=cycles,
+        settings=settings,
+        progress_bar=False,
+        **kwargs,
+    )
+
+
+def read_progress(run_dir: Path) -> list[dict]:
+    import csv
+
+    with open(Path(run_dir) / "progress.csv") as fh:
+        return list(csv.DictReader(fh))

@@ -1,0 +1,90 @@
+"""`seerl train`: bad arguments fail at once, with a message, writing nothing; a full CLI run."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from seerl.bundle import load_bundle
+from seerl.cli import main
+from trainer.run import list_snapshots
+
+TINY = ["--set", "n_steps=16", "--set", "policy_kwargs.net_arch=[8]", "--no-progress"]
+
+
+def train_args(out, *extra, env="CartPole-v1", algo="a2c", timesteps="320"):
+    return ["train", env, "--algo", algo, "--timesteps", timesteps, "--out", str(out), *extra]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (dict(env="NoSuchEnv-v0"), "unknown env"),
+        (dict(env="Pendulum-v1", algo="dqn"), "does not fit a box action space"),
+        (dict(algo="sac"), "does not fit a discrete action space"),
+        (dict(extra=("--cycles", "0")), "--cycles must be in"),
+        (dict(extra=("--cycles", "400")), "--cycles must be in"),
+        (dict(extra=("--members", "9")), "--members must be in"),
+        (dict(extra=("--set", "n_stepz=3")), "unknown a2c hyperparameters"),
+        (dict(extra=("--set", "n_steps=512")), "longer than a cycle"),
+    ],
+)
+def test_bad_arguments_fail_cleanly(tmp_path, capsys, args, message):
+    out = tmp_path / "run"
+    extra = args.pop("extra", ())
+    assert main(train_args(out, *extra, "--no-progress", **args)) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_unknown_algo_is_an_argparse_error(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(train_args(tmp_path / "run", algo="rainbow9"))
+    assert exc.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
+
+
+def test_non_empty_out_needs_resume_or_force(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    assert main(train_args(out, *TINY)) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert (out / "keep.txt").read_text() == "mine"
+
+
+def test_help_shows_defaults(capsys):
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = capsys.readouterr().out
+    for flag in ("--cycles", "--members", "--baseline", "--selector", "--resume", "--set"):
+        assert flag in text
+    assert "(default: 5)" in text and "(default: qp)" in text
+
+
+def test_cli_run_writes_run_dir_and_bundle(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(train_args(out, "--cycles", "2", "--members", "1", "--seed", "3", *TINY)) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["cycles"] == 2 and config["seed"] == 3
+    assert config["hyperparameters"]["n_steps"] == 16
+    assert len(list_snapshots(out)) == 2
+    bundle = load_bundle(out / "bundle")
+    assert len(bundle.members) == 1
+    assert (out / "transitions.npz").is_file()
+    # --force replaces, --resume of a finished run only re-selects.
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    assert main(train_args(out, "--cycles", "2", "--force", *TINY)) == 0
+
+
+def test_config_file_and_set_override(tmp_path):
+    cfg = tmp_path / "over.toml"
+    cfg.write_text("n_steps = 8\nent_coef = 0.01\n[policy_kwargs]\nnet_arch = [4]\n")
+    out = tmp_path / "run"
+    args = train_args(
+        out, "--cycles", "2", "--config", str(cfg), "--set", "n_steps=16", "--no-progress"
+    )
+    assert main(args) == 0
+    hp = json.loads((out / "config.json").read_text())["hyperparameters"]
+    assert hp["n_steps"] == 16 and hp["ent_coef"] == 0.01 and hp["policy_kwargs"]["net_arch"] == [4]

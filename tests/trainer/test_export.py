@@ -1,0 +1,102 @@
+"""A tiny real run per registered learner -> a bundle whose policies act exactly like SB3's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from seerl.bundle import load_bundle
+from tests.trainer.helpers import tiny_config
+from trainer.export import write_run_bundle
+from trainer.learners import ALGOS
+from trainer.run import list_snapshots, load_snapshot_model, load_transitions
+from trainer.train import train
+
+
+def normalise(obs: np.ndarray, norm: dict | None) -> np.ndarray:
+    if norm is None:
+        return obs
+    z = (obs - np.asarray(norm["mean"])) / np.sqrt(np.asarray(norm["var"]) + norm["epsilon"])
+    return np.clip(z, -norm["clip_obs"], norm["clip_obs"]).astype(np.float32)
+
+
+def check_bundle_matches_sb3(run_dir, algo: str, n_obs: int = 64) -> dict:
+    records = list_snapshots(run_dir)
+    chosen = [r["index"] for r in records[-2:]]
+    bundle_dir = write_run_bundle(
+        run_dir,
+        chosen=chosen,
+        weights=[0.5] * len(chosen),
+        selection={"selector": "last-m", "chosen": chosen},
+        out_dir=run_dir / "bundle",
+    )
+    bundle = load_bundle(bundle_dir, members="all")
+    assert [m["cycle"] for m in bundle.members] == [r["cycle"] for r in records]
+    assert [m["selected"] for m in bundle.members] == [r["index"] in chosen for r in records]
+    obs = load_transitions(run_dir).obs[:n_obs]
+    out = bundle.ensemble()(torch.as_tensor(obs))
+    for k, record in enumerate(records):
+        model, norm = load_snapshot_model(run_dir, record["cycle"])
+        sb3_obs = normalise(obs, norm)
+        expected, _ = model.predict(sb3_obs, deterministic=True)
+        np.testing.assert_allclose(out.action[k].numpy(), expected, atol=1e-5)
+        if algo == "qrdqn":  # the quantile permutation: mean Q per action, not just the argmax
+            with torch.no_grad():
+                q = model.policy.quantile_net(torch.as_tensor(sb3_obs)).mean(dim=1)
+            np.testing.assert_allclose(out.logits[k].numpy(), q.numpy(), atol=1e-5)
+        if algo == "dqn":
+            with torch.no_grad():
+                q = model.policy.q_net(torch.as_tensor(sb3_obs))
+            np.testing.assert_allclose(out.logits[k].numpy(), q.numpy(), atol=1e-5)
+    return bundle.manifest
+
+
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_tiny_run_per_algorithm_exports_matching_bundle(tmp_path, algo):
+    timesteps = 200 if ALGOS[algo].off_policy else 320
+    config = tiny_config(algo, timesteps=timesteps, cycles=2)
+    run_dir = train(config, tmp_path / "run")
+    manifest = check_bundle_matches_sb3(run_dir, algo)
+    assert manifest["algorithm"]["name"] == algo
+    assert manifest["env"]["id"] == config.env_id
+    assert manifest["default_strategy"] == ("majority_vote" if ALGOS[algo].discrete else "average")
+    assert manifest["policy"]["head"]["type"] in ALGOS[algo].head.split("|")
+
+
+def test_gaussian_head_with_vec_normalize(tmp_path):
+    config = tiny_config("ppo", env_id="Pendulum-v1", settings={"normalize": True})
+    run_dir = train(config, tmp_path / "run")
+    manifest = check_bundle_matches_sb3(run_dir, "ppo")
+    assert manifest["normalization"] is not None
+    means = [load_snapshot_model(run_dir, r["cycle"])[1]["mean"] for r in list_snapshots(run_dir)]
+    assert means[0] != means[1]  # each member keeps its own statistics
+
+
+def test_atari_smoke(tmp_path):
+    config = tiny_config(
+        "a2c",
+        env_id="ALE/Pong-v5",
+        timesteps=120,
+        cycles=2,
+        settings={"n_steps": 5, "policy_kwargs": {}, "reservoir_size": 64},
+    )
+    assert config.policy == "CnnPolicy" and config.clip_reward
+    run_dir = train(config, tmp_path / "run")
+    manifest = check_bundle_matches_sb3(run_dir, "a2c", n_obs=16)
+    assert manifest["policy"]["features"]["type"] == "nature_cnn"
+    assert [w["name"] for w in manifest["env"]["wrappers"]] == [
+        "atari_preprocessing",
+        "frame_stack",
+    ]
+    assert manifest["observation_space"]["shape"] == [4, 84, 84]
+
+
+def test_mujoco_smoke(tmp_path):
+    config = tiny_config(
+        "sac", env_id="Hopper-v5", timesteps=160, cycles=2, settings={"learning_starts": 40}
+    )
+    assert config.family == "mujoco"
+    run_dir = train(config, tmp_path / "run")
+    manifest = check_bundle_matches_sb3(run_dir, "sac", n_obs=32)
+    assert manifest["action_space"]["shape"] == [3]

@@ -1,0 +1,48 @@
+"""Algorithm R: capacity, uniformity, save/load continues the same stream."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from trainer.reservoir import Reservoir
+
+
+def _offer(res: Reservoir, start: int, stop: int, n_envs: int = 2) -> None:
+    for s in range(start, stop, n_envs):
+        ids = np.arange(s, s + n_envs)
+        res.add(ids[:, None].astype(np.float32), ids, ids, ids[:, None] + 0.5, ids % 2)
+
+
+def test_keeps_first_k_then_stays_at_capacity():
+    res = Reservoir(10, seed=0)
+    _offer(res, 0, 6)
+    assert len(res) == 6
+    assert sorted(res.transitions().obs[:, 0]) == [0, 1, 2, 3, 4, 5]
+    _offer(res, 6, 1000)
+    tr = res.transitions()
+    assert len(tr.obs) == 10 and res.seen == 1000
+    np.testing.assert_allclose(tr.next_obs[:, 0], tr.obs[:, 0] + 0.5)  # rows stay aligned
+    np.testing.assert_array_equal(tr.actions, tr.obs[:, 0].astype(int))
+
+
+def test_sample_is_uniform_over_the_stream():
+    # Each of 100 items should be kept with probability K/n = 0.2.
+    hits = np.zeros(100)
+    for seed in range(300):
+        res = Reservoir(20, seed=seed)
+        _offer(res, 0, 100, n_envs=4)
+        hits[res.transitions().obs[:, 0].astype(int)] += 1
+    freq = hits / 300
+    assert abs(freq[:50].mean() - freq[50:].mean()) < 0.03
+    assert np.all(np.abs(freq - 0.2) < 0.1)
+
+
+def test_save_load_continues_identically(tmp_path):
+    a = Reservoir(8, seed=3)
+    _offer(a, 0, 40)
+    a.save(tmp_path / "r.npz")
+    b = Reservoir.load(tmp_path / "r.npz")
+    _offer(a, 40, 200)
+    _offer(b, 40, 200)
+    np.testing.assert_array_equal(a.transitions().obs, b.transitions().obs)
+    assert a.seen == b.seen == 200

@@ -1,0 +1,83 @@
+"""An interrupted run resumes from its last snapshot and ends with M valid snapshots."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.trainer.helpers import read_progress, tiny_config
+from trainer.run import (
+    REPLAY,
+    RESERVOIR,
+    list_snapshots,
+    load_config,
+    load_transitions,
+    snapshot_dir,
+)
+from trainer.train import train
+
+
+class Interrupt(Exception):
+    pass
+
+
+def interrupt_after(cycle: int):
+    def hook(record: dict) -> None:
+        if record["cycle"] == cycle:
+            raise Interrupt
+
+    return hook
+
+
+@pytest.mark.parametrize("algo", ["a2c", "dqn"])
+def test_resume_after_interruption(tmp_path, algo):
+    run_dir = tmp_path / "run"
+    total, cycles = (640, 4) if algo == "a2c" else (400, 4)
+    config = tiny_config(algo, total, cycles, settings={"reservoir_size": 50})
+    with pytest.raises(Interrupt):
+        train(config, run_dir, on_snapshot=interrupt_after(2))
+    assert [r["cycle"] for r in list_snapshots(run_dir)] == [1, 2]
+    first = load_transitions(run_dir)
+    # A crash while writing snapshot 3 leaves a temporary, never a half snapshot.
+    (run_dir / "snapshots" / ".cycle-3.tmp-crash").mkdir()
+    train(load_config(run_dir), run_dir, resume=True)
+    records = list_snapshots(run_dir)
+    assert [r["cycle"] for r in records] == [1, 2, 3, 4]
+    assert records[-1]["step"] >= total
+    assert not list((run_dir / "snapshots").glob(".*"))
+    # Resume-only state lives in the latest snapshot alone.
+    for r in records[:-1]:
+        assert not (snapshot_dir(run_dir, r["cycle"]) / RESERVOIR).exists()
+        assert not (snapshot_dir(run_dir, r["cycle"]) / REPLAY).exists()
+    assert (snapshot_dir(run_dir, 4) / RESERVOIR).exists()
+    assert (snapshot_dir(run_dir, 4) / REPLAY).exists() == (algo == "dqn")
+    steps = [int(float(r["time/total_timesteps"])) for r in read_progress(run_dir)]
+    assert steps == sorted(steps) and len(set(steps)) == len(steps)
+    last = load_transitions(run_dir)
+    assert len(last.obs) == 50 and not np.array_equal(first.obs, last.obs)
+
+
+def test_resume_of_finished_run_is_a_no_op(tmp_path):
+    config = tiny_config("a2c", 320, 2)
+    train(config, tmp_path / "run")
+    before = [(r["cycle"], r["step"]) for r in list_snapshots(tmp_path / "run")]
+    train(load_config(tmp_path / "run"), tmp_path / "run", resume=True)
+    assert [(r["cycle"], r["step"]) for r in list_snapshots(tmp_path / "run")] == before
+
+
+def test_replay_buffer_round_trip(tmp_path):
+    from stable_baselines3 import DQN
+
+    from trainer.run import load_replay_buffer, save_replay_buffer
+
+    def model():
+        return DQN("MlpPolicy", "CartPole-v1", buffer_size=500, learning_starts=1000, seed=0)
+
+    a = model()
+    a.learn(120)
+    save_replay_buffer(a.replay_buffer, tmp_path / "rb.npz")
+    b = model()
+    load_replay_buffer(b.replay_buffer, tmp_path / "rb.npz")
+    assert b.replay_buffer.pos == a.replay_buffer.pos == 120
+    np.testing.assert_array_equal(b.replay_buffer.observations, a.replay_buffer.observations)
+    np.testing.assert_array_equal(b.replay_buffer.actions, a.replay_buffer.actions)

@@ -1,0 +1,76 @@
+"""The training configuration: one typed dataclass, written to ``RUN_DIR/config.json``."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from seerl import __version__
+
+BASELINES = ("none", "independent", "random-perturbation")
+CONFIG_FILE = "config.json"
+
+
+@dataclass
+class TrainConfig:
+    """Everything a run needs to be rebuilt or resumed; the resolved preset included."""
+
+    env_id: str  # gymnasium id, e.g. CartPole-v1, HalfCheetah-v5, ALE/Pong-v5
+    algo: str  # key of trainer.learners.ALGOS
+    timesteps: int  # T, env steps of the whole run (all cycles)
+    cycles: int = 5  # M, cycles = snapshots
+    lr_max: float | None = None  # alpha_0 of Eq. 1; None: the preset's rate
+    members: int = 3  # m, members the selection keeps
+    seed: int = 0  # seeds the learner, the envs and the transition reservoir
+    n_envs: int | None = None  # parallel envs (DummyVecEnv); None: the preset's
+    baseline: str = "none"  # none | independent (B1) | random-perturbation (B3)
+    selector: str = "qp"  # selection run at the end (trainer.selection)
+    env: dict = field(default_factory=dict)  # env spec (seerl.envspec) the manifest records
+    family: str = "classic"  # preset family: classic | mujoco | atari
+    policy: str = "MlpPolicy"  # SB3 policy alias (CnnPolicy for images)
+    hyperparameters: dict = field(default_factory=dict)  # SB3 constructor kwargs (JSON form)
+    normalize: bool = False  # VecNormalize observations (statistics saved per snapshot)
+    normalize_reward: bool = False  # VecNormalize rewards too (training only)
+    clip_reward: bool = False  # sign-clip rewards in training (Atari), never in the manifest
+    action_noise_sigma: float | None = (
+        None  # TD3/DDPG Gaussian exploration noise (fraction of range)
+    )
+    reservoir_size: int = 10_000  # K, transitions sampled uniformly over the run
+    perturb_updates: int = 10  # B3: updates per cycle start whose gradients are randomised
+    logs_per_cycle: int = 10  # progress.csv rows per cycle (at least)
+    tensorboard: bool = False  # also write TensorBoard logs to RUN_DIR/tb
+    progress_bar: bool = True  # tqdm bar with cycle, lr and recent return
+    seerl_version: str = __version__  # the SEERL that wrote the run
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown config keys {unknown}; known: {sorted(known)}")
+        return cls(**data)
+
+    def save(self, run_dir: Path) -> None:
+        path = Path(run_dir) / CONFIG_FILE
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.to_json(), indent=2) + "\n")
+        tmp.replace(path)
+
+
+def coerce_value(text: str) -> Any:
+    """A ``--set key=value`` value: JSON when it parses (numbers, bools, lists), else the string."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        low = text.lower()
+        if low in ("true", "false"):
+            return low == "true"
+        if low in ("none", "null"):
+            return None
+        return text

@@ -1,0 +1,147 @@
+"""Training environments: the env spec the manifest records, vectorised and wrapped for training.
+
+Training envs are built from the same ``seerl.envspec`` spec a client rebuilds from the manifest, so
+the served policy sees the observations it was trained on. Training-only wrappers sit outside the
+spec: ``Monitor`` (true episode returns), reward sign-clipping for Atari (SB3's ``ClipRewardEnv``),
+the :class:`TransitionRecorder` feeding the reservoir, and ``VecNormalize`` when the preset uses it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from stable_baselines3.common.atari_wrappers import ClipRewardEnv
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
+
+from seerl.envspec import atari_spec, make_env, plain_spec
+from trainer.reservoir import Reservoir
+
+FAMILIES = ("classic", "mujoco", "atari")
+
+
+def env_family(env_id: str) -> str:
+    """'atari', 'mujoco' or 'classic'; a ValueError for an id gymnasium does not know."""
+    import gymnasium as gym
+
+    if env_id.startswith("ALE/"):
+        import ale_py
+
+        gym.register_envs(ale_py)
+    try:
+        spec = gym.spec(env_id)
+    except gym.error.Error as exc:
+        raise ValueError(f"unknown env {env_id!r}: {exc}") from exc
+    entry = str(spec.entry_point)
+    if env_id.startswith("ALE/") or "ale_py" in entry:
+        return "atari"
+    if "mujoco" in entry:
+        return "mujoco"
+    return "classic"
+
+
+def default_env_spec(env_id: str, family: str) -> dict:
+    """The env spec of the manifest: Atari preprocessing + 4-frame stack, else the plain env."""
+    return atari_spec(env_id) if family == "atari" else plain_spec(env_id)
+
+
+class TransitionRecorder(VecEnvWrapper):
+    """Offers every env step (s, a, r, s', done) to the reservoir, before any normalisation.
+
+    ``s'`` of a finished episode is its terminal observation (not the reset one); ``done`` is 1 only
+    for a true termination, not a time-limit truncation.
+    """
+
+    def __init__(self, venv: VecEnv, reservoir: Reservoir) -> None:
+        super().__init__(venv)
+        self.reservoir = reservoir
+        self._obs: np.ndarray | None = None
+        self._actions: np.ndarray | None = None
+
+    def reset(self):
+        self._obs = np.array(self.venv.reset())
+        return self._obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.array(actions)
+        self.venv.step_async(actions)
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        next_obs = obs  # DummyVecEnv hands out a fresh copy every step; nothing mutates it
+        terminal = np.zeros(len(dones), dtype=np.float32)
+        if dones.any():
+            next_obs = np.array(obs)
+            for i in np.flatnonzero(dones):
+                next_obs[i] = infos[i]["terminal_observation"]
+                terminal[i] = 0.0 if infos[i].get("TimeLimit.truncated", False) else 1.0
+        self.reservoir.add(self._obs, self._actions, rewards, next_obs, terminal)
+        self._obs = obs
+        return obs, rewards, dones, infos
+
+
+def build_vec_env(
+    env_spec: dict,
+    *,
+    n_envs: int,
+    seed: int,
+    reservoir: Reservoir | None = None,
+    clip_reward: bool = False,
+    normalize: bool = False,
+    normalize_reward: bool = False,
+    gamma: float = 0.99,
+) -> VecEnv:
+    """The training VecEnv: spec env -> Monitor -> (reward clip) in a DummyVecEnv, then recorder
+    and VecNormalize. Seeded per env (``seed + i``)."""
+
+    def thunk(i: int):
+        def make():
+            env = Monitor(make_env(env_spec))
+            if clip_reward:
+                env = ClipRewardEnv(env)
+            env.action_space.seed(seed + i)
+            return env
+
+        return make
+
+    venv: VecEnv = DummyVecEnv([thunk(i) for i in range(n_envs)])
+    venv.seed(seed)
+    if reservoir is not None:
+        venv = TransitionRecorder(venv, reservoir)
+    if normalize:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=normalize_reward, gamma=gamma)
+    return venv
+
+
+def find_vec_normalize(venv: VecEnv | None) -> VecNormalize | None:
+    """The VecNormalize layer of a wrapped VecEnv, if any."""
+    while venv is not None:
+        if isinstance(venv, VecNormalize):
+            return venv
+        venv = getattr(venv, "venv", None)
+    return None
+
+
+def normalization_state(vn: VecNormalize) -> dict:
+    """VecNormalize statistics as JSON (what export and resume need; no pickle)."""
+    state = {
+        "mean": vn.obs_rms.mean.tolist(),
+        "var": vn.obs_rms.var.tolist(),
+        "count": float(vn.obs_rms.count),
+        "clip_obs": float(vn.clip_obs),
+        "epsilon": float(vn.epsilon),
+    }
+    if vn.norm_reward:
+        state["ret_mean"] = float(np.asarray(vn.ret_rms.mean))
+        state["ret_var"] = float(np.asarray(vn.ret_rms.var))
+        state["ret_count"] = float(vn.ret_rms.count)
+    return state
+
+
+def restore_normalization(vn: VecNormalize, state: dict) -> None:
+    vn.obs_rms.mean = np.asarray(state["mean"], dtype=np.float64)
+    vn.obs_rms.var = np.asarray(state["var"], dtype=np.float64)
+    vn.obs_rms.count = float(state["count"])
+    if "ret_mean" in state:
+        vn.ret_rms.mean = np.asarray(state["ret_mean"], dtype=np.float64)
+        vn.ret_rms.var = np.asarray(state["ret_var"], dtype=np.float64)
+        vn.ret_rms.count = float(state["ret_count"])

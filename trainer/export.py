@@ -1,0 +1,254 @@
+"""Export SB3 policies to the bundle's architecture spec + tensors (``seerl.policies``), and a run's
+snapshots to a bundle (DESIGN §6).
+
+Mapping per learner (SB3 module -> seerl tensor names):
+- A2C/PPO/TRPO: ``pi_features_extractor`` -> ``features``, ``mlp_extractor.policy_net`` ->
+  ``trunk``, ``action_net`` -> ``head.logits`` (Discrete) or ``head.mean`` + ``log_std`` (Box).
+- SAC: ``actor.latent_pi`` -> trunk, ``actor.mu``/``actor.log_std`` -> squashed_gaussian head.
+- TD3/DDPG: ``actor.mu`` linears -> trunk + ``head.action`` (deterministic, tanh); the exploration
+  sigma is the action noise's (0.1 when the run had none).
+- DQN: ``q_net.q_net`` -> trunk + ``head.q`` (quantiles 1).
+- QR-DQN: ``quantile_net.quantile_net`` likewise; SB3 reads its last layer as
+  ``view(-1, n_quantiles, n_actions)`` (output ``j * A + a``) while seerl reads ``a * Q + j``, so
+  the last layer's rows are permuted.
+- ``CnnPolicy``: SB3's NatureCNN (``cnn.{0,2,4}``, ``linear.0``) -> ``features.conv{0,1,2}`` and
+  ``features.linear``; SB3 divides images by 255 (``image_scale``).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from seerl.bundle import write_bundle
+from seerl.spaces import space_to_json
+from trainer.learners import action_space_kind, get_algo
+from trainer.run import list_snapshots, load_config, load_snapshot_model
+
+ACTIVATION_NAMES = {nn.Tanh: "tanh", nn.ReLU: "relu"}
+
+
+def _linears(module: nn.Module) -> list[nn.Linear]:
+    return [m for m in module.modules() if isinstance(m, nn.Linear)]
+
+
+def _activation(module: nn.Module, default: str = "relu") -> str:
+    for m in module.modules():
+        if type(m) in ACTIVATION_NAMES:
+            return ACTIVATION_NAMES[type(m)]
+        if not isinstance(m, (nn.Linear, nn.Sequential, nn.Flatten, nn.Identity)) and not list(
+            m.children()
+        ):
+            raise ValueError(
+                f"activation {type(m).__name__} cannot be exported; seerl policies use "
+                f"{sorted(ACTIVATION_NAMES.values())}"
+            )
+    return default
+
+
+def _features(extractor: nn.Module, normalize_images: bool, out: dict[str, Tensor]) -> dict:
+    """Spec fields for a features extractor; copies its tensors into ``out``."""
+    name = type(extractor).__name__
+    if name == "FlattenExtractor":
+        return {"features": {"type": "flatten"}, "image_scale": None}
+    if name == "NatureCNN":
+        convs = [m for m in extractor.cnn if isinstance(m, nn.Conv2d)]
+        for i, conv in enumerate(convs):
+            out[f"features.conv{i}.weight"] = conv.weight
+            out[f"features.conv{i}.bias"] = conv.bias
+        linear = _linears(extractor.linear)[0]
+        out["features.linear.weight"], out["features.linear.bias"] = linear.weight, linear.bias
+        return {
+            "features": {"type": "nature_cnn", "features_dim": int(linear.out_features)},
+            "image_scale": 255.0 if normalize_images else None,
+        }
+    raise ValueError(f"features extractor {name} cannot be exported (flatten or NatureCNN only)")
+
+
+def _trunk(layers: list[nn.Linear], out: dict[str, Tensor]) -> list[int]:
+    for i, layer in enumerate(layers):
+        out[f"trunk.{i}.weight"], out[f"trunk.{i}.bias"] = layer.weight, layer.bias
+    return [int(layer.out_features) for layer in layers]
+
+
+def export_policy(model, algo: str) -> tuple[dict, dict[str, Tensor]]:
+    """(policy spec JSON, tensors with seerl names) of an SB3 model's acting policy."""
+    spec_algo = get_algo(algo)
+    policy = model.policy
+    tensors: dict[str, Tensor] = {}
+    norm_images = bool(getattr(policy, "normalize_images", True))
+    if spec_algo.on_policy:
+        if getattr(policy, "use_sde", False) or getattr(policy, "squash_output", False):
+            raise ValueError("gSDE / squashed on-policy policies cannot be exported")
+        spec = _features(policy.pi_features_extractor, norm_images, tensors)
+        hidden = _trunk(_linears(policy.mlp_extractor.policy_net), tensors)
+        activation = _activation(policy.mlp_extractor.policy_net)
+        if action_space_kind(model.action_space) == "discrete":
+            head = {"type": "categorical"}
+            tensors["head.logits.weight"] = policy.action_net.weight
+            tensors["head.logits.bias"] = policy.action_net.bias
+        else:
+            head = {"type": "gaussian"}
+            tensors["head.mean.weight"] = policy.action_net.weight
+            tensors["head.mean.bias"] = policy.action_net.bias
+            tensors["head.log_std"] = policy.log_std
+    elif spec_algo.name == "sac":
+        actor = policy.actor
+        if getattr(actor, "use_sde", False):
+            raise ValueError("SAC with gSDE cannot be exported")
+        spec = _features(actor.features_extractor, norm_images, tensors)
+        hidden = _trunk(_linears(actor.latent_pi), tensors)
+        activation = _activation(actor.latent_pi)
+        head = {"type": "squashed_gaussian", "log_std_min": -20.0, "log_std_max": 2.0}
+        tensors["head.mean.weight"], tensors["head.mean.bias"] = actor.mu.weight, actor.mu.bias
+        tensors["head.log_std.weight"] = actor.log_std.weight
+        tensors["head.log_std.bias"] = actor.log_std.bias
+    elif spec_algo.name in ("td3", "ddpg"):
+        actor = policy.actor
+        spec = _features(actor.features_extractor, norm_images, tensors)
+        layers = _linears(actor.mu)
+        hidden = _trunk(layers[:-1], tensors)
+        activation = _activation(nn.Sequential(*list(actor.mu)[:-1]))
+        head = {"type": "deterministic", "exploration_sigma": exploration_sigma(model)}
+        tensors["head.action.weight"], tensors["head.action.bias"] = (
+            layers[-1].weight,
+            layers[-1].bias,
+        )
+    elif spec_algo.name in ("dqn", "qrdqn"):
+        net = policy.q_net if spec_algo.name == "dqn" else policy.quantile_net
+        seq = net.q_net if spec_algo.name == "dqn" else net.quantile_net
+        spec = _features(net.features_extractor, norm_images, tensors)
+        layers = _linears(seq)
+        hidden = _trunk(layers[:-1], tensors)
+        activation = _activation(seq)
+        quantiles = 1 if spec_algo.name == "dqn" else int(net.n_quantiles)
+        weight, bias = layers[-1].weight, layers[-1].bias
+        if quantiles > 1:
+            n_actions = int(net.action_space.n)
+            # seerl row a*Q + j  <-  SB3 row j*A + a
+            perm = torch.tensor(
+                [j * n_actions + a for a in range(n_actions) for j in range(quantiles)]
+            )
+            weight, bias = weight[perm], bias[perm]
+        head = {"type": "qvalues", "quantiles": quantiles}
+        tensors["head.q.weight"], tensors["head.q.bias"] = weight, bias
+    else:  # pragma: no cover - every registered learner is handled above
+        raise ValueError(f"no exporter for algorithm {algo!r}")
+    spec["trunk"] = {"hidden": hidden, "activation": activation}
+    spec["head"] = head
+    return spec, {k: v.detach().to(torch.float32).cpu().clone() for k, v in tensors.items()}
+
+
+def exploration_sigma(model) -> float:
+    """Mean sigma of a TD3/DDPG model's Gaussian action noise ([-1, 1] units), 0.1 without one."""
+    noise = getattr(model, "action_noise", None)
+    sigma = getattr(noise, "_sigma", None)
+    if sigma is None:
+        return 0.1
+    return float(torch.as_tensor(sigma, dtype=torch.float64).mean())
+
+
+def default_strategy_for(action_space) -> str:
+    return "majority_vote" if action_space_kind(action_space) == "discrete" else "average"
+
+
+def write_run_bundle(
+    run_dir: str | os.PathLike,
+    *,
+    chosen: list[int],
+    weights: list[float],
+    selection: dict,
+    out_dir: str | os.PathLike,
+    default_strategy: str | None = None,
+    members: str = "all",
+) -> Path:
+    """Export a run's snapshots into a bundle; return its path.
+
+    ``chosen``: selected member indices (index = cycle - 1). ``weights``: one per snapshot (the
+    QP's w), or one per chosen member. ``members``: "all" exports every snapshot, "selected" only
+    the chosen ones. ``selection`` is written as selection.json; its scalar entries (and chosen,
+    weights) form the manifest's selection summary.
+    """
+    config = load_config(run_dir)
+    records = list_snapshots(run_dir)
+    if not records:
+        raise ValueError(f"{run_dir}: no snapshots to export")
+    indices = [int(r["index"]) for r in records]
+    unknown = [i for i in chosen if i not in indices]
+    if unknown or not chosen:
+        raise ValueError(f"chosen members {list(chosen)} must be a non-empty subset of {indices}")
+    if len(weights) == len(records):
+        weight_of = {i: float(w) for i, w in zip(indices, weights, strict=True)}
+    elif len(weights) == len(chosen):
+        weight_of = {i: 0.0 for i in indices} | {
+            int(i): float(w) for i, w in zip(chosen, weights, strict=True)
+        }
+    else:
+        raise ValueError(
+            f"weights has {len(weights)} entries; expected {len(records)} (one per snapshot) "
+            f"or {len(chosen)} (one per chosen member)"
+        )
+    if members not in ("all", "selected"):
+        raise ValueError(f"members must be 'all' or 'selected', got {members!r}")
+    exported = records if members == "all" else [r for r in records if r["index"] in chosen]
+
+    spec = None
+    tensors: dict[int, dict[str, Tensor]] = {}
+    norm: dict[int, tuple[Tensor, Tensor]] = {}
+    norm_params: dict[str, float] = {}
+    for record in exported:
+        model, stats = load_snapshot_model(run_dir, int(record["cycle"]))
+        spec_k, tensors[int(record["index"])] = export_policy(model, config.algo)
+        if spec is not None and spec_k != spec:
+            raise ValueError(f"snapshot {record['cycle']} has another architecture than the rest")
+        spec = spec_k
+        if stats is not None:
+            norm[int(record["index"])] = (torch.tensor(stats["mean"]), torch.tensor(stats["var"]))
+            norm_params = {"clip_obs": stats["clip_obs"], "epsilon": stats["epsilon"]}
+    obs_space, action_space = model.observation_space, model.action_space
+    summary = {
+        k: v for k, v in selection.items() if isinstance(v, (str, int, float, bool)) or v is None
+    }
+    summary.update(chosen=[int(i) for i in chosen], weights=[weight_of[i] for i in indices])
+    manifest = {
+        "env": config.env,
+        "observation_space": space_to_json(obs_space),
+        "action_space": space_to_json(action_space),
+        "algorithm": {
+            "name": config.algo,
+            "policy": config.policy,
+            "hyperparameters": config.hyperparameters,
+            "lr_max": config.lr_max,
+            "timesteps": config.timesteps,
+            "cycles": config.cycles,
+            "baseline": config.baseline,
+            "seed": config.seed,
+            "n_envs": config.n_envs,
+            "seerl_version": config.seerl_version,
+        },
+        "policy": spec,
+        "members": [
+            {
+                "index": int(r["index"]),
+                "cycle": int(r["cycle"]),
+                "step": int(r["step"]),
+                "train_return": r.get("train_return"),
+                "weight": weight_of[int(r["index"])],
+                "selected": int(r["index"]) in chosen,
+            }
+            for r in exported
+        ],
+        "selection": summary,
+        "default_strategy": default_strategy or default_strategy_for(action_space),
+    }
+    return write_bundle(
+        out_dir,
+        manifest,
+        tensors,
+        normalization=norm or None,
+        normalization_params=norm_params,
+        selection=dict(selection),
+    )

@@ -1,0 +1,107 @@
+"""The base learners: a small registry over Stable-Baselines3 and sb3-contrib (DESIGN §3).
+
+Each :class:`AlgoSpec` says what the rest of the trainer needs to know about one learner: its SB3
+class, which action spaces it fits, its default peak rate ``lr_max`` (alpha_0 of Eq. 1, RL Zoo's
+usual rate) and whether it learns on-policy (rollouts) or off-policy (a replay buffer). Learners SB3
+lacks (Rainbow DQN, ACER, ACKTR) join the registry with a class of the same interface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from sb3_contrib import QRDQN, TRPO
+from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    """One base learner."""
+
+    name: str  # registry key, lower case
+    cls: type  # the SB3 algorithm class
+    discrete: bool  # fits Discrete action spaces
+    box: bool  # fits Box action spaces
+    lr_max: float  # default alpha_0 of Eq. 1 (RL Zoo's usual learning rate)
+    on_policy: bool  # rollouts (A2C/PPO/TRPO) rather than a replay buffer
+    head: str  # seerl.policies head type of its exported policy
+    cycles_trust_region: bool = False  # TRPO: also cycle target_kl with the cosine shape
+
+    @property
+    def off_policy(self) -> bool:
+        return not self.on_policy
+
+
+ALGOS: dict[str, AlgoSpec] = {
+    "a2c": AlgoSpec("a2c", A2C, True, True, 7e-4, True, "categorical|gaussian"),
+    "ppo": AlgoSpec("ppo", PPO, True, True, 3e-4, True, "categorical|gaussian"),
+    "trpo": AlgoSpec("trpo", TRPO, True, True, 1e-3, True, "categorical|gaussian", True),
+    "sac": AlgoSpec("sac", SAC, False, True, 3e-4, False, "squashed_gaussian"),
+    "td3": AlgoSpec("td3", TD3, False, True, 1e-3, False, "deterministic"),
+    "ddpg": AlgoSpec("ddpg", DDPG, False, True, 1e-3, False, "deterministic"),
+    "dqn": AlgoSpec("dqn", DQN, True, False, 1e-4, False, "qvalues"),
+    "qrdqn": AlgoSpec("qrdqn", QRDQN, True, False, 5e-5, False, "qvalues"),
+}
+
+
+def get_algo(algo: str) -> AlgoSpec:
+    """The registry entry of ``algo`` (case-insensitive), or a ValueError naming the choices."""
+    spec = ALGOS.get(str(algo).lower())
+    if spec is None:
+        raise ValueError(f"unknown algorithm {algo!r}; choose from {sorted(ALGOS)}")
+    return spec
+
+
+def action_space_kind(action_space: Any) -> str:
+    """'discrete' or 'box' for a gymnasium space (or a seerl.spaces one)."""
+    kind = type(action_space).__name__.lower()
+    if "discrete" in kind and "multi" not in kind:
+        return "discrete"
+    if "box" in kind:
+        return "box"
+    raise ValueError(
+        f"unsupported action space {action_space!r}: SEERL trains on Discrete and Box actions"
+    )
+
+
+def check_algo_fits(algo: str, action_space: Any) -> AlgoSpec:
+    """Raise ValueError unless ``algo`` can act in ``action_space``; return its spec."""
+    spec = get_algo(algo)
+    kind = action_space_kind(action_space)
+    if (kind == "discrete" and not spec.discrete) or (kind == "box" and not spec.box):
+        fitting = sorted(
+            n for n, s in ALGOS.items() if (s.discrete if kind == "discrete" else s.box)
+        )
+        raise ValueError(
+            f"algorithm {spec.name!r} does not fit a {kind} action space; "
+            f"algorithms for {kind} actions: {fitting}"
+        )
+    return spec
+
+
+ACTIVATION_FNS = {"tanh": "Tanh", "relu": "ReLU", "elu": "ELU", "leaky_relu": "LeakyReLU"}
+
+
+def sb3_kwargs(hyperparameters: dict, *, algo: str, action_space: Any) -> dict:
+    """JSON hyperparameters -> SB3 constructor kwargs (activation names to classes, noise)."""
+    import numpy as np
+    from torch import nn
+
+    kwargs = dict(hyperparameters)
+    policy_kwargs = dict(kwargs.pop("policy_kwargs", None) or {})
+    act = policy_kwargs.get("activation_fn")
+    if isinstance(act, str):
+        if act.lower() not in ACTIVATION_FNS:
+            raise ValueError(f"unknown activation_fn {act!r}; choose from {sorted(ACTIVATION_FNS)}")
+        policy_kwargs["activation_fn"] = getattr(nn, ACTIVATION_FNS[act.lower()])
+    if policy_kwargs:
+        kwargs["policy_kwargs"] = policy_kwargs
+    sigma = kwargs.pop("action_noise_sigma", None)
+    if sigma is not None and algo in ("td3", "ddpg"):
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        d = int(np.prod(action_space.shape))
+        # SB3 acts in [-1, 1] (scaled) space, so sigma is a fraction of the half-range.
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(d), float(sigma) * np.ones(d))
+    return kwargs

@@ -1,0 +1,239 @@
+"""Hyperparameter presets per base learner and env family, after RL Zoo's published ones.
+
+Source: rl-baselines3-zoo ``hyperparams/{algo}.yml`` (CartPole/Pendulum for ``classic``,
+HalfCheetah/Hopper for ``mujoco``, ``atari`` for Atari). Learning-rate and clip-range schedules are
+dropped: Eq. 1 replaces the former and the latter is kept constant. A preset holds SB3 constructor
+kwargs plus the TrainConfig fields it sets (``n_envs``, ``policy``, ``normalize``, ...); ``--config``
+and ``--set`` override both, later ones winning.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+# TrainConfig fields a preset (or --set / --config) may set besides SB3 kwargs.
+CONFIG_KEYS = (
+    "n_envs",
+    "policy",
+    "normalize",
+    "normalize_reward",
+    "clip_reward",
+    "action_noise_sigma",
+    "lr_max",
+    "reservoir_size",
+    "perturb_updates",
+    "logs_per_cycle",
+)
+
+_ATARI = {"policy": "CnnPolicy", "clip_reward": True}
+
+PRESETS: dict[tuple[str, str], dict[str, Any]] = {
+    # --- on-policy ---
+    ("a2c", "classic"): {"n_envs": 8, "n_steps": 5, "ent_coef": 0.0, "lr_max": 7e-4},
+    ("a2c", "mujoco"): {
+        "n_envs": 4,
+        "normalize": True,
+        "n_steps": 8,
+        "gae_lambda": 0.9,
+        "vf_coef": 0.4,
+        "max_grad_norm": 0.5,
+        "ent_coef": 0.0,
+        "lr_max": 9.6e-4,
+        "policy_kwargs": {"log_std_init": -2.0, "ortho_init": False},
+    },
+    ("a2c", "atari"): {
+        **_ATARI,
+        "n_envs": 16,
+        "n_steps": 5,
+        "ent_coef": 0.01,
+        "vf_coef": 0.25,
+        "lr_max": 7e-4,
+    },
+    ("ppo", "classic"): {
+        "n_envs": 8,
+        "n_steps": 32,
+        "batch_size": 256,
+        "gae_lambda": 0.8,
+        "gamma": 0.98,
+        "n_epochs": 20,
+        "ent_coef": 0.0,
+        "clip_range": 0.2,
+        "lr_max": 1e-3,
+    },
+    ("ppo", "mujoco"): {
+        "n_envs": 1,
+        "normalize": True,
+        "n_steps": 512,
+        "batch_size": 64,
+        "gamma": 0.98,
+        "gae_lambda": 0.92,
+        "n_epochs": 20,
+        "clip_range": 0.1,
+        "max_grad_norm": 0.8,
+        "vf_coef": 0.58,
+        "ent_coef": 0.0004,
+        "lr_max": 3e-4,
+        "policy_kwargs": {
+            "log_std_init": -2.0,
+            "ortho_init": False,
+            "activation_fn": "relu",
+            "net_arch": {"pi": [256, 256], "vf": [256, 256]},
+        },
+    },
+    ("ppo", "atari"): {
+        **_ATARI,
+        "n_envs": 8,
+        "n_steps": 128,
+        "n_epochs": 4,
+        "batch_size": 256,
+        "clip_range": 0.1,
+        "vf_coef": 0.5,
+        "ent_coef": 0.01,
+        "lr_max": 2.5e-4,
+    },
+    ("trpo", "classic"): {
+        "n_envs": 2,
+        "n_steps": 512,
+        "batch_size": 512,
+        "gae_lambda": 0.98,
+        "gamma": 0.99,
+        "n_critic_updates": 20,
+        "cg_damping": 0.1,
+        "target_kl": 0.01,
+        "lr_max": 1e-3,
+    },
+    ("trpo", "mujoco"): {
+        "n_envs": 2,
+        "normalize": True,
+        "n_steps": 1024,
+        "batch_size": 128,
+        "gamma": 0.99,
+        "gae_lambda": 0.95,
+        "n_critic_updates": 20,
+        "cg_damping": 0.1,
+        "target_kl": 0.01,
+        "lr_max": 1e-3,
+    },
+    ("trpo", "atari"): {**_ATARI, "n_envs": 8, "n_steps": 128, "target_kl": 0.01, "lr_max": 1e-3},
+    # --- off-policy ---
+    ("sac", "classic"): {"n_envs": 1, "learning_starts": 100, "lr_max": 1e-3},
+    ("sac", "mujoco"): {"n_envs": 1, "learning_starts": 10_000, "lr_max": 3e-4},
+    ("td3", "classic"): {
+        "n_envs": 1,
+        "gamma": 0.98,
+        "buffer_size": 200_000,
+        "learning_starts": 10_000,
+        "action_noise_sigma": 0.1,
+        "lr_max": 1e-3,
+        "policy_kwargs": {"net_arch": [400, 300]},
+    },
+    ("td3", "mujoco"): {
+        "n_envs": 1,
+        "learning_starts": 10_000,
+        "action_noise_sigma": 0.1,
+        "lr_max": 1e-3,
+    },
+    ("ddpg", "classic"): {
+        "n_envs": 1,
+        "gamma": 0.98,
+        "buffer_size": 200_000,
+        "learning_starts": 10_000,
+        "action_noise_sigma": 0.1,
+        "lr_max": 1e-3,
+        "policy_kwargs": {"net_arch": [400, 300]},
+    },
+    ("ddpg", "mujoco"): {
+        "n_envs": 1,
+        "learning_starts": 10_000,
+        "action_noise_sigma": 0.1,
+        "lr_max": 1e-3,
+    },
+    ("dqn", "classic"): {
+        "n_envs": 1,
+        "batch_size": 64,
+        "buffer_size": 100_000,
+        "learning_starts": 1000,
+        "gamma": 0.99,
+        "target_update_interval": 10,
+        "train_freq": 256,
+        "gradient_steps": 128,
+        "exploration_fraction": 0.16,
+        "exploration_final_eps": 0.04,
+        "lr_max": 2.3e-3,
+        "policy_kwargs": {"net_arch": [256, 256]},
+    },
+    ("dqn", "atari"): {
+        **_ATARI,
+        "n_envs": 1,
+        "buffer_size": 100_000,
+        "batch_size": 32,
+        "learning_starts": 100_000,
+        "target_update_interval": 1000,
+        "train_freq": 4,
+        "gradient_steps": 1,
+        "exploration_fraction": 0.1,
+        "exploration_final_eps": 0.01,
+        "lr_max": 1e-4,
+    },
+    ("qrdqn", "classic"): {
+        "n_envs": 1,
+        "batch_size": 64,
+        "buffer_size": 100_000,
+        "learning_starts": 1000,
+        "gamma": 0.99,
+        "target_update_interval": 10,
+        "train_freq": 256,
+        "gradient_steps": 128,
+        "exploration_fraction": 0.16,
+        "exploration_final_eps": 0.04,
+        "lr_max": 2.3e-3,
+        "policy_kwargs": {"net_arch": [256, 256], "n_quantiles": 10},
+    },
+    ("qrdqn", "atari"): {
+        **_ATARI,
+        "n_envs": 1,
+        "buffer_size": 100_000,
+        "batch_size": 32,
+        "learning_starts": 100_000,
+        "target_update_interval": 1000,
+        "train_freq": 4,
+        "exploration_fraction": 0.025,
+        "exploration_final_eps": 0.01,
+        "lr_max": 5e-5,
+        "policy_kwargs": {"n_quantiles": 200},
+    },
+}
+
+
+def preset(algo: str, family: str) -> dict[str, Any]:
+    """A copy of the preset of (algo, family); an empty one when RL Zoo has none (SB3 defaults)."""
+    return copy.deepcopy(PRESETS.get((algo, family), {}))
+
+
+def set_nested(target: dict, dotted: str, value: Any) -> None:
+    """``set_nested(hp, "policy_kwargs.net_arch", [64, 64])``."""
+    *parents, last = dotted.split(".")
+    for key in parents:
+        target = target.setdefault(key, {})
+        if not isinstance(target, dict):
+            raise ValueError(f"cannot set {dotted!r}: {key!r} is not a table")
+    target[last] = value
+
+
+def merge(base: dict, override: dict) -> dict:
+    """Deep-merge ``override`` into a copy of ``base`` (tables merge, values replace)."""
+    out = copy.deepcopy(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def split_settings(settings: dict) -> tuple[dict, dict]:
+    """Preset/override entries -> (TrainConfig fields, SB3 constructor kwargs)."""
+    config = {k: v for k, v in settings.items() if k in CONFIG_KEYS}
+    hyper = {k: v for k, v in settings.items() if k not in CONFIG_KEYS}
+    return config, hyper

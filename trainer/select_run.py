@@ -1,0 +1,257 @@
+"""``seerl select``: policy selection on a finished run, written as a new bundle (DESIGN §4, §8).
+
+Reads RUN_DIR's config, snapshots and sampled transitions (never writes them), evaluates every
+snapshot with its own networks (``trainer.errors``), selects m members (``trainer.selection``) and
+writes the bundle with ``trainer.export.write_run_bundle``, which builds it in a temporary
+directory and renames it into place. Every check runs before anything is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from seerl.strategies import get_strategy, strategies_for
+from trainer.selection import BETA_RANGE, SELECTORS, SelectionResult, select, validate
+
+DEFAULT_BUNDLE = "bundle"
+
+
+def _check_out_dir(run_dir: Path, out_dir: Path) -> None:
+    """Refuse a bundle target that would replace the run or a directory that is not a bundle."""
+    run, out = run_dir.resolve(), out_dir.resolve()
+    if out == run or out in run.parents or (run / "snapshots") in (out, *out.parents):
+        raise ValueError(f"--out {out_dir} would overwrite the run directory {run_dir}")
+    if out.exists() and (
+        not out.is_dir() or (any(out.iterdir()) and not (out / "manifest.json").is_file())
+    ):
+        raise FileExistsError(f"--out {out_dir} exists and is not a bundle; choose another path")
+
+
+def _check_strategy(strategy: str | None, discrete: bool) -> None:
+    if strategy is None:
+        return
+    kind = "discrete" if discrete else "continuous"
+    if get_strategy(strategy).kind != kind:  # get_strategy raises on an unknown name
+        raise ValueError(
+            f"strategy {strategy!r} does not fit a {kind} action space; "
+            f"choose from {strategies_for(kind)}"
+        )
+
+
+def _box_bounds(action_space: Any) -> tuple[np.ndarray | None, np.ndarray | None, bool]:
+    discrete = not hasattr(action_space, "low")
+    if discrete:
+        return None, None, True
+    return np.asarray(action_space.low), np.asarray(action_space.high), False
+
+
+def run_selection(
+    run_dir: str | os.PathLike,
+    *,
+    members: int | None = None,
+    selector: str | None = None,
+    beta: float = 1.0,
+    strategy: str | None = None,
+    seed: int = 0,
+    t_err: float | None = None,
+    epsilon: float | None = None,
+    progress: bool = True,
+) -> tuple[SelectionResult, list[dict], Any]:
+    """Evaluate every snapshot of a run and select; returns (result, snapshot records, config)."""
+    from trainer.errors import evaluate_snapshot  # torch + SB3: only when selection runs
+    from trainer.run import (
+        TRANSITIONS,
+        list_snapshots,
+        load_config,
+        load_snapshot_model,
+        load_transitions,
+    )
+
+    run_dir = Path(run_dir)
+    config = load_config(run_dir)
+    m = config.members if members is None else int(members)
+    selector = config.selector if selector is None else selector
+    records = list_snapshots(run_dir)
+    if not records:
+        raise ValueError(f"{run_dir}: the run has no complete snapshot to select from")
+    validate(len(records), m, float(beta), selector)
+    if not (run_dir / TRANSITIONS).is_file():
+        raise ValueError(f"{run_dir}: no {TRANSITIONS}; selection needs the run's transitions")
+    transitions = load_transitions(run_dir)
+    if len(transitions.rewards) == 0:
+        raise ValueError(f"{run_dir}/{TRANSITIONS} holds no transitions")
+
+    evaluations, low, high, discrete = [], None, None, True
+    bar = tqdm(records, desc="evaluating snapshots", unit="snapshot", disable=not progress)
+    for record in bar:
+        model, normalization = load_snapshot_model(run_dir, int(record["cycle"]))
+        if not evaluations:
+            low, high, discrete = _box_bounds(model.action_space)
+            _check_strategy(strategy, discrete)
+        evaluations.append(
+            evaluate_snapshot(model, config.algo, transitions, normalization, seed=seed)
+        )
+    result = select(
+        evaluations,
+        returns=[r.get("train_return") for r in records],
+        m=m,
+        beta=float(beta),
+        selector=selector,
+        strategy=strategy,
+        low=low,
+        high=high,
+        discrete=discrete,
+        seed=seed,
+        t_err=t_err,
+        epsilon=epsilon,
+    )
+    return result, records, config
+
+
+def select_and_export(
+    run_dir: str | os.PathLike,
+    *,
+    members: int | None = None,
+    selector: str | None = None,
+    beta: float = 1.0,
+    out_dir: str | os.PathLike | None = None,
+    strategy: str | None = None,
+    seed: int = 0,
+    t_err: float | None = None,
+    epsilon: float | None = None,
+    progress: bool = True,
+) -> Path:
+    """Select m members of RUN_DIR's snapshots and write the bundle; returns its path.
+
+    Args:
+        run_dir: a run directory written by ``seerl train``.
+        members: m; default the run's own setting (config ``members``, 3 unless changed).
+        selector: a key of SELECTORS; default the run's (``qp`` unless changed).
+        beta: diversity weight of Eq. 10, in [0, 10].
+        out_dir: bundle directory; default RUN_DIR/bundle (replaced atomically).
+        strategy: ensemble strategy for a_e and the bundle's default strategy.
+        seed: seeds a_e's vote ties, SAC's sampled actions and the random selector.
+        t_err, epsilon: Eq. 4 overrides (defaults: median |L'|, 0.01 x the action box diagonal).
+    """
+    from trainer.export import write_run_bundle
+
+    run_dir = Path(run_dir)
+    if selector is not None and selector not in SELECTORS:
+        raise ValueError(f"unknown selector {selector!r}; choose from {sorted(SELECTORS)}")
+    if not (BETA_RANGE[0] <= float(beta) <= BETA_RANGE[1]):
+        raise ValueError(f"beta must be in [{BETA_RANGE[0]:g}, {BETA_RANGE[1]:g}]; got {beta}")
+    if strategy is not None:
+        get_strategy(strategy)  # unknown name: ValueError listing the strategies
+    out = Path(out_dir) if out_dir is not None else run_dir / DEFAULT_BUNDLE
+    _check_out_dir(run_dir, out)
+    result, records, config = run_selection(
+        run_dir,
+        members=members,
+        selector=selector,
+        beta=beta,
+        strategy=strategy,
+        seed=seed,
+        t_err=t_err,
+        epsilon=epsilon,
+        progress=progress,
+    )
+    selection = result.to_json()
+    # Positions in `records` are snapshot order; member index = cycle - 1 (snapshot.json "index").
+    indices = [int(r["index"]) for r in records]
+    selection.update(
+        algo=config.algo,
+        env_id=config.env_id,
+        snapshots=indices,
+        chosen=[indices[p] for p in result.chosen],
+        seed=seed,
+    )
+    return write_run_bundle(
+        run_dir,
+        chosen=selection["chosen"],
+        weights=[float(x) for x in result.weights],
+        selection=selection,
+        out_dir=out,
+        default_strategy=strategy,
+    )
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Appends "(default: X)" unless the help already says what the default is."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if (
+            action.default is None
+            or isinstance(action.default, bool)
+            or "default" in (action.help or "")
+        ):
+            return action.help
+        return super()._get_help_string(action)
+
+
+def build_parser(command: str = "select") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=f"seerl {command}",
+        description="Re-run SEERL's policy selection (the QP of Eq. 2-10) on a finished run and "
+        "write a new bundle; the run's snapshots and transitions are not modified.",
+        formatter_class=_HelpFormatter,
+    )
+    parser.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by seerl train")
+    parser.add_argument(
+        "--members", "-m", type=int, default=None,
+        help="m, members to select (default: the run's --members, 3 unless changed)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--beta", type=float, default=1.0, help="diversity weight beta of Eq. 10, in [0, 10]"
+    )
+    parser.add_argument(
+        "--selector", choices=sorted(SELECTORS), default=None,
+        help="how members are chosen (default: the run's selector, qp unless changed)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--strategy", default=None,
+        help="ensemble strategy for the ensemble action a_e and the bundle default (default: "
+        "majority_vote for discrete, average for continuous actions)",
+    )  # fmt: skip
+    parser.add_argument("--seed", type=int, default=0, help="seed of vote ties and 'random'")
+    parser.add_argument(
+        "--t-err", type=float, default=None,
+        help="T_err of Eq. 4 (default: the median |L'| over members and states)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--epsilon", type=float, default=None,
+        help="continuous match radius of Eq. 4 (default: 0.01 x the action box diagonal)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--out",
+        default=None,
+        metavar="BUNDLE_DIR",
+        help="bundle directory (default: RUN_DIR/bundle)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def run(command: str, args: argparse.Namespace) -> int:
+    path = select_and_export(
+        args.run_dir,
+        members=args.members,
+        selector=args.selector,
+        beta=args.beta,
+        out_dir=args.out,
+        strategy=args.strategy,
+        seed=args.seed,
+        t_err=args.t_err,
+        epsilon=args.epsilon,
+        progress=not args.quiet,
+    )
+    print(f"bundle written to {path}")
+    return 0

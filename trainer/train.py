@@ -1,0 +1,371 @@
+"""Algorithm 1's training half: one run of a base learner under Eq. 1, M snapshots, the reservoir.
+
+:func:`resolve_config` turns CLI arguments + preset + overrides into a validated
+:class:`~trainer.config.TrainConfig` (every bad argument fails here, before anything is written);
+:func:`train` runs it (or resumes it) into a run directory. Baselines: ``independent`` (B1) trains M
+independent learners with their usual constant rate, ``sum = T`` env steps (each run one cycle's
+budget, so the sample cost matches SEERL's), the final model of run i becomes snapshot i;
+``random-perturbation`` (B3) is the cyclic run with :class:`~trainer.perturbation.GradientPerturbation`.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+from stable_baselines3.common.logger import Logger
+
+from seerl.envspec import make_env
+from trainer.callbacks import SeerlCallback, recent_return
+from trainer.config import BASELINES, TrainConfig
+from trainer.envs import (
+    build_vec_env,
+    default_env_spec,
+    env_family,
+    find_vec_normalize,
+    normalization_state,
+    restore_normalization,
+)
+from trainer.learners import check_algo_fits, get_algo, sb3_kwargs
+from trainer.logs import STEP_COLUMN, make_logger
+from trainer.perturbation import GradientPerturbation
+from trainer.presets import merge, preset, split_settings
+from trainer.reservoir import Reservoir
+from trainer.run import (
+    MODEL,
+    NORMALIZATION,
+    REPLAY,
+    RESERVOIR,
+    RNG,
+    clean_partial,
+    list_snapshots,
+    load_replay_buffer,
+    restore_rng,
+    save_snapshot,
+    snapshot_dir,
+)
+from trainer.schedule import ConstantRate, CyclicSchedule, cycle_length
+
+SnapshotHook = Callable[[dict], None]
+
+
+def _default(cls: type, name: str):
+    param = inspect.signature(cls.__init__).parameters.get(name)
+    return None if param is None else param.default
+
+
+def resolve_config(
+    env_id: str,
+    algo: str,
+    timesteps: int,
+    *,
+    cycles: int = 5,
+    lr_max: float | None = None,
+    members: int = 3,
+    seed: int = 0,
+    n_envs: int | None = None,
+    baseline: str = "none",
+    selector: str = "qp",
+    settings: dict | None = None,
+    tensorboard: bool = False,
+    progress_bar: bool = True,
+) -> TrainConfig:
+    """Preset of (algo, env family) <- ``settings`` (--config, --set) <- explicit arguments."""
+    spec = get_algo(algo)
+    if timesteps < 1:
+        raise ValueError(f"--timesteps must be >= 1, got {timesteps}")
+    if cycles < 1 or cycles > timesteps:
+        raise ValueError(f"--cycles must be in [1, timesteps={timesteps}], got {cycles}")
+    if members < 1 or members > cycles:
+        raise ValueError(f"--members must be in [1, cycles={cycles}], got {members}")
+    if baseline not in BASELINES:
+        raise ValueError(f"unknown baseline {baseline!r}; choose from {list(BASELINES)}")
+    if tensorboard:
+        try:
+            import tensorboard as _  # noqa: F401
+        except ImportError as exc:
+            raise ValueError("--tensorboard needs the tensorboard package") from exc
+    family = env_family(env_id)
+    merged = merge(preset(spec.name, family), settings or {})
+    fields, hyper = split_settings(merged)
+    known = set(inspect.signature(spec.cls.__init__).parameters) | {"action_noise_sigma"}
+    unknown = sorted(set(hyper) - known - {"self", "policy", "env", "learning_rate", "seed"})
+    if unknown:
+        raise ValueError(f"unknown {spec.name} hyperparameters {unknown}")
+    for reserved in ("learning_rate", "seed", "policy", "env"):
+        if reserved in hyper:
+            raise ValueError(f"{reserved!r} is set by SEERL (use --lr-max / --seed / --algo)")
+    action_noise_sigma = fields.pop("action_noise_sigma", None)
+    config = TrainConfig(
+        env_id=env_id,
+        algo=spec.name,
+        timesteps=int(timesteps),
+        cycles=int(cycles),
+        lr_max=float(lr_max if lr_max is not None else fields.pop("lr_max", spec.lr_max)),
+        members=int(members),
+        seed=int(seed),
+        n_envs=int(n_envs if n_envs is not None else fields.pop("n_envs", 1)),
+        baseline=baseline,
+        selector=selector,
+        env=default_env_spec(env_id, family),
+        family=family,
+        hyperparameters=hyper,
+        action_noise_sigma=action_noise_sigma,
+        tensorboard=tensorboard,
+        progress_bar=progress_bar,
+        **{k: v for k, v in fields.items() if k not in ("lr_max", "n_envs")},
+    )
+    if config.n_envs < 1:
+        raise ValueError(f"--n-envs must be >= 1, got {config.n_envs}")
+    env = make_env(config.env)
+    try:
+        check_algo_fits(spec.name, env.action_space)
+    finally:
+        env.close()
+    check_cycle_fits(config)
+    return config
+
+
+def check_cycle_fits(config: TrainConfig) -> None:
+    """Refuse runs whose cycles cannot close as documented (rollout or warm-up past a cycle)."""
+    spec = get_algo(config.algo)
+    hp = config.hyperparameters
+    c = cycle_length(config.timesteps, config.cycles)
+    if (config.cycles - 1) * c >= config.timesteps:
+        raise ValueError(
+            f"{config.cycles} cycles of c = ceil(T/M) = {c} steps do not fit T = "
+            f"{config.timesteps}; use fewer cycles or more timesteps"
+        )
+    if spec.on_policy:
+        n_steps = int(hp.get("n_steps", _default(spec.cls, "n_steps")))
+        rollout = n_steps * config.n_envs
+        if rollout > c:
+            raise ValueError(
+                f"a rollout of {rollout} env steps (n_steps={n_steps} x n_envs={config.n_envs}) "
+                f"is longer than a cycle (c = ceil(T/M) = {c}); lower n_steps "
+                "(--set n_steps=...) or --n-envs, or raise --timesteps"
+            )
+    else:
+        starts = int(hp.get("learning_starts", _default(spec.cls, "learning_starts")))
+        if starts >= c:
+            raise ValueError(
+                f"learning_starts={starts} is not below the cycle length c = {c}: snapshot 1 "
+                "would be untrained; --set learning_starts=... or raise --timesteps"
+            )
+        freq = hp.get("train_freq", _default(spec.cls, "train_freq"))
+        freq_steps = freq if isinstance(freq, int) else None
+        if freq_steps is not None and freq_steps * config.n_envs > c:
+            raise ValueError(
+                f"train_freq={freq_steps} x n_envs={config.n_envs} env steps exceed the cycle "
+                f"length c = {c}; lower train_freq or raise --timesteps"
+            )
+
+
+class OffsetLogger(Logger):
+    """SB3 logger whose env-step column counts from ``offset`` (B1's runs share one axis)."""
+
+    offset = 0
+
+    def record(self, key, value, exclude=None) -> None:
+        if key == STEP_COLUMN:
+            value = value + self.offset
+        super().record(key, value, exclude)
+
+
+def cycle_ends(config: TrainConfig) -> list[int]:
+    """Env step at which each cycle i = 1..M ends: i * c, the last one T."""
+    c = cycle_length(config.timesteps, config.cycles)
+    return [i * c for i in range(1, config.cycles)] + [config.timesteps]
+
+
+def _new_model(config: TrainConfig, venv, learning_rate, seed: int):
+    spec = get_algo(config.algo)
+    kwargs = sb3_kwargs(
+        {**config.hyperparameters, "action_noise_sigma": config.action_noise_sigma},
+        algo=spec.name,
+        action_space=venv.action_space,
+    )
+    return spec.cls(
+        config.policy,
+        venv,
+        learning_rate=learning_rate,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+        **kwargs,
+    )
+
+
+def _logger(config: TrainConfig, run_dir: Path, resume_from: int | None) -> OffsetLogger:
+    base = make_logger(run_dir, resume_from=resume_from, tensorboard=config.tensorboard)
+    logger = OffsetLogger(folder=base.dir, output_formats=base.output_formats)
+    return logger
+
+
+def _build_env(config: TrainConfig, reservoir: Reservoir, seed: int):
+    return build_vec_env(
+        config.env,
+        n_envs=config.n_envs,
+        seed=seed,
+        reservoir=reservoir,
+        clip_reward=config.clip_reward,
+        normalize=config.normalize,
+        normalize_reward=config.normalize_reward,
+        gamma=float(config.hyperparameters.get("gamma", 0.99)),
+    )
+
+
+def train(
+    config: TrainConfig,
+    run_dir: str | Path,
+    *,
+    resume: bool = False,
+    on_snapshot: SnapshotHook | None = None,
+) -> Path:
+    """Train (or, with ``resume``, continue) ``config`` into ``run_dir``; return the run dir.
+
+    ``on_snapshot(record)`` is called after each snapshot is on disk (tests use it to interrupt).
+    """
+    run_dir = Path(run_dir)
+    if not resume:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        config.save(run_dir)
+    clean_partial(run_dir)
+    done = list_snapshots(run_dir)
+    if len(done) >= config.cycles:
+        return run_dir
+    last = done[-1] if done else None
+    reservoir = (
+        Reservoir.load(snapshot_dir(run_dir, last["cycle"]) / RESERVOIR)
+        if last
+        else Reservoir(config.reservoir_size, config.seed)
+    )
+    if config.baseline == "independent":
+        _train_independent(config, run_dir, reservoir, len(done) + 1, on_snapshot)
+    else:
+        _train_cyclic(config, run_dir, reservoir, last, on_snapshot)
+    return run_dir
+
+
+def _snapshot(config, run_dir, model, venv, reservoir, record, on_snapshot) -> None:
+    vn = find_vec_normalize(venv)
+    save_snapshot(
+        run_dir,
+        record,
+        model,
+        normalization=normalization_state(vn) if vn is not None else None,
+        reservoir=reservoir,
+        save_replay=get_algo(config.algo).off_policy,
+    )
+    if on_snapshot is not None:
+        on_snapshot(record)
+
+
+def _train_cyclic(config, run_dir, reservoir, last, on_snapshot) -> None:
+    spec = get_algo(config.algo)
+    schedule = CyclicSchedule(config.lr_max, config.timesteps, config.cycles)
+    start_cycle = 1 if last is None else int(last["cycle"]) + 1
+    venv = _build_env(config, reservoir, seed=config.seed + 1000 * (start_cycle - 1))
+    if last is None:
+        model = _new_model(config, venv, schedule, config.seed)
+        step = 0
+    else:
+        path = snapshot_dir(run_dir, last["cycle"])
+        model = spec.cls.load(
+            path / MODEL,
+            env=venv,
+            device="cpu",
+            custom_objects={"learning_rate": schedule, "lr_schedule": schedule},
+        )
+        if (path / REPLAY).is_file():
+            load_replay_buffer(model.replay_buffer, path / REPLAY)
+        vn = find_vec_normalize(venv)
+        if vn is not None:
+            restore_normalization(vn, json.loads((path / NORMALIZATION).read_text()))
+        restore_rng(json.loads((path / RNG).read_text()))
+        # The saved last observation belongs to envs that are gone: start fresh episodes.
+        model._last_obs = None
+        model._last_original_obs = None
+        step = int(model.num_timesteps)
+    model.set_logger(_logger(config, run_dir, resume_from=step if last else None))
+    perturbation = (
+        GradientPerturbation(model, config.perturb_updates)
+        if config.baseline == "random-perturbation"
+        else None
+    )
+
+    def on_cycle_end(cycle: int, t: int) -> None:
+        record = {
+            "index": cycle - 1,
+            "cycle": cycle,
+            "step": int(t),
+            "train_return": recent_return(model),
+            "lr": schedule(1.0),
+            "baseline": config.baseline,
+        }
+        _snapshot(config, run_dir, model, venv, reservoir, record, on_snapshot)
+
+    callback = SeerlCallback(
+        cycle_ends=cycle_ends(config),
+        next_cycle=start_cycle,
+        on_cycle_end=on_cycle_end,
+        schedule=schedule,
+        logs_per_cycle=config.logs_per_cycle,
+        target_kl=config.hyperparameters.get("target_kl", 0.01)
+        if spec.cycles_trust_region
+        else None,
+        perturbation=perturbation,
+        progress_bar=config.progress_bar,
+        total=config.timesteps,
+    )
+    try:
+        model.learn(
+            total_timesteps=config.timesteps - step,
+            callback=callback,
+            log_interval=None,
+            reset_num_timesteps=last is None,
+        )
+    finally:
+        venv.close()
+        model.logger.close()
+
+
+def _train_independent(config, run_dir, reservoir, start_cycle, on_snapshot) -> None:
+    ends = cycle_ends(config)
+    for cycle in range(start_cycle, config.cycles + 1):
+        offset = ends[cycle - 2] if cycle > 1 else 0
+        seed = config.seed + cycle - 1
+        venv = _build_env(config, reservoir, seed=seed)
+        model = _new_model(config, venv, ConstantRate(config.lr_max), seed)
+        logger = _logger(config, run_dir, resume_from=offset if cycle > 1 else None)
+        logger.offset = offset
+        model.set_logger(logger)
+
+        def on_cycle_end(_: int, t: int, cycle=cycle, offset=offset, model=model, venv=venv):
+            record = {
+                "index": cycle - 1,
+                "cycle": cycle,
+                "step": offset + int(t),
+                "train_return": recent_return(model),
+                "lr": config.lr_max,
+                "baseline": config.baseline,
+            }
+            _snapshot(config, run_dir, model, venv, reservoir, record, on_snapshot)
+
+        callback = SeerlCallback(
+            cycle_ends=[ends[cycle - 1] - offset],
+            next_cycle=1,
+            on_cycle_end=on_cycle_end,
+            schedule=None,
+            logs_per_cycle=config.logs_per_cycle,
+            progress_bar=config.progress_bar,
+        )
+        try:
+            model.learn(
+                total_timesteps=ends[cycle - 1] - offset, callback=callback, log_interval=None
+            )
+        finally:
+            venv.close()
+            logger.close()
