@@ -84,6 +84,12 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
     parser.add_argument("--tensorboard", action="store_true", help="also log to RUN_DIR/tb")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument(
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (default 1: small nets train faster on one thread per process)",
+    )
+    parser.add_argument(
         "--config",
         type=Path,
         default=None,
@@ -127,34 +133,11 @@ def _check_out(out: Path, force: bool) -> None:
         )
 
 
-def select_and_export(run_dir: Path, *, members: int, selector: str, out_dir: Path) -> Path:
-    """Selection at the end of training: trainer.select_run when present, else ``last-m``."""
-    try:
-        from trainer.select_run import select_and_export as select
-    except ImportError:  # temporary until the selection module lands: documented last-m
-        from trainer.export import write_run_bundle
-        from trainer.run import list_snapshots
-
-        records = list_snapshots(run_dir)
-        chosen = [int(r["index"]) for r in records[-members:]]
-        weights = [1.0 / len(chosen) if int(r["index"]) in chosen else 0.0 for r in records]
-        return write_run_bundle(
-            run_dir,
-            chosen=chosen,
-            weights=weights,
-            selection={
-                "selector": "last-m",
-                "chosen": chosen,
-                "weights": weights,
-                "note": "placeholder selector: trainer.select_run is not installed",
-            },
-            out_dir=out_dir,
-        )
-    return select(run_dir, members=members, selector=selector, beta=1.0, out_dir=out_dir)
-
-
 def run(command: str, args: argparse.Namespace) -> int:
+    import torch
+
     from trainer.run import load_config
+    from trainer.select_run import select_and_export
     from trainer.train import resolve_config, train
 
     if args.resume is not None:
@@ -195,9 +178,15 @@ def run(command: str, args: argparse.Namespace) -> int:
         members = config.members
         if run_dir.exists() and args.force:
             shutil.rmtree(run_dir)
+    torch.set_num_threads(args.torch_threads)
     train(config, run_dir, resume=args.resume is not None)
     bundle = select_and_export(
-        run_dir, members=members, selector=config.selector, out_dir=run_dir / "bundle"
+        run_dir,
+        members=members,
+        selector=config.selector,
+        beta=1.0,
+        out_dir=run_dir / "bundle",
+        progress=config.progress_bar,
     )
     print(f"run: {run_dir}\nbundle: {bundle}")
     return 0
