@@ -25,6 +25,8 @@ from seerl.policies import (
     PolicySpec,
     box_bounds,
     build_member,
+    c51_q,
+    c51_support,
     finish_action,
     preprocess,
 )
@@ -106,9 +108,11 @@ class StackedEnsemble(torch.nn.Module):
             "squashed_gaussian": ["mean", "log_std"],
             "deterministic": ["action"],
             "qvalues": ["q"],
+            "c51": ["logits"],
         }[head]:
             self.heads[name] = linear(f"head.{name}")
         self.log_std_param = stack("head.log_std") if head == "gaussian" else None  # (m, d)
+        self.support = c51_support(self.spec) if head == "c51" else None  # (atoms,)
         self.bounds = box_bounds(action_space)
 
     def member_policy(self, k: int) -> MemberPolicy:
@@ -148,6 +152,9 @@ class StackedEnsemble(torch.nn.Module):
             return PolicyOutput(action=logits.argmax(-1), logits=logits)
         if spec.head == "qvalues":
             q = out("q").view(m, n, -1, spec.quantiles).mean(-1)
+            return PolicyOutput(action=q.argmax(-1), logits=q)
+        if spec.head == "c51":
+            q = c51_q(out("logits"), self.support)  # (m, N, n)
             return PolicyOutput(action=q.argmax(-1), logits=q)
         if spec.head == "deterministic":
             raw = torch.tanh(out("action"))

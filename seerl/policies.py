@@ -41,10 +41,10 @@ from torch import Tensor, nn
 
 from seerl.spaces import BoxSpace, DiscreteSpace, Space
 
-HEAD_TYPES = ("categorical", "gaussian", "squashed_gaussian", "deterministic", "qvalues")
+HEAD_TYPES = ("categorical", "gaussian", "squashed_gaussian", "deterministic", "qvalues", "c51")
 FEATURE_TYPES = ("flatten", "nature_cnn")
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
-DISCRETE_HEADS = ("categorical", "qvalues")
+DISCRETE_HEADS = ("categorical", "qvalues", "c51")
 # Nature CNN conv stack: (out_channels, kernel, stride) per layer.
 NATURE_CONVS = ((32, 8, 4), (64, 4, 2), (64, 3, 1))
 
@@ -211,6 +211,27 @@ class _Features(nn.Module):
         return x.flatten(1)
 
 
+def c51_atoms(spec: PolicySpec) -> int:
+    atoms = int(spec.head_params.get("atoms", 0))
+    if atoms < 2:
+        raise ValueError(f"a c51 head needs atoms >= 2, got {atoms}")
+    return atoms
+
+
+def c51_support(spec: PolicySpec) -> Tensor:
+    """z_j = linspace(v_min, v_max, atoms) of a c51 head (Bellemare et al. 2017)."""
+    v_min, v_max = float(spec.head_params["v_min"]), float(spec.head_params["v_max"])
+    if not v_min < v_max:
+        raise ValueError(f"a c51 head needs v_min < v_max, got {v_min}, {v_max}")
+    return torch.linspace(v_min, v_max, c51_atoms(spec))
+
+
+def c51_q(logits: Tensor, support: Tensor) -> Tensor:
+    """(..., n * atoms) action-major logits -> Q (..., n) = sum_j softmax_j(logits[a]) z_j."""
+    probs = logits.view(*logits.shape[:-1], -1, support.numel()).softmax(-1)
+    return (probs * support).sum(-1)
+
+
 class _Head(nn.Module):
     def __init__(self, spec: PolicySpec, in_dim: int, action_space: Space) -> None:
         super().__init__()
@@ -225,6 +246,9 @@ class _Head(nn.Module):
             self.log_std = nn.Linear(in_dim, d)
         elif spec.head == "deterministic":
             self.action = nn.Linear(in_dim, d)
+        elif spec.head == "c51":
+            self.logits = nn.Linear(in_dim, d * c51_atoms(spec))
+            self.register_buffer("support", c51_support(spec), persistent=False)
         else:
             self.q = nn.Linear(in_dim, d * spec.quantiles)
 
@@ -267,6 +291,9 @@ def head_output(
         return PolicyOutput(action=logits.argmax(-1), logits=logits)
     if spec.head == "qvalues":
         q = head.q(x).view(x.shape[0], -1, spec.quantiles).mean(-1)
+        return PolicyOutput(action=q.argmax(-1), logits=q)
+    if spec.head == "c51":
+        q = c51_q(head.logits(x), head.support)
         return PolicyOutput(action=q.argmax(-1), logits=q)
     if spec.head == "gaussian":
         mean = head.mean(x)

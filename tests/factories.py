@@ -62,6 +62,15 @@ HEAD_CASES = {
         DiscreteSpace(7),
         DiscreteSpace(2),
     ),
+    "c51": (
+        {
+            "features": {"type": "flatten"},
+            "trunk": {"hidden": [16], "activation": "relu"},
+            "head": {"type": "c51", "atoms": 11, "v_min": -10.0, "v_max": 10.0},
+        },
+        BoxSpace((4,), "float32", np.full(4, -np.inf), np.full(4, np.inf)),
+        DiscreteSpace(3),
+    ),
     "cnn_categorical": (
         {
             "features": {"type": "nature_cnn", "features_dim": 64},

@@ -77,6 +77,10 @@ def _trunk(layers: list[nn.Linear], out: dict[str, Tensor]) -> list[int]:
 def export_policy(model, algo: str) -> tuple[dict, dict[str, Tensor]]:
     """(policy spec JSON, tensors with seerl names) of an SB3 model's acting policy."""
     spec_algo = get_algo(algo)
+    from trainer.algos.export import EXTRA_EXPORTERS
+
+    if spec_algo.name in EXTRA_EXPORTERS:
+        return EXTRA_EXPORTERS[spec_algo.name](model)
     policy = model.policy
     tensors: dict[str, Tensor] = {}
     norm_images = bool(getattr(policy, "normalize_images", True))

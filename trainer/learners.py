@@ -14,6 +14,8 @@ from typing import Any
 from sb3_contrib import QRDQN, TRPO
 from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
 
+from trainer.algos import EXTRA_ALGOS
+
 
 @dataclass(frozen=True)
 class AlgoSpec:
@@ -43,6 +45,7 @@ ALGOS: dict[str, AlgoSpec] = {
     "dqn": AlgoSpec("dqn", DQN, True, False, 1e-4, False, "qvalues"),
     "qrdqn": AlgoSpec("qrdqn", QRDQN, True, False, 5e-5, False, "qvalues"),
 }
+ALGOS.update({name: AlgoSpec(**fields) for name, fields in EXTRA_ALGOS.items()})
 
 
 def get_algo(algo: str) -> AlgoSpec:

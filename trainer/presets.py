@@ -205,6 +205,10 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     },
 }
 
+from trainer.algos import EXTRA_PRESETS  # noqa: E402
+
+PRESETS.update(EXTRA_PRESETS)
+
 
 def preset(algo: str, family: str) -> dict[str, Any]:
     """A copy of the preset of (algo, family); an empty one when RL Zoo has none (SB3 defaults)."""

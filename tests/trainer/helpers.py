@@ -18,7 +18,13 @@ def tiny_settings(algo: str, **extra) -> dict:
     if algo == "trpo":
         settings.update(batch_size=32, n_critic_updates=2)
     if ALGOS[algo].off_policy:
-        settings.update(learning_starts=50, buffer_size=2000, batch_size=32)
+        settings.update(learning_starts=50, buffer_size=2000)
+        if algo != "acer":
+            settings["batch_size"] = 32
+    if algo == "acer":
+        settings.update(n_steps=16, replay_start=100)
+    if algo == "rainbow":
+        settings.update(train_freq=4, atoms=11, v_min=0.0, v_max=50.0)
     if algo in ("dqn", "qrdqn"):
         settings.update(train_freq=4, gradient_steps=1)
     if algo == "qrdqn":

@@ -1,0 +1,146 @@
+"""Small-budget validation of Rainbow, ACER and ACKTR against SB3 learners on CartPole-v1.
+
+Rainbow vs SB3 DQN (same env steps), ACER and ACKTR vs SB3 A2C; each with its trainer preset
+(``trainer.presets`` / ``trainer.algos.EXTRA_PRESETS``, classic family) and a constant learning
+rate (the base learners themselves, no cyclic schedule). Score: mean return of deterministic
+evaluation episodes after training, plus the mean training return of the last 100 episodes;
+mean +- std over seeds. Writes ``results.json`` and ``results.md`` next to this file.
+
+    .venv/bin/python experiments/algos/validate.py --seeds 0 1 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from stable_baselines3 import A2C, DQN
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from trainer.algos import ACER, ACKTR, EXTRA_PRESETS, Rainbow
+from trainer.learners import sb3_kwargs
+from trainer.presets import PRESETS, split_settings
+
+HERE = Path(__file__).resolve().parent
+CLASSES = {"rainbow": Rainbow, "dqn": DQN, "acer": ACER, "acktr": ACKTR, "a2c": A2C}
+COMPARISONS = {"rainbow": "dqn", "acer": "a2c", "acktr": "a2c"}
+
+
+def run_one(algo: str, env_id: str, steps: int, seed: int, eval_episodes: int) -> dict:
+    """Train one learner with its classic preset; return its scores and wall time."""
+    settings = dict({**PRESETS, **EXTRA_PRESETS}[(algo, "classic")])
+    fields, hyper = split_settings(settings)
+    env = make_vec_env(env_id, n_envs=int(fields.get("n_envs", 1)), seed=seed)
+    kwargs = sb3_kwargs(hyper, algo=algo, action_space=env.action_space)
+    model = CLASSES[algo](
+        "MlpPolicy", env, learning_rate=float(fields["lr_max"]), seed=seed, device="cpu", **kwargs
+    )
+    start = time.time()
+    model.learn(total_timesteps=steps)
+    wall = time.time() - start
+    eval_env = make_vec_env(env_id, n_envs=1, seed=10_000 + seed)
+    returns, _ = evaluate_policy(
+        model,
+        eval_env,
+        n_eval_episodes=eval_episodes,
+        deterministic=True,
+        return_episode_rewards=True,
+    )
+    train_return = float(np.mean([ep["r"] for ep in model.ep_info_buffer]))
+    return {
+        "algo": algo,
+        "seed": seed,
+        "steps": steps,
+        "eval_return": float(np.mean(returns)),
+        "train_return_last100": train_return,
+        "wall_s": round(wall, 1),
+    }
+
+
+def summarize(runs: list[dict]) -> dict[str, dict]:
+    table: dict[str, dict] = {}
+    for algo in dict.fromkeys(r["algo"] for r in runs):
+        rows = [r for r in runs if r["algo"] == algo]
+        ev = np.array([r["eval_return"] for r in rows])
+        tr = np.array([r["train_return_last100"] for r in rows])
+        table[algo] = {
+            "steps": rows[0]["steps"],
+            "seeds": [r["seed"] for r in rows],
+            "eval_mean": float(ev.mean()),
+            "eval_std": float(ev.std()),
+            "train_mean": float(tr.mean()),
+            "train_std": float(tr.std()),
+            "wall_s_per_run": float(np.mean([r["wall_s"] for r in rows])),
+        }
+    return table
+
+
+def write_markdown(path: Path, table: dict, command: str, total_wall: float, env_id: str) -> None:
+    lines = [
+        f"# Validation on {env_id} (CPU, torch threads = 1)",
+        "",
+        f"Command: `{command}`  ",
+        f"Total wall time: {total_wall / 60:.1f} min",
+        "",
+        "| learner | steps | eval return (mean ± std) | train return, last 100 ep. | s / run |",
+        "|---|---|---|---|---|",
+    ]
+    for algo, row in table.items():
+        lines.append(
+            f"| {algo} | {row['steps']} | {row['eval_mean']:.1f} ± {row['eval_std']:.1f} | "
+            f"{row['train_mean']:.1f} ± {row['train_std']:.1f} | {row['wall_s_per_run']:.0f} |"
+        )
+    lines += ["", "Pairs compared: " + ", ".join(f"{a} vs {b}" for a, b in COMPARISONS.items())]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="CartPole-v1")
+    parser.add_argument("--algos", nargs="+", default=list(CLASSES))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--q-steps", type=int, default=40_000, help="env steps, Rainbow and DQN")
+    parser.add_argument("--pg-steps", type=int, default=50_000, help="env steps, ACER/ACKTR/A2C")
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--out", type=Path, default=HERE)
+    parser.add_argument(
+        "--runs-from",
+        nargs="+",
+        type=Path,
+        help="only tabulate: read the per-run JSON lines of earlier runs' logs (runs split "
+        "across processes), write the tables, train nothing",
+    )
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    command = "OMP_NUM_THREADS=1 .venv/bin/python experiments/algos/validate.py " + shlex.join(
+        sys.argv[1:] if argv is None else argv
+    )
+    runs, start = [], time.time()
+    if args.runs_from:
+        runs = [json.loads(line) for log in args.runs_from for line in log.read_text().splitlines()
+                if line.startswith('{"algo"')]  # fmt: skip
+        args.algos = []
+        start -= sum(r["wall_s"] for r in runs)  # training time only (parallel logs overlap)
+    for algo in args.algos:
+        steps = args.q_steps if algo in ("rainbow", "dqn") else args.pg_steps
+        for seed in args.seeds:
+            runs.append(run_one(algo, args.env, steps, seed, args.eval_episodes))
+            print(json.dumps(runs[-1]), flush=True)
+    total = time.time() - start
+    table = summarize(runs)
+    args.out.mkdir(parents=True, exist_ok=True)
+    result = {"env": args.env, "command": command, "wall_s": total, "table": table, "runs": runs}
+    (args.out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_markdown(args.out / "results.md", table, command, total, args.env)
+    print((args.out / "results.md").read_text())
+
+
+if __name__ == "__main__":
+    main()

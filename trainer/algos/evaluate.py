@@ -1,0 +1,109 @@
+"""Selection inputs (DESIGN §4) of Rainbow, ACER and ACKTR snapshots: deterministic actions,
+action distributions and each learner's total error L'_i(s) on the K logged one-step transitions.
+
+Notation as ``trainer.errors``: a terminal s' (``done``) has no bootstrap; observations and rewards
+are normalised with the snapshot's statistics when training normalised them. All three evaluate
+with the snapshot's own networks, noise-free (Rainbow's mean weights), in chunks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from trainer.errors import (
+    DEFAULT_CHUNK,
+    _concat,
+    evaluate_snapshot,
+    normalize_observations,
+    normalize_rewards,
+)
+from trainer.types import ActionDistribution, SnapshotEvaluation, Transitions
+
+
+def _chunks(model, tr: Transitions, norm: Mapping | None, chunk_size: int):
+    policy = model.policy
+    for start in range(0, len(tr.rewards), chunk_size):
+        sl = slice(start, start + chunk_size)
+        obs = policy.obs_to_tensor(normalize_observations(tr.obs[sl], norm))[0]
+        next_obs = policy.obs_to_tensor(normalize_observations(tr.next_obs[sl], norm))[0]
+        actions = torch.as_tensor(np.asarray(tr.actions[sl]).astype(np.int64)).reshape(-1, 1)
+        rewards = torch.as_tensor(normalize_rewards(tr.rewards[sl], norm))
+        not_done = 1.0 - torch.as_tensor(np.asarray(tr.dones[sl], np.float32))
+        yield obs, next_obs, actions.to(policy.device), rewards, not_done
+
+
+def _evaluate(model, tr: Transitions, norm, chunk_size: int, fn: Callable) -> SnapshotEvaluation:
+    if len(tr.rewards) == 0:
+        raise ValueError("the run has no sampled transitions to evaluate snapshots on")
+    model.policy.set_training_mode(False)
+    with torch.no_grad():
+        parts = [fn(model, *chunk, model.gamma) for chunk in _chunks(model, tr, norm, chunk_size)]
+    return _concat(parts)
+
+
+def rainbow_terms(model, obs, next_obs, actions, rewards, not_done, gamma) -> SnapshotEvaluation:
+    """Rainbow: the one-step double-Q TD error on the distribution means Q = sum_j p_j z_j,
+    delta = r + gamma (1 - done) Q_target(s', argmax_a Q(s', a)) - Q(s, a); logits = Q."""
+    online, target = model.policy.q_net, model.policy.q_net_target
+    q = online.q_values(obs, noise=False)  # (K, n)
+    selector = online if model.double else target
+    next_a = selector.q_values(next_obs, noise=False).argmax(dim=1, keepdim=True)
+    next_q = target.q_values(next_obs, noise=False).gather(1, next_a).squeeze(1)
+    td = rewards + gamma * not_done * next_q - q.gather(1, actions).squeeze(1)
+    logits = q.cpu().numpy()
+    return SnapshotEvaluation(
+        logits.argmax(axis=1), ActionDistribution("categorical", logits=logits), td.cpu().numpy()
+    )
+
+
+def acer_terms(model, obs, next_obs, actions, rewards, not_done, gamma) -> SnapshotEvaluation:
+    """ACER on one-step data (the logged behaviour probabilities are unknown: rho = 1, so the
+    bias-correction term vanishes for c >= 1):
+    Q_ret = r + gamma (1 - done) V(s'),  V = sum_a pi Q       (Retrace with k = 1)
+    critic = Q_ret - Q(s, a);  policy = -log pi(a|s) (Q_ret - V(s));  L' = critic + policy."""
+    logits, q = model.policy(obs)
+    next_logits, next_q = model.policy(next_obs)
+    values = (logits.softmax(-1) * q).sum(-1)
+    q_ret = rewards + gamma * not_done * (next_logits.softmax(-1) * next_q).sum(-1)
+    critic = q_ret - q.gather(1, actions).squeeze(1)
+    policy = -logits.log_softmax(-1).gather(1, actions).squeeze(1) * (q_ret - values)
+    out = logits.cpu().numpy()
+    return SnapshotEvaluation(
+        out.argmax(axis=1),
+        ActionDistribution("categorical", logits=out),
+        (critic + policy).cpu().numpy(),
+    )
+
+
+def batch_terms(model, batch, gamma: float, terms: Callable) -> SnapshotEvaluation:
+    """``terms`` on a ``trainer.errors.TransitionBatch`` (the trainer's ``selection_terms`` hook)."""
+    actions = torch.as_tensor(batch.actions_np.astype(np.int64), device=batch.device).reshape(-1, 1)
+    return terms(model, batch.obs, batch.next_obs, actions, batch.rewards, batch.not_done, gamma)
+
+
+def evaluate_rainbow(
+    model, transitions: Transitions, normalization: Mapping[str, Any] | None = None
+) -> SnapshotEvaluation:
+    """Actions, softmax(Q) distribution and TD errors of a Rainbow snapshot (see ``_rainbow``)."""
+    return _evaluate(model, transitions, normalization, DEFAULT_CHUNK, rainbow_terms)
+
+
+def evaluate_acer(
+    model, transitions: Transitions, normalization: Mapping[str, Any] | None = None
+) -> SnapshotEvaluation:
+    """Actions, categorical distribution and critic + policy error of an ACER snapshot."""
+    return _evaluate(model, transitions, normalization, DEFAULT_CHUNK, acer_terms)
+
+
+def evaluate_acktr(
+    model, transitions: Transitions, normalization: Mapping[str, Any] | None = None
+) -> SnapshotEvaluation:
+    """ACKTR is A2C with another optimiser: the A2C formula of Eq. 5-7 (``trainer.errors``)."""
+    return evaluate_snapshot(model, "a2c", transitions, normalization)
+
+
+EXTRA_EVALUATORS = {"rainbow": evaluate_rainbow, "acer": evaluate_acer, "acktr": evaluate_acktr}

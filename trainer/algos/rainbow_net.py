@@ -1,0 +1,128 @@
+"""Rainbow's network pieces (Hessel et al. 2018): factorised noisy linear layers (Fortunato et al.
+2018), the dueling distributional network with streams that split only at the final layer
+(Wang et al. 2016; Bellemare et al. 2017), and the C51 projection of the target distribution.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+
+class NoisyLinear(nn.Module):
+    """Linear layer with factorised Gaussian noise (Fortunato et al. 2018, Sec. 3.2).
+
+    W = mu_W + sigma_W * (f(eps_out) f(eps_in)^T), b = mu_b + sigma_b * f(eps_out), with
+    f(x) = sign(x) sqrt(|x|); mu ~ U(-1/sqrt(p), 1/sqrt(p)), sigma = sigma0 / sqrt(p).
+    """
+
+    def __init__(self, in_features: int, out_features: int, sigma0: float = 0.5) -> None:
+        super().__init__()
+        self.in_features, self.out_features = in_features, out_features
+        bound = 1.0 / math.sqrt(in_features)
+        self.weight = nn.Parameter(torch.empty(out_features, in_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(out_features).uniform_(-bound, bound))
+        self.weight_sigma = nn.Parameter(torch.full((out_features, in_features), sigma0 * bound))
+        self.bias_sigma = nn.Parameter(torch.full((out_features,), sigma0 * bound))
+        self.register_buffer("eps_in", torch.zeros(in_features))
+        self.register_buffer("eps_out", torch.zeros(out_features))
+
+    @torch.no_grad()
+    def reset_noise(self) -> None:
+        def f(n: int) -> Tensor:
+            x = torch.randn(n, device=self.eps_in.device)
+            return x.sign() * x.abs().sqrt()
+
+        self.eps_in.copy_(f(self.in_features))
+        self.eps_out.copy_(f(self.out_features))
+
+    def forward(self, x: Tensor, noise: bool = True) -> Tensor:
+        if not noise:
+            return F.linear(x, self.weight, self.bias)
+        weight = self.weight + self.weight_sigma * torch.outer(self.eps_out, self.eps_in)
+        return F.linear(x, weight, self.bias + self.bias_sigma * self.eps_out)
+
+
+class RainbowNetwork(nn.Module):
+    """features -> shared hidden layers -> one final layer with rows [V (atoms); A (n x atoms)].
+
+    ``logits(obs)`` is (B, n_actions, atoms); ``q_values`` the mean of the distribution over the
+    ``support`` (atoms > 1) or the logits themselves (atoms = 1).
+    """
+
+    def __init__(
+        self,
+        features_extractor: nn.Module,
+        features_dim: int,
+        n_actions: int,
+        net_arch: list[int],
+        *,
+        atoms: int,
+        v_min: float,
+        v_max: float,
+        noisy: bool,
+        sigma0: float,
+        dueling: bool,
+    ) -> None:
+        super().__init__()
+        self.features_extractor = features_extractor
+        self.n_actions, self.atoms, self.dueling, self.noisy = n_actions, atoms, dueling, noisy
+
+        def linear(i: int, o: int) -> nn.Module:
+            return NoisyLinear(i, o, sigma0) if noisy else nn.Linear(i, o)
+
+        widths = [features_dim, *net_arch]
+        self.hidden = nn.ModuleList(linear(i, o) for i, o in itertools.pairwise(widths))
+        self.out = linear(widths[-1], (n_actions + int(dueling)) * atoms)
+        self.register_buffer("support", torch.linspace(v_min, v_max, atoms))
+
+    def reset_noise(self) -> None:
+        for m in self.modules():
+            if isinstance(m, NoisyLinear):
+                m.reset_noise()
+
+    def _layer(self, layer: nn.Module, x: Tensor, noise: bool) -> Tensor:
+        return layer(x, noise) if isinstance(layer, NoisyLinear) else layer(x)
+
+    def logits(self, obs: Tensor, noise: bool = True) -> Tensor:
+        x = self.features_extractor(obs)
+        for layer in self.hidden:
+            x = F.relu(self._layer(layer, x, noise))
+        out = self._layer(self.out, x, noise)
+        if not self.dueling:
+            return out.view(-1, self.n_actions, self.atoms)
+        value = out[:, : self.atoms].unsqueeze(1)  # (B, 1, atoms)
+        adv = out[:, self.atoms :].view(-1, self.n_actions, self.atoms)  # (B, n, atoms)
+        return value + adv - adv.mean(dim=1, keepdim=True)  # Wang et al. 2016, Eq. 9
+
+    def q_values(self, obs: Tensor, noise: bool = True) -> Tensor:
+        logits = self.logits(obs, noise)
+        if self.atoms == 1:
+            return logits.squeeze(-1)
+        return (logits.softmax(dim=-1) * self.support).sum(-1)  # Q = sum_j p_j z_j
+
+
+def project_distribution(
+    next_probs: Tensor, returns: Tensor, discounts: Tensor, support: Tensor
+) -> Tensor:
+    """C51 projection of r + discount * z onto ``support`` (Bellemare et al. 2017, Alg. 1).
+
+    next_probs (B, atoms), returns/discounts (B,) -> (B, atoms) target probabilities.
+    """
+    atoms = support.numel()
+    v_min, v_max = float(support[0]), float(support[-1])
+    delta_z = (v_max - v_min) / (atoms - 1)
+    tz = (returns[:, None] + discounts[:, None] * support[None, :]).clamp(v_min, v_max)
+    b = (tz - v_min) / delta_z  # (B, atoms) fractional atom index
+    lower, upper = b.floor().long(), b.ceil().long()
+    # b on an atom exactly (lower == upper): give its whole mass to that atom
+    lower[(upper > 0) & (lower == upper)] -= 1
+    upper[(lower < atoms - 1) & (lower == upper)] += 1
+    target = torch.zeros_like(next_probs)
+    target.scatter_add_(1, lower, next_probs * (upper.to(b.dtype) - b))
+    target.scatter_add_(1, upper, next_probs * (b - lower.to(b.dtype)))
+    return target
