@@ -14,9 +14,10 @@ from typing import Any, Literal
 import msgpack
 import numpy as np
 
+from seerl.arrays import array_from_map, array_to_map, is_array_map
+
 Codec = Literal["json", "msgpack"]
 CODECS: dict[str, str] = {"json": "application/json", "msgpack": "application/msgpack"}
-NDARRAY_KEY = "__ndarray__"
 
 
 def check_codec(codec: str) -> Codec:
@@ -40,25 +41,14 @@ def _to_plain(value: Any) -> Any:
 
 def _pack_default(value: Any) -> Any:
     if isinstance(value, np.ndarray):
-        array = np.require(value, requirements="C")  # keeps 0-d arrays 0-d
-        if array.dtype.byteorder == ">":
-            array = array.astype(array.dtype.newbyteorder("<"))
-        return {
-            NDARRAY_KEY: True,
-            "dtype": array.dtype.name,
-            "shape": list(array.shape),
-            "data": array.tobytes(),
-        }
+        return array_to_map(value)
     if isinstance(value, np.generic):
         return value.item()
     raise TypeError(f"cannot encode {type(value).__name__} as msgpack")
 
 
 def _unpack_hook(obj: dict) -> Any:
-    if obj.get(NDARRAY_KEY) is True:
-        dtype = np.dtype(obj["dtype"]).newbyteorder("<")
-        return np.frombuffer(obj["data"], dtype=dtype).reshape(obj["shape"]).copy()
-    return obj
+    return array_from_map(obj).copy() if is_array_map(obj) else obj
 
 
 def encode(body: dict, codec: Codec) -> bytes:

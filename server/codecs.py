@@ -14,11 +14,12 @@ way (little-endian), so a client decodes both directions with one hook. JSON car
 from __future__ import annotations
 
 import json
-import math
 from typing import Any
 
 import msgpack
 import numpy as np
+
+from seerl.arrays import NDARRAY_KEY, array_from_map, array_to_map
 
 JSON = "application/json"
 MSGPACK = "application/msgpack"
@@ -28,8 +29,6 @@ MSGPACK_TYPES = frozenset(
 )
 JSON_TYPES = frozenset({JSON, "text/json"})
 ACCEPTED_TYPES = (JSON, MSGPACK, "application/x-msgpack")
-NDARRAY_KEY = "__ndarray__"
-MAX_NDIM = 16
 
 
 class CodecError(ValueError):
@@ -59,31 +58,9 @@ def media_type(content_type: str | None) -> str:
 
 def _ndarray_from_map(obj: dict) -> np.ndarray:
     try:
-        dtype = np.dtype(obj["dtype"])
-        shape = tuple(obj["shape"])
-        data = obj["data"]
-    except (KeyError, TypeError) as exc:
-        raise CodecError(
-            "an __ndarray__ map needs 'dtype' (e.g. 'uint8'), 'shape' (list of ints) and "
-            f"'data' (bytes): {exc}"
-        ) from None
-    if dtype.kind not in "biuf" or dtype.hasobject:
-        raise CodecError(
-            f"__ndarray__ dtype {dtype.str!r}: expected a bool, integer or float dtype"
-        )
-    if len(shape) > MAX_NDIM or not all(
-        isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape
-    ):
-        raise CodecError(f"__ndarray__ shape {list(shape)!r}: expected a list of ints >= 0")
-    if not isinstance(data, bytes | bytearray | memoryview):
-        raise CodecError("__ndarray__ 'data' must be msgpack bin (raw bytes in C order)")
-    expected = math.prod(shape) * dtype.itemsize
-    if len(data) != expected:
-        raise CodecError(
-            f"__ndarray__ data has {len(data)} bytes; shape {list(shape)} of {dtype.name} needs "
-            f"{expected}"
-        )
-    return np.frombuffer(data, dtype=dtype).reshape(shape)
+        return array_from_map(obj)
+    except ValueError as exc:
+        raise CodecError(str(exc)) from None
 
 
 def _msgpack_hook(obj: dict) -> Any:
@@ -129,15 +106,7 @@ def _to_json(obj: Any) -> Any:
 
 def _to_msgpack(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
-        arr = obj if obj.flags.c_contiguous else obj.copy(order="C")  # keeps 0-d arrays 0-d
-        if arr.dtype.byteorder == ">":
-            arr = arr.astype(arr.dtype.newbyteorder("<"))
-        return {
-            NDARRAY_KEY: True,
-            "dtype": arr.dtype.name,
-            "shape": list(arr.shape),
-            "data": arr.tobytes(),
-        }
+        return array_to_map(obj)
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"cannot encode {type(obj).__name__} as msgpack")
