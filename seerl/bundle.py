@@ -16,10 +16,13 @@ anything, and refuses paths that leave the bundle (``..``, absolute paths, symli
 
 from __future__ import annotations
 
+import ctypes
+import errno
 import hashlib
 import json
 import os
 import shutil
+import sys
 import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -40,6 +43,7 @@ MANIFEST = "manifest.json"
 SELECTION = "selection.json"
 NORMALIZATION = "normalization.safetensors"
 MAX_JSON_BYTES = 64 * 1024 * 1024  # a manifest or selection file past this is not ours
+ALLOWED_SUFFIXES = (".safetensors", ".json")  # the only kinds of file a bundle holds
 
 
 class BundleError(ValueError):
@@ -184,15 +188,23 @@ def write_bundle(
     ordered = {"format_version": FORMAT_VERSION, "bundle_id": man["bundle_id"]}
     ordered.update({k: v for k, v in man.items() if k not in ordered})
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    tmp: Path | None = None
     try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
         for name, data in blobs.items():
             _fsync_write(tmp / name, data)
         _fsync_write(tmp / MANIFEST, _json_dumps(ordered))  # last: its presence means complete
         _replace_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+    except BaseException as exc:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError):  # a full disk, a read-only or vanished directory, ...
+            raise BundleError(
+                f"cannot write the bundle {out}: {exc.strerror or exc}"
+                f"{f' ({exc.filename})' if exc.filename else ''}; nothing was half-written and "
+                "the previous bundle there, if any, is untouched"
+            ) from exc
         raise
     return out
 
@@ -208,10 +220,46 @@ def _bundle_id(manifest: Mapping[str, Any], files: Mapping[str, str]) -> str:
     return f"{env}-{algo}-{content.hexdigest()[:12]}"
 
 
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2  # linux/fs.h
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one atomic step (Linux ``renameat2(RENAME_EXCHANGE)``).
+
+    False where the platform or file system cannot, so the caller falls back to two renames.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):  # no libc symbol (glibc < 2.28, musl)
+        return False
+    renameat2.argtypes = [
+        ctypes.c_int,
+        ctypes.c_char_p,
+        ctypes.c_int,
+        ctypes.c_char_p,
+        ctypes.c_uint,
+    ]
+    if renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):
+        return False
+    raise OSError(err, os.strerror(err), str(a), None, str(b))
+
+
 def _replace_dir(new: Path, target: Path) -> None:
     """Move ``new`` to ``target``; an existing ``target`` is kept until ``new`` is in place."""
     if not target.exists():
         os.replace(new, target)
+        return
+    # Two renames (target -> old, new -> target) leave NO bundle at ``target`` when the process
+    # dies between them (found by tests/reliability/test_training_faults.py, which crashes a write
+    # at every step). One exchange has no such moment: ``target`` is the old or the new bundle.
+    if _exchange(new, target):
+        shutil.rmtree(new, ignore_errors=True)  # ``new`` now holds the previous bundle
         return
     old = target.with_name(f".{target.name}.old-{os.getpid()}")
     if old.exists():
@@ -259,6 +307,8 @@ def read_manifest(path: str | os.PathLike) -> dict:
     root = Path(path)
     if not root.is_dir():
         raise BundleError(f"{root}: not a bundle directory")
+    if (root / MANIFEST).is_symlink():  # like every file of a bundle, it must live inside it
+        raise BundleError(f"{MANIFEST}: symlinks are not allowed inside a bundle")
     manifest = _read_json(root / MANIFEST, MANIFEST)
     if not isinstance(manifest, dict):
         raise BundleError(f"{MANIFEST}: expected a JSON object")
@@ -297,6 +347,11 @@ def verify_bundle(path: str | os.PathLike) -> dict:
     manifest = read_manifest(root)
     for name, digest in manifest["files"].items():
         file = _safe_member_path(root, name)
+        if not name.endswith(ALLOWED_SUFFIXES):
+            raise BundleError(
+                f"{name}: a bundle holds only safetensors and JSON files (no pickle, no "
+                "checkpoints that need code to load)"
+            )
         if not file.is_file():
             raise BundleError(f"{name}: listed in the manifest but missing")
         actual = sha256_file(file)
@@ -304,13 +359,44 @@ def verify_bundle(path: str | os.PathLike) -> dict:
             raise BundleError(
                 f"{name}: sha256 mismatch (manifest {str(digest)[:12]}…, file {actual[:12]}…)"
             )
+        if name.endswith(".safetensors"):
+            _check_safetensors_header(file, name)
     for record in manifest["members"]:
         name = member_file(int(record["index"]))
         if name not in manifest["files"]:
             raise BundleError(
                 f"{name}: member {record['index']} has no weights file in the manifest"
             )
+    _check_no_unlisted_files(root, manifest["files"])
     return manifest
+
+
+def _check_safetensors_header(file: Path, name: str) -> None:
+    """A safetensors file starts with its header's length (u64 LE) and the JSON header ``{``.
+
+    Checked before anything parses the file, so a pickle or a torch.save zip under a
+    ``.safetensors`` name is refused by name (tests/reliability/bad_bundles.py).
+    """
+    with open(file, "rb") as fh:
+        head = fh.read(9)
+    size = file.stat().st_size
+    if len(head) < 9 or head[8:9] != b"{" or int.from_bytes(head[:8], "little") > size - 8:
+        kind = "a pickle" if head[:1] == b"\x80" else "a zip" if head[:2] == b"PK" else "other data"
+        raise BundleError(f"{name}: not a safetensors file (it holds {kind})")
+
+
+def _check_no_unlisted_files(root: Path, files: Mapping[str, str]) -> None:
+    """A bundle is its manifest and the files it lists: anything else (a pickle dropped in next
+    to the weights, say) is refused rather than silently carried along."""
+    listed = {str(PurePosixPath(name)) for name in files} | {MANIFEST}
+    for dirpath, dirnames, filenames in os.walk(root):
+        for entry in filenames + [d for d in dirnames if (Path(dirpath) / d).is_symlink()]:
+            rel = (Path(dirpath) / entry).relative_to(root).as_posix()
+            if rel not in listed:
+                raise BundleError(
+                    f"{rel}: not listed in the manifest; a bundle holds only {MANIFEST} and the "
+                    "files it lists"
+                )
 
 
 def _load_safetensors(root: Path, name: str) -> dict[str, Tensor]:
@@ -365,5 +451,13 @@ def load_bundle(path: str | os.PathLike, members: str | Iterable[int] = "selecte
     try:
         bundle.ensemble()  # names and shapes must fit the spec
     except ValueError as exc:
-        raise BundleError(f"{member_file(int(chosen[0]['index']))}: {exc}") from exc
+        # Name the member whose weights do not fit, not always the first one.
+        culprit = chosen[0]
+        for record, weights in zip(chosen, tensors, strict=True):
+            try:
+                build_member(bundle.spec, bundle.observation_space, bundle.action_space, weights)
+            except ValueError:
+                culprit = record
+                break
+        raise BundleError(f"{member_file(int(culprit['index']))}: {exc}") from exc
     return bundle

@@ -150,7 +150,8 @@ def check_observations(obs: np.ndarray, space: Space, *, batched: bool) -> np.nd
             lo, hi = float(np.min(space.low)), float(np.max(space.high))
             raise ValueError(f"observation values must lie in [{lo:g}, {hi:g}] ({target})")
         return arr.astype(target, copy=False)
-    with np.errstate(over="ignore", invalid="ignore"):  # too large for float32 -> inf, refused below
+    # A value too large for float32 becomes inf here and is refused just below.
+    with np.errstate(over="ignore", invalid="ignore"):
         arr = arr.astype(np.float32, copy=False)
     if not np.all(np.isfinite(arr)):
         raise ValueError("observations must be finite: found NaN or Inf")

@@ -86,9 +86,22 @@ def build_parser(command: str) -> argparse.ArgumentParser:
     )
     parser.add_argument("--log-level", default=None, help="uvicorn log level (info)")
     parser.add_argument(
-        "--ray", action="store_true", help="run as a Ray Serve deployment (not available yet)"
+        "--ray",
+        action="store_true",
+        help="run as a Ray Serve deployment (extra 'ray'; docs/ray.md); --host/--port are Serve's",
     )
-    parser.add_argument("--replicas", type=int, default=None, help="Ray Serve replicas (--ray)")
+    parser.add_argument(
+        "--replicas", type=int, default=None, help="Ray Serve replicas, each loads the bundle (2)"
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster to join (e.g. auto, HOST:6379, ray://HOST:10001); default: start a "
+        "local Ray",
+    )
+    parser.add_argument(
+        "--replica-cpus", type=float, default=None, help="logical CPUs per Ray replica (1)"
+    )
     return parser
 
 
@@ -115,16 +128,63 @@ def _environment(args: argparse.Namespace) -> dict[str, str]:
     return {f"SEERL_{k.upper()}": str(v) for k, v in values.items() if v is not None}
 
 
-def run(command: str, args: argparse.Namespace) -> int:
-    if args.ray or args.replicas is not None:
-        raise ServeError(
-            "--ray/--replicas: the Ray Serve deployment is not available yet (issue 8); "
-            "use --workers N for several processes"
+def _check_ray_flags(args: argparse.Namespace) -> None:
+    ray_only = [
+        flag
+        for flag, value in (
+            ("--replicas", args.replicas),
+            ("--address", args.address),
+            ("--replica-cpus", args.replica_cpus),
         )
-    import uvicorn
+        if value is not None
+    ]
+    if not args.ray:
+        if ray_only:
+            raise ServeError(f"{', '.join(ray_only)} only apply with --ray")
+        return
+    if args.workers is not None:
+        raise ServeError("--workers is uvicorn's; with --ray use --replicas N")
+    if args.token is not None or os.environ.get("SEERL_TOKEN"):
+        raise ServeError(
+            "--ray serves without /admin/reload (a reload would reach one replica); "
+            "redeploy with the new bundle instead (docs/ray.md)"
+        )
+    try:
+        import ray  # noqa: F401
+        from ray import serve  # noqa: F401
+    except ImportError:
+        raise ServeError("--ray needs Ray Serve: pip install 'seerl[ray]' (ray[serve])") from None
 
+
+def _serve_on_ray(args: argparse.Namespace, settings: ServerSettings, bundle, manifest) -> int:
+    from server.ray_serve import RayOptions, serve_forever
+
+    options = RayOptions(
+        replicas=2 if args.replicas is None else args.replicas,
+        address=args.address,
+        replica_cpus=1.0 if args.replica_cpus is None else args.replica_cpus,
+        max_ongoing_requests=settings.max_concurrency,
+    )
+    if options.replicas < 1 or options.replica_cpus <= 0:
+        raise ServeError("--replicas must be >= 1 and --replica-cpus > 0")
+    environment = {k: v for k, v in os.environ.items() if k.startswith("SEERL_")}
+    return serve_forever(
+        environment,
+        bundle,
+        str(manifest["bundle_id"]),
+        host=settings.host,
+        port=settings.port,
+        options=options,
+        access_log=settings.access_log,
+        log_level=settings.log_level,
+    )
+
+
+def run(command: str, args: argparse.Namespace) -> int:
+    _check_ray_flags(args)
     from seerl.bundle import BundleError, verify_bundle
     from server.runtime import resolve_bundle_path
+    from server.uvicorn_runner import run_uvicorn
 
     os.environ.update(_environment(args))
     settings = ServerSettings()
@@ -133,20 +193,11 @@ def run(command: str, args: argparse.Namespace) -> int:
     except FileNotFoundError as exc:
         raise ServeError(f"no BUNDLE_DIR given and {exc}") from None
     try:
-        verify_bundle(bundle)
+        manifest = verify_bundle(bundle)
     except BundleError as exc:
         raise ServeError(f"cannot serve {bundle}: {exc}") from None
     os.environ["SEERL_BUNDLE"] = str(bundle.resolve())
-    uvicorn.run(
-        "server.app:create_app",
-        factory=True,
-        host=settings.host,
-        port=settings.port,
-        workers=settings.workers,
-        lifespan="on",
-        ws_max_size=settings.max_body_bytes + 64 * 1024,
-        timeout_graceful_shutdown=int(settings.drain_timeout_s) or None,
-        access_log=settings.access_log,
-        log_level=settings.log_level,
-    )
+    if args.ray:
+        return _serve_on_ray(args, settings, bundle, manifest)
+    run_uvicorn(settings)
     return 0

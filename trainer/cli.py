@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import tomllib
 
+from seerl.cli import CommandError
 from trainer.config import BASELINES, coerce_value
 from trainer.learners import ALGOS
 from trainer.presets import set_nested
@@ -133,6 +137,21 @@ def _check_out(out: Path, force: bool) -> None:
         )
 
 
+@contextlib.contextmanager
+def _disk_full_is_a_user_error(run_dir: Path) -> Iterator[None]:
+    """A full disk (or quota) ends ``seerl train`` with one line that says what to do, not a
+    traceback; snapshots are written atomically, so the complete ones stay resumable."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        raise CommandError(
+            f"no space left on device while writing {exc.filename or run_dir}: free some space, "
+            f"then continue with --resume {run_dir} (complete snapshots are kept)"
+        ) from None
+
+
 def run(command: str, args: argparse.Namespace) -> int:
     import torch
 
@@ -179,14 +198,15 @@ def run(command: str, args: argparse.Namespace) -> int:
         if run_dir.exists() and args.force:
             shutil.rmtree(run_dir)
     torch.set_num_threads(args.torch_threads)
-    train(config, run_dir, resume=args.resume is not None)
-    bundle = select_and_export(
-        run_dir,
-        members=members,
-        selector=config.selector,
-        beta=1.0,
-        out_dir=run_dir / "bundle",
-        progress=config.progress_bar,
-    )
+    with _disk_full_is_a_user_error(run_dir):
+        train(config, run_dir, resume=args.resume is not None)
+        bundle = select_and_export(
+            run_dir,
+            members=members,
+            selector=config.selector,
+            beta=1.0,
+            out_dir=run_dir / "bundle",
+            progress=config.progress_bar,
+        )
     print(f"run: {run_dir}\nbundle: {bundle}")
     return 0

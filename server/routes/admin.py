@@ -65,7 +65,8 @@ async def reload(request: Request, state: State) -> ReloadResponse:
         loaded = await state.runtime.load(body.bundle)
     except (BundleError, OSError, ValueError) as exc:
         state.metrics.reloads.labels(outcome="refused").inc()
-        log.warning("reload of %s refused: %s", body.bundle, exc)
+        # %r: the path comes from the request, and newlines in it must not forge log lines
+        log.warning("reload of %r refused: %r", body.bundle, str(exc))
         raise ApiError(
             422, f"bundle refused, still serving {previous_id or 'nothing'}: {exc}"
         ) from None

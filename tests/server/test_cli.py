@@ -20,9 +20,19 @@ def test_a_directory_that_is_not_a_bundle(capsys, tmp_path):
     assert "manifest.json: missing" in capsys.readouterr().err
 
 
-def test_ray_is_not_available_yet(capsys, bundles):
-    assert main(["serve", str(bundles["squashed_gaussian"]), "--ray", "--replicas", "2"]) == 2
-    assert "issue 8" in capsys.readouterr().err
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--replicas", "2"], "only apply with --ray"),
+        (["--address", "auto"], "only apply with --ray"),
+        (["--ray", "--workers", "2"], "with --ray use --replicas"),
+        (["--ray", "--token", "t"], "without /admin/reload"),
+    ],
+)
+def test_ray_flags_are_checked_before_ray_starts(capsys, bundles, flags, message):
+    # Ray itself is tested in tests/ray (marker `ray`); these fail before it is imported.
+    assert main(["serve", str(bundles["squashed_gaussian"]), *flags]) == 2
+    assert message in capsys.readouterr().err
 
 
 def test_flags_become_environment():

@@ -1,0 +1,67 @@
+"""``seerl experiment``'s grid file and summary (no training here; tests/ray runs a grid)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from seerl.cli import main
+from trainer.experiment import METHODS, RunSpec, load_grid, markdown_table, summarize
+
+REPO = Path(__file__).resolve().parents[2]
+GRID = REPO / "experiments" / "grids" / "tiny.toml"
+BASE = 'envs = ["CartPole-v1"]\nalgos = ["ppo"]\nseeds = [0, 1]\nmethods = ["seerl"]\n'
+
+
+def test_the_shipped_grid_expands_to_every_cell():
+    grid = load_grid(GRID)
+    assert len(grid.runs) == 4 and len({r.name for r in grid.runs}) == 4
+    seerl = next(r for r in grid.runs if r.method == "seerl")
+    assert seerl.settings == {"n_steps": 256, "batch_size": 64} and seerl.episodes == 3
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_methods_map_onto_train_arguments(method):
+    args = RunSpec("CartPole-v1", "ppo", method, 0, 1000, cycles=4, members=2).train_arguments()
+    assert args["baseline"] == METHODS[method].baseline
+    assert (args["cycles"], args["members"]) == ((1, 1) if method == "plain" else (4, 2))
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (BASE.replace('"ppo"', '"nope"') + "[train]\ntimesteps = 10\n", "unknown algorithm"),
+        (BASE.replace('"seerl"', '"b2"') + "[train]\ntimesteps = 10\n", "unknown method"),
+        (BASE, "needs timesteps"),
+        (BASE + "[train]\ntimesteps = 10\nepochs = 3\n", "unknown [train] keys"),
+        (BASE + "colour = 1\n[train]\ntimesteps = 10\n", "unknown keys"),
+        (BASE.replace("[0, 1]", "[]") + "[train]\ntimesteps = 10\n", "non-empty list"),
+        (BASE + "[train]\ntimesteps = 10\n[algo_settings.sac]\ntau = 1\n", "not in the grid"),
+        ("envs = [", "not valid TOML"),
+    ],
+)
+def test_bad_grids_fail_with_a_message(tmp_path, text, message):
+    path = tmp_path / "grid.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        load_grid(path)
+
+
+def test_a_grid_that_cannot_train_fails_before_any_run(tmp_path, capsys):
+    path = tmp_path / "grid.toml"
+    path.write_text(BASE + "[train]\ntimesteps = 100\ncycles = 2\n")  # PPO's rollout > a cycle
+    assert main(["experiment", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert "rollout" in capsys.readouterr().err
+    assert not any((tmp_path / "out").glob("*__*"))
+
+
+def test_summary_is_mean_and_sample_std_over_seeds():
+    def result(method: str, seed: int, mean: float) -> dict:
+        spec = RunSpec("CartPole-v1", "ppo", method, seed, 100, episodes=2)
+        return {"spec": spec.__dict__, "mean_return": mean}
+
+    rows = summarize([result("seerl", 0, 10.0), result("seerl", 1, 20.0), result("plain", 0, 5.0)])
+    assert [(r["method"], r["mean_return"]) for r in rows] == [("plain", 5.0), ("seerl", 15.0)]
+    assert rows[1]["std_return"] == pytest.approx(7.0710678) and rows[0]["std_return"] == 0.0
+    assert "| CartPole-v1 | ppo | seerl | 2 | 15.0 ± 7.1 |" in markdown_table(rows)

@@ -1,0 +1,443 @@
+"""``seerl experiment GRID.toml``: a grid of trainings and evaluations, locally or as Ray tasks.
+
+A grid is envs x algorithms x seeds x methods (:data:`METHODS`: SEERL, the plain learner, B1,
+B3). Every run trains into its own directory under ``--out``, writes its bundle, evaluates it
+in-process (:func:`trainer.evaluation.evaluate_bundle`) and, last, writes ``done.json``
+atomically; a run with that marker is skipped, so an interrupted grid resumes where it stopped (an
+unfinished run continues from its last snapshot). With ``--ray`` each run is a Ray task with one
+CPU (on a local Ray, or the cluster at ``--address``); without it the same runs go one after
+another in this process. At the end ``summary.json`` and ``summary.md`` give, per env / algorithm
+/ method, the mean ± std over seeds of each run's mean evaluation return.
+
+Grid file (see ``experiments/grids/tiny.toml``)::
+
+    envs = ["CartPole-v1"]
+    algos = ["ppo"]
+    seeds = [0, 1]
+    methods = ["seerl", "plain"]
+    [train]          # seerl train's arguments: timesteps, cycles, members, n_envs, lr_max, selector
+    timesteps = 4096
+    [eval]           # episodes, seed, strategy, max_episode_steps
+    episodes = 5
+    [settings]       # preset overrides for every algorithm (keys as seerl train --set)
+    [algo_settings.ppo]  # ... for one algorithm (wins over [settings])
+    n_steps = 256
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+DONE = "done.json"  # the marker of a finished run: its result, written last and atomically
+SUMMARY = "summary"  # summary.json + summary.md in --out
+
+
+@dataclass(frozen=True)
+class Method:
+    """How one grid method maps onto ``seerl train``."""
+
+    baseline: str  # trainer.config.BASELINES
+    single: bool  # one run of T steps, one member: the learner alone, its final policy
+    help: str
+
+
+METHODS: dict[str, Method] = {
+    "seerl": Method("none", False, "cyclic cosine LR (Eq. 1), M snapshots, selection of m"),
+    "plain": Method(
+        "independent", True, "the base learner alone for T steps at its usual constant rate"
+    ),
+    "b1": Method("independent", False, "B1: M independent learners of T/M steps, selection of m"),
+    "b3": Method("random-perturbation", False, "B3: cyclic LR with randomised gradients"),
+}
+
+TRAIN_KEYS = {"timesteps", "cycles", "members", "n_envs", "lr_max", "selector"}
+EVAL_KEYS = {"episodes", "seed", "strategy", "max_episode_steps"}
+GRID_KEYS = {"envs", "algos", "seeds", "methods", "train", "eval", "settings", "algo_settings"}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One cell of the grid: everything a worker needs, picklable and JSON-able."""
+
+    env_id: str
+    algo: str
+    method: str
+    seed: int
+    timesteps: int
+    cycles: int = 5  # M for seerl/b1/b3; plain always trains one cycle
+    members: int | None = None  # m; default min(3, cycles), as seerl train
+    n_envs: int | None = None
+    lr_max: float | None = None
+    selector: str = "qp"
+    settings: dict = field(default_factory=dict)  # preset overrides (--set)
+    episodes: int = 10  # evaluation episodes of the bundle
+    eval_seed: int = 10_000  # first evaluation reset seed (disjoint from training seeds)
+    strategy: str | None = None  # evaluation strategy; None: the bundle's default
+    max_episode_steps: int | None = None
+
+    @property
+    def name(self) -> str:
+        """The run's directory name: unique in the grid, safe as a path."""
+        env = self.env_id.replace("/", "_")
+        return f"{env}__{self.algo}__{self.method}__seed{self.seed}"
+
+    def train_arguments(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`trainer.train.resolve_config` (besides env, algo, T)."""
+        method = METHODS[self.method]
+        single = method.single
+        return {
+            "cycles": 1 if single else self.cycles,
+            "members": 1 if single else self.members or min(3, self.cycles),
+            "lr_max": self.lr_max,
+            "seed": self.seed,
+            "n_envs": self.n_envs,
+            "baseline": method.baseline,
+            "selector": "last-m" if single else self.selector,
+            "settings": self.settings,
+            "progress_bar": False,
+        }
+
+
+@dataclass(frozen=True)
+class Grid:
+    runs: tuple[RunSpec, ...]
+    source: str  # the grid file
+
+
+def _list(table: dict, key: str, kind: type) -> list:
+    value = table.get(key)
+    if not isinstance(value, list) or not value or not all(isinstance(v, kind) for v in value):
+        raise ValueError(
+            f"grid: {key!r} must be a non-empty list of {kind.__name__}, got {value!r}"
+        )
+    return value
+
+
+def load_grid(path: str | os.PathLike) -> Grid:
+    """Read and validate a grid file; nothing is trained or written here."""
+    from trainer.learners import ALGOS
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"grid file {path}: no such file")
+    try:
+        table = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"grid file {path}: not valid TOML ({exc})") from exc
+    unknown = sorted(set(table) - GRID_KEYS)
+    if unknown:
+        raise ValueError(f"grid: unknown keys {unknown}; known: {sorted(GRID_KEYS)}")
+    envs, algos = _list(table, "envs", str), _list(table, "algos", str)
+    seeds, methods = _list(table, "seeds", int), _list(table, "methods", str)
+    for algo in algos:
+        if algo not in ALGOS:
+            raise ValueError(f"grid: unknown algorithm {algo!r}; choose from {sorted(ALGOS)}")
+    for method in methods:
+        if method not in METHODS:
+            raise ValueError(f"grid: unknown method {method!r}; choose from {sorted(METHODS)}")
+    train, evaluation = table.get("train", {}), table.get("eval", {})
+    for label, given, known in (("train", train, TRAIN_KEYS), ("eval", evaluation, EVAL_KEYS)):
+        extra = sorted(set(given) - known)
+        if extra:
+            raise ValueError(f"grid: unknown [{label}] keys {extra}; known: {sorted(known)}")
+    if "timesteps" not in train:
+        raise ValueError("grid: [train] needs timesteps")
+    per_algo = table.get("algo_settings", {})
+    stray = sorted(set(per_algo) - set(algos))
+    if stray:
+        raise ValueError(f"grid: [algo_settings] names algorithms not in the grid: {stray}")
+    eval_args = {("eval_seed" if k == "seed" else k): v for k, v in evaluation.items()}
+    runs = tuple(
+        RunSpec(
+            env_id=env,
+            algo=algo,
+            method=method,
+            seed=seed,
+            settings={**table.get("settings", {}), **per_algo.get(algo, {})},
+            **train,
+            **eval_args,
+        )
+        for env in envs
+        for algo in algos
+        for method in methods
+        for seed in seeds
+    )
+    return Grid(runs, str(path))
+
+
+def check_grid(grid: Grid) -> None:
+    """Resolve every run's config once per (env, algo, method): bad grids fail before any run."""
+    from trainer.train import resolve_config
+
+    seen = set()
+    for spec in grid.runs:
+        key = (spec.env_id, spec.algo, spec.method)
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            resolve_config(spec.env_id, spec.algo, spec.timesteps, **spec.train_arguments())
+        except ValueError as exc:
+            raise ValueError(f"grid run {spec.name}: {exc}") from exc
+
+
+def _write_json_atomic(path: Path, document: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(document, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def read_done(run_dir: Path) -> dict | None:
+    """The result of a finished run, or None when it has not finished."""
+    marker = run_dir / DONE
+    return json.loads(marker.read_text()) if marker.is_file() else None
+
+
+def run_one(spec: RunSpec, run_dir: str) -> dict:
+    """Train, select, evaluate one run into ``run_dir``; the done marker goes last.
+
+    Called in-process or as a Ray task (then on whichever node Ray picks: ``--out`` must be
+    storage every node sees). Continues an unfinished run of the same config from its last
+    snapshot; a directory of another config is replaced.
+    """
+    from trainer.config import CONFIG_FILE
+    from trainer.evaluation import evaluate_bundle
+    from trainer.select_run import select_and_export
+    from trainer.train import resolve_config, train
+
+    root = Path(run_dir)
+    done = read_done(root)
+    if done is not None:
+        return done
+    start = time.monotonic()
+    config = resolve_config(spec.env_id, spec.algo, spec.timesteps, **spec.train_arguments())
+    resume = False
+    if (root / CONFIG_FILE).is_file():
+        previous = json.loads((root / CONFIG_FILE).read_text())
+        resume = previous == config.to_json()
+        if not resume:
+            shutil.rmtree(root)
+    elif root.exists():
+        shutil.rmtree(root)  # a run that died before writing its config
+    train(config, root, resume=resume)
+    bundle = select_and_export(
+        root,
+        members=config.members,
+        selector=config.selector,
+        out_dir=root / "bundle",
+        progress=False,
+    )
+    returns = evaluate_bundle(
+        bundle,
+        episodes=spec.episodes,
+        seed=spec.eval_seed,
+        strategy=spec.strategy,
+        max_episode_steps=spec.max_episode_steps,
+    )
+    manifest = json.loads((Path(bundle) / "manifest.json").read_text())
+    result = {
+        "run": spec.name,
+        "spec": asdict(spec),
+        "bundle": str(bundle),
+        "bundle_id": manifest["bundle_id"],
+        "members": [int(m["index"]) for m in manifest["members"] if m.get("selected")],
+        "returns": returns,
+        "mean_return": statistics.fmean(returns),
+        "seconds": time.monotonic() - start,
+        "resumed": resume,
+        "node": os.uname().nodename,
+        "pid": os.getpid(),
+    }
+    _write_json_atomic(root / DONE, result)
+    return result
+
+
+# --------------------------------------------------------------------------- running the grid
+
+
+def _run_local(pending: list[tuple[RunSpec, Path]], report) -> list[dict]:
+    failures = []
+    for spec, run_dir in pending:
+        try:
+            report(run_one(spec, str(run_dir)))
+        except Exception as exc:  # one bad run must not lose the others' results
+            failures.append({"run": spec.name, "error": f"{type(exc).__name__}: {exc}"})
+            report(None, failures[-1])
+    return failures
+
+
+def _run_on_ray(
+    pending: list[tuple[RunSpec, Path]], report, *, address: str | None, num_cpus: int | None
+) -> list[dict]:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--ray needs Ray: pip install 'seerl[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        if address:
+            ray.init(address=address, logging_level="WARNING")
+        else:
+            ray.init(num_cpus=num_cpus, include_dashboard=False, logging_level="WARNING")
+    # One CPU per run (Ray then sets OMP/torch threads to 1); a failed run is reported, not retried.
+    task = ray.remote(num_cpus=1, max_retries=0)(run_one)
+    refs = {task.remote(spec, str(run_dir)): spec for spec, run_dir in pending}
+    failures = []
+    try:
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            spec = refs.pop(ready[0])
+            try:
+                report(ray.get(ready[0]))
+            except Exception as exc:  # ray.exceptions.RayTaskError wraps the run's own error
+                cause = getattr(exc, "cause", None) or exc
+                failures.append({"run": spec.name, "error": f"{type(cause).__name__}: {cause}"})
+                report(None, failures[-1])
+    finally:
+        if started:
+            ray.shutdown()
+    return failures
+
+
+def summarize(results: list[dict]) -> list[dict]:
+    """Rows per (env, algo, method): mean ± sample std over seeds of the runs' mean returns."""
+    groups: dict[tuple[str, str, str], list[dict]] = {}
+    for r in results:
+        s = r["spec"]
+        groups.setdefault((s["env_id"], s["algo"], s["method"]), []).append(r)
+    rows = []
+    for (env, algo, method), runs in sorted(groups.items()):
+        means = [r["mean_return"] for r in sorted(runs, key=lambda r: r["spec"]["seed"])]
+        rows.append(
+            {
+                "env": env,
+                "algo": algo,
+                "method": method,
+                "seeds": sorted(r["spec"]["seed"] for r in runs),
+                "mean_return": statistics.fmean(means),
+                "std_return": statistics.stdev(means) if len(means) > 1 else 0.0,
+                "per_seed": means,
+                "episodes": runs[0]["spec"]["episodes"],
+            }
+        )
+    return rows
+
+
+def markdown_table(rows: list[dict]) -> str:
+    lines = [
+        "| env | algo | method | seeds | eval return (mean ± std over seeds) |",
+        "|---|---|---|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['env']} | {r['algo']} | {r['method']} | {len(r['seeds'])} | "
+            f"{r['mean_return']:.1f} ± {r['std_return']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def run_grid(
+    grid: Grid,
+    out: str | os.PathLike,
+    *,
+    use_ray: bool = False,
+    address: str | None = None,
+    num_cpus: int | None = None,
+) -> dict:
+    """Run every unfinished run of ``grid`` under ``out``, then write the summary; returns it."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    check_grid(grid)
+    cells = [(spec, out / spec.name) for spec in grid.runs]
+    finished = {spec.name: read_done(d) for spec, d in cells}
+    skipped = [name for name, done in finished.items() if done is not None]
+    pending = [(spec, d) for spec, d in cells if finished[spec.name] is None]
+    where = "as Ray tasks" if use_ray else "one after another"
+    print(
+        f"grid {grid.source}: {len(cells)} runs, {len(skipped)} already done, "
+        f"{len(pending)} to run {where} -> {out}",
+        flush=True,
+    )
+    count = len(skipped)
+
+    def report(result: dict | None, failure: dict | None = None) -> None:
+        nonlocal count
+        count += 1
+        if result is not None:
+            finished[result["run"]] = result
+            print(
+                f"[{count}/{len(cells)}] {result['run']}: return {result['mean_return']:.1f} "
+                f"({result['seconds']:.0f} s)",
+                flush=True,
+            )
+        else:
+            print(f"[{count}/{len(cells)}] {failure['run']}: FAILED {failure['error']}", flush=True)
+
+    if pending:
+        if use_ray:
+            failures = _run_on_ray(pending, report, address=address, num_cpus=num_cpus)
+        else:
+            failures = _run_local(pending, report)
+    else:
+        failures = []
+    results = [finished[spec.name] for spec, _ in cells if finished[spec.name] is not None]
+    rows = summarize(results)
+    summary = {
+        "grid": grid.source,
+        "runs": len(cells),
+        "skipped": skipped,
+        "failed": failures,
+        "rows": rows,
+        "results": results,
+    }
+    _write_json_atomic(out / f"{SUMMARY}.json", summary)
+    table = markdown_table(rows)
+    (out / f"{SUMMARY}.md").write_text(f"# {grid.source}\n\n{table}\n")
+    print(table, flush=True)
+    return summary
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def build_parser(command: str = "experiment") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=f"seerl {command}",
+        description="Run a grid of trainings and evaluations (envs x algos x seeds x methods), "
+        "each in its own directory, then write summary.md / summary.json. Finished runs "
+        "(done.json) are skipped, so an interrupted grid resumes.",
+        epilog="methods: " + "; ".join(f"{k}: {m.help}" for k, m in METHODS.items()),
+    )
+    parser.add_argument("grid", type=Path, metavar="GRID.toml", help="the grid file")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="output directory (default runs/GRID-NAME)"
+    )
+    parser.add_argument("--ray", action="store_true", help="run every run as a Ray task (1 CPU)")
+    parser.add_argument(
+        "--address", default=None, help="Ray cluster to join (auto, HOST:6379); default local Ray"
+    )
+    parser.add_argument(
+        "--num-cpus", type=int, default=None, help="CPUs of a local Ray (default: all)"
+    )
+    return parser
+
+
+def run(command: str, args: argparse.Namespace) -> int:
+    if (args.address or args.num_cpus is not None) and not args.ray:
+        raise ValueError("--address/--num-cpus only apply with --ray")
+    grid = load_grid(args.grid)
+    out = args.out if args.out is not None else Path("runs") / args.grid.stem
+    summary = run_grid(grid, out, use_ray=args.ray, address=args.address, num_cpus=args.num_cpus)
+    print(f"summary: {out / (SUMMARY + '.md')}", file=sys.stderr)
+    return 1 if summary["failed"] else 0
