@@ -88,3 +88,10 @@ def test_config_file_and_set_override(tmp_path):
     assert main(args) == 0
     hp = json.loads((out / "config.json").read_text())["hyperparameters"]
     assert hp["n_steps"] == 16 and hp["ent_coef"] == 0.01 and hp["policy_kwargs"]["net_arch"] == [4]
+
+
+def test_tensorboard_logs_when_asked(tmp_path):
+    out = tmp_path / "run"
+    assert main(train_args(out, "--tensorboard", "--cycles", "2", *TINY, timesteps="256")) == 0
+    events = list((out / "tb").rglob("events.out.tfevents.*"))
+    assert events and all(e.stat().st_size > 0 for e in events)
