@@ -46,3 +46,18 @@ def test_save_load_continues_identically(tmp_path):
     _offer(b, 40, 200)
     np.testing.assert_array_equal(a.transitions().obs, b.transitions().obs)
     assert a.seen == b.seen == 200
+
+
+def test_uniform_when_the_sample_fills_mid_step():
+    # K = 7 fills inside a 4-env step; items must still be kept with probability K / n.
+    hits = np.zeros(120)
+    for seed in range(400):
+        res = Reservoir(7, seed=seed)
+        _offer(res, 0, 120, n_envs=4)
+        kept = res.transitions().obs[:, 0].astype(int)
+        assert len(set(kept)) == 7  # no item twice
+        hits[kept] += 1
+    freq = hits / 400
+    assert abs(freq.mean() - 7 / 120) < 1e-12
+    assert abs(freq[:60].mean() - freq[60:].mean()) < 0.015
+    assert np.all(np.abs(freq - 7 / 120) < 0.05)
