@@ -85,10 +85,17 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="runs per side and case")
     parser.add_argument("--scale", type=float, default=1.0, help="multiply every case's steps")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1 = less noise)")
+    parser.add_argument(
+        "--algos", default="all", help="comma-separated algorithms of the cases to run (all)"
+    )
+    parser.add_argument("--out", type=Path, default=RESULTS, help=f"results JSON ({RESULTS})")
     args = parser.parse_args()
+    wanted = None if args.algos == "all" else set(args.algos.split(","))
     torch.set_num_threads(args.threads)
     rows = []
     for name, env_id, algo, steps, cycles, overrides in CASES:
+        if wanted is not None and algo not in wanted:
+            continue
         config = resolve_config(
             env_id,
             algo,
@@ -140,8 +147,8 @@ def main() -> None:
         for r in rows
     ]
     print("\n".join(lines))
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(
         json.dumps(
             {
                 "benchmark": "train_overhead",

@@ -1,7 +1,7 @@
 """SEERL clients (DESIGN §2): talk to a server, evaluate ensembles, plot runs.
 
 - ``clients.client``: ``SeerlClient`` / ``AsyncSeerlClient`` (HTTP, JSON or msgpack) and the
-  WebSocket ``ActSession``; ``SeerlError`` carries the server's 4xx message.
+  WebSocket sessions (``clients.session``: sync and asyncio); ``SeerlError`` carries the 4xx message.
 - ``clients.remote``: ``RemotePolicy`` / ``BundlePolicy``, SB3-style ``predict`` over an ensemble.
 - ``clients.local``: ``LocalEnsemble``, the server's /act computed in-process from a bundle.
 - ``clients.envs``: rebuild and check the env of a bundle.

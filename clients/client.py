@@ -16,12 +16,15 @@ import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import httpx
 import numpy as np
 
-from clients.codec import CODECS, Codec, check_codec, decode, decode_response, encode
+from clients.codec import CODECS, Codec, check_codec, decode_response, encode
+
+if TYPE_CHECKING:
+    from clients.session import ActSession, AsyncActSession
 
 RETRY_STATUS = 503
 API_KEY_HEADER = "x-api-key"
@@ -277,56 +280,13 @@ class SeerlClient(_Base):
     @contextmanager
     def session(self) -> Iterator[ActSession]:
         """A WebSocket session on ``/act/ws`` for an episode loop (one connection, many acts)."""
+        from clients.session import ActSession
+
         session = ActSession(self)
         try:
             yield session
         finally:
             session.close()
-
-
-class ActSession:
-    """``act``/``act_batch`` over one WebSocket connection; same messages as POST /act."""
-
-    def __init__(self, client: _Base) -> None:
-        from websockets.exceptions import InvalidHandshake, InvalidURI
-        from websockets.sync.client import connect
-
-        self.client = client
-        uri = "ws" + client.url[len("http") :] + "/act/ws"
-        headers = {k: v for k, v in client.headers.items() if k == API_KEY_HEADER}
-        self.codec = client.codec
-        try:
-            self._ws = connect(
-                uri, additional_headers=headers, open_timeout=client.timeout, max_size=None
-            )
-        except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:
-            raise SeerlUnavailable(f"cannot open WebSocket {uri}: {exc}") from exc
-        self.timeout = client.timeout
-
-    def _roundtrip(self, body: dict, batched: bool) -> ActResult | ActBatchResult:
-        from websockets.exceptions import ConnectionClosed
-
-        data = encode(body, self.codec)
-        try:
-            self._ws.send(data.decode() if self.codec == "json" else data)
-            reply = self._ws.recv(timeout=self.timeout)
-        except ConnectionClosed as exc:
-            raise SeerlUnavailable(f"WebSocket closed by the server: {exc}") from exc
-        payload = decode(reply, "json" if isinstance(reply, str) else "msgpack")
-        return parse_act(payload, batched=batched)
-
-    def info(self) -> dict:
-        """GET /info over the session's HTTP client (a sync client only)."""
-        return self.client.info()  # type: ignore[attr-defined]
-
-    def act(self, observation: Any, **opts: Any) -> ActResult:
-        return self._roundtrip(act_body("observation", observation, **opts), False)  # type: ignore[return-value]
-
-    def act_batch(self, observations: Any, **opts: Any) -> ActBatchResult:
-        return self._roundtrip(act_body("observations", observations, **opts), True)  # type: ignore[return-value]
-
-    def close(self) -> None:
-        self._ws.close()
 
 
 class AsyncSeerlClient(_Base):
@@ -389,3 +349,9 @@ class AsyncSeerlClient(_Base):
         body = act_body("observations", observations, **opts)
         payload = await self._request("POST", "/act", body)
         return parse_act(payload, batched=True)  # type: ignore[return-value]
+
+    def session(self) -> AsyncActSession:
+        """An async WebSocket session on ``/act/ws``: ``async with client.session() as ws``."""
+        from clients.session import AsyncActSession
+
+        return AsyncActSession(self)

@@ -126,3 +126,28 @@ def test_example_loops_run_against_the_server(env_bundles, serve, case, script, 
     )
     assert done.returncode == 0, done.stderr[-2000:]
     assert "episode 0:" in done.stdout
+
+
+@pytest.mark.parametrize("codec", ["json", "msgpack"])
+def test_async_websocket_session_matches_http(env_bundles, serve, codec) -> None:
+    import asyncio
+
+    from clients.client import AsyncSeerlClient
+
+    url = serve(env_bundles["pendulum"])
+    obs = np.random.default_rng(0).normal(size=(20, 3)).astype(np.float32)
+
+    async def episode() -> tuple[list, list]:
+        async with AsyncSeerlClient(url, codec=codec) as client:
+            http = [(await client.act(o, strategy="binning")).action for o in obs]
+            async with client.session() as ws:
+                stream = [(await ws.act(o, strategy="binning")).action for o in obs]
+                with pytest.raises(SeerlError, match="strategy"):
+                    await ws.act(obs[0], strategy="majority_vote")
+                batch = await ws.act_batch(obs, strategy="binning")  # still open after an error
+        # a batch is one matmul: equal to the single answers up to float rounding
+        np.testing.assert_allclose(batch.actions, np.stack(http), atol=1e-5)
+        return http, stream
+
+    http, stream = asyncio.run(episode())
+    np.testing.assert_array_equal(np.stack(http), np.stack(stream))

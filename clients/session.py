@@ -1,0 +1,120 @@
+"""WebSocket sessions on ``/act/ws``: one connection for a whole episode, same messages as /act."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from clients.client import (
+    API_KEY_HEADER,
+    ActBatchResult,
+    ActResult,
+    SeerlUnavailable,
+    _Base,
+    act_body,
+    parse_act,
+)
+from clients.codec import decode, encode
+
+
+def _ws_uri(client: _Base) -> tuple[str, dict[str, str]]:
+    uri = "ws" + client.url[len("http") :] + "/act/ws"
+    return uri, {k: v for k, v in client.headers.items() if k == API_KEY_HEADER}
+
+
+def _answer(reply: str | bytes, batched: bool) -> ActResult | ActBatchResult:
+    payload = decode(reply, "json" if isinstance(reply, str) else "msgpack")
+    return parse_act(payload, batched=batched)
+
+
+class ActSession:
+    """``act``/``act_batch`` over one WebSocket connection; same messages as POST /act."""
+
+    def __init__(self, client: _Base) -> None:
+        from websockets.exceptions import InvalidHandshake, InvalidURI
+        from websockets.sync.client import connect
+
+        self.client = client
+        uri, headers = _ws_uri(client)
+        self.codec = client.codec
+        try:
+            self._ws = connect(
+                uri, additional_headers=headers, open_timeout=client.timeout, max_size=None
+            )
+        except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:
+            raise SeerlUnavailable(f"cannot open WebSocket {uri}: {exc}") from exc
+        self.timeout = client.timeout
+
+    def _roundtrip(self, body: dict, batched: bool) -> ActResult | ActBatchResult:
+        from websockets.exceptions import ConnectionClosed
+
+        data = encode(body, self.codec)
+        try:
+            self._ws.send(data.decode() if self.codec == "json" else data)
+            reply = self._ws.recv(timeout=self.timeout)
+        except ConnectionClosed as exc:
+            raise SeerlUnavailable(f"WebSocket closed by the server: {exc}") from exc
+        return _answer(reply, batched)
+
+    def info(self) -> dict:
+        """GET /info over the session's HTTP client (a sync client only)."""
+        return self.client.info()  # type: ignore[attr-defined]
+
+    def act(self, observation: Any, **opts: Any) -> ActResult:
+        return self._roundtrip(act_body("observation", observation, **opts), False)  # type: ignore[return-value]
+
+    def act_batch(self, observations: Any, **opts: Any) -> ActBatchResult:
+        return self._roundtrip(act_body("observations", observations, **opts), True)  # type: ignore[return-value]
+
+    def close(self) -> None:
+        self._ws.close()
+
+
+class AsyncActSession:
+    """The asyncio twin of :class:`ActSession`: ``async with client.session() as ws: await ws.act(o)``."""
+
+    def __init__(self, client: _Base) -> None:
+        self.client = client
+        self.codec = client.codec
+        self.timeout = client.timeout
+        self._ws: Any = None
+
+    async def __aenter__(self) -> AsyncActSession:
+        import asyncio
+
+        from websockets.asyncio.client import connect
+        from websockets.exceptions import InvalidHandshake, InvalidURI
+
+        uri, headers = _ws_uri(self.client)
+        try:
+            self._ws = await asyncio.wait_for(
+                connect(uri, additional_headers=headers, max_size=None), self.timeout
+            )
+        except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:
+            raise SeerlUnavailable(f"cannot open WebSocket {uri}: {exc}") from exc
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def _roundtrip(self, body: dict, batched: bool) -> ActResult | ActBatchResult:
+        import asyncio
+
+        from websockets.exceptions import ConnectionClosed
+
+        data = encode(body, self.codec)
+        try:
+            await self._ws.send(data.decode() if self.codec == "json" else data)
+            reply = await asyncio.wait_for(self._ws.recv(), self.timeout)
+        except ConnectionClosed as exc:
+            raise SeerlUnavailable(f"WebSocket closed by the server: {exc}") from exc
+        return _answer(reply, batched)
+
+    async def act(self, observation: Any, **opts: Any) -> ActResult:
+        return await self._roundtrip(act_body("observation", observation, **opts), False)  # type: ignore[return-value]
+
+    async def act_batch(self, observations: Any, **opts: Any) -> ActBatchResult:
+        return await self._roundtrip(act_body("observations", observations, **opts), True)  # type: ignore[return-value]
+
+    async def close(self) -> None:
+        if self._ws is not None:
+            await self._ws.close()
