@@ -25,9 +25,7 @@ import asyncio
 import json
 import os
 import platform
-import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -40,10 +38,14 @@ from pydantic import BaseModel
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from seerl.bundle import load_bundle, write_bundle  # noqa: E402
+from seerl.bundle import write_bundle  # noqa: E402
 from seerl.policies import MemberPolicy, PolicySpec  # noqa: E402
 from seerl.spaces import BoxSpace, DiscreteSpace, space_to_json  # noqa: E402
-from server.codecs import JSON, MSGPACK, decode, encode, pack_array  # noqa: E402
+from server.codecs import MSGPACK, pack_array  # noqa: E402
+
+sys.path.insert(0, str(REPO / "benchmarks"))
+from loadgen import Server, http_request, load, one_request  # noqa: E402
+from serve_micro import PENDULUM_OBS, codec_micro, stacked_forward_micro  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results" / "serve.json"
 SAC_SPEC = {
@@ -57,7 +59,6 @@ CNN_SPEC = {
     "trunk": {"hidden": [], "activation": "relu"},
     "head": {"type": "categorical"},
 }
-PENDULUM_OBS = [0.6, -0.8, 0.3]
 
 
 # --------------------------------------------------------------------------- bundles and models
@@ -171,212 +172,9 @@ def run_naive_server(port: int, models_dir: Path) -> None:
 # --------------------------------------------------------------------------- servers
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Server:
-    """A server subprocess on 127.0.0.1; ready once GET /healthz answers 200."""
-
-    def __init__(self, name: str, cmd: list[str]) -> None:
-        self.name, self.port = name, free_port()
-        env = {k: v for k, v in os.environ.items() if not k.startswith("SEERL_")}
-        env["PYTHONPATH"] = str(REPO)
-        self.proc = subprocess.Popen(
-            [*cmd, "--port", str(self.port)],
-            cwd=REPO,
-            env=env,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-        )
-
-    def wait_ready(self, timeout: float = 90.0) -> None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(
-                    f"{self.name} exited: {self.proc.stderr.read().decode()[-2000:]}"
-                )
-            try:
-                status, _ = asyncio.run(one_request(self.port, http_request("GET", "/healthz")))
-                if status == 200:
-                    return
-            except OSError:
-                pass
-            time.sleep(0.2)
-        raise RuntimeError(f"{self.name} not ready after {timeout} s")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-
-
 def ours(bundle: Path, *flags: str) -> list[str]:
     return [sys.executable, "-m", "seerl.cli", "serve", str(bundle), "--no-access-log",
             "--log-level", "warning", *flags]  # fmt: skip
-
-
-# --------------------------------------------------------------------------- the load client
-
-
-def http_request(method: str, path: str, body: bytes = b"", content_type: str = JSON) -> bytes:
-    head = f"{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n"
-    if body:
-        head += f"Content-Type: {content_type}\r\nContent-Length: {len(body)}\r\n"
-    return head.encode() + b"\r\n" + body
-
-
-async def _read_response(reader: asyncio.StreamReader) -> tuple[int, bytes]:
-    head = await reader.readuntil(b"\r\n\r\n")
-    lines = head.split(b"\r\n")
-    status = int(lines[0].split(b" ", 2)[1])
-    length = 0
-    for line in lines[1:]:
-        name, _, value = line.partition(b":")
-        if name.strip().lower() == b"content-length":
-            length = int(value)
-    return status, await reader.readexactly(length)
-
-
-async def one_request(port: int, request: bytes) -> tuple[int, bytes]:
-    reader, writer = await asyncio.open_connection("127.0.0.1", port)
-    try:
-        writer.write(request)
-        return await _read_response(reader)
-    finally:
-        writer.close()
-
-
-async def _load(
-    port: int, request: bytes, connections: int, duration: float, warmup: float
-) -> dict:
-    loop = asyncio.get_running_loop()
-    start = loop.time()
-    record_from, stop_at = start + warmup, start + warmup + duration
-    latencies: list[float] = []
-    statuses: dict[int, int] = {}
-
-    async def connection() -> None:
-        reader, writer = await asyncio.open_connection("127.0.0.1", port)
-        writer.get_extra_info("socket").setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        try:
-            while True:
-                t0 = time.perf_counter()
-                now = loop.time()
-                if now >= stop_at:
-                    return
-                writer.write(request)
-                status, _ = await _read_response(reader)
-                if now >= record_from:
-                    latencies.append(time.perf_counter() - t0)
-                    statuses[status] = statuses.get(status, 0) + 1
-        finally:
-            writer.close()
-
-    await asyncio.gather(*(connection() for _ in range(connections)))
-    lat = np.asarray(latencies)
-    return {
-        "requests": int(lat.size),
-        "throughput_rps": lat.size / duration,
-        "p50_ms": float(np.percentile(lat, 50) * 1e3) if lat.size else float("nan"),
-        "p99_ms": float(np.percentile(lat, 99) * 1e3) if lat.size else float("nan"),
-        "statuses": statuses,
-    }
-
-
-def load(port: int, request: bytes, connections: int, duration: float, warmup: float = 0.5) -> dict:
-    try:
-        import uvloop
-
-        return uvloop.run(_load(port, request, connections, duration, warmup))
-    except ImportError:
-        return asyncio.run(_load(port, request, connections, duration, warmup))
-
-
-# --------------------------------------------------------------------------- micro-benchmarks
-
-
-def _time_us(fn, iters: int, repeats: int = 7) -> float:
-    for _ in range(max(10, iters // 10)):
-        fn()
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(iters):
-            fn()
-        runs.append((time.perf_counter() - t0) / iters * 1e6)
-    return statistics.median(runs)
-
-
-def stacked_forward_micro(bundle: Path) -> dict:
-    """Batch 1, five 256x256 MLPs: loop over members vs torch.func.vmap vs baddbmm (ours)."""
-    from torch.func import functional_call, stack_module_state
-
-    torch.set_num_threads(1)
-    b = load_bundle(bundle)
-    ensemble = b.ensemble()
-    members = [ensemble.member_policy(k) for k in range(ensemble.m)]
-    obs = torch.as_tensor([PENDULUM_OBS], dtype=torch.float32)
-    params, buffers = stack_module_state(members)
-    base = members[0]
-
-    def one(p, bu, x):
-        return functional_call(base, (p, bu), (x,)).action
-
-    vmapped = torch.func.vmap(one, in_dims=(0, 0, None))
-    with torch.inference_mode():
-        loop_out = torch.stack([m(obs).action for m in members])
-        torch.testing.assert_close(vmapped(params, buffers, obs), loop_out)
-        torch.testing.assert_close(ensemble(obs).action, loop_out, atol=1e-5, rtol=1e-5)
-        result = {
-            "loop_us": _time_us(lambda: [m(obs) for m in members], 2000),
-            "vmap_us": _time_us(lambda: vmapped(params, buffers, obs), 2000),
-            "baddbmm_us": _time_us(lambda: ensemble(obs), 2000),
-            "one_member_us": _time_us(lambda: members[0](obs), 2000),
-        }
-    return result
-
-
-def codec_micro(bundle: Path) -> dict:
-    """One (4, 84, 84) uint8 observation: client encode + server decode and validate, per codec."""
-    from server.inference import parse_act
-    from server.runtime import load as load_runtime
-
-    loaded = load_runtime(bundle)
-    obs = np.random.default_rng(0).integers(0, 256, size=(4, 84, 84), dtype=np.uint8)
-    import msgpack
-
-    def via_json() -> None:
-        body = json.dumps({"observation": obs.tolist()}).encode()
-        parse_act(decode(body, JSON), loaded, max_batch=1024)
-
-    def via_msgpack() -> None:
-        body = msgpack.packb({"observation": pack_array(obs)}, use_bin_type=True)
-        parse_act(decode(body, MSGPACK), loaded, max_batch=1024)
-
-    json_bytes = len(json.dumps({"observation": obs.tolist()}))
-    mp_bytes = len(msgpack.packb({"observation": pack_array(obs)}, use_bin_type=True))
-    reply = {
-        "action": 3,
-        "agreement": 1.0,
-        "strategy": "majority_vote",
-        "members": [0],
-        "bundle": "x",
-    }
-    return {
-        "json_us": _time_us(via_json, 30),
-        "msgpack_us": _time_us(via_msgpack, 300),
-        "json_bytes": json_bytes,
-        "msgpack_bytes": mp_bytes,
-        "reply_json_us": _time_us(lambda: encode(reply, JSON), 3000),
-        "reply_msgpack_us": _time_us(lambda: encode(reply, MSGPACK), 3000),
-    }
 
 
 # --------------------------------------------------------------------------- the run
