@@ -25,6 +25,7 @@ from stable_baselines3.common.logger import Logger
 
 from trainer.envs import build_vec_env
 from trainer.learners import get_algo, sb3_kwargs
+from trainer.schedule import cyclic_cosine_lr
 from trainer.train import resolve_config, train
 
 # (name, env, algo, timesteps, cycles, overrides)
@@ -45,8 +46,23 @@ def _since(start: tuple[float, float]) -> tuple[float, float]:
     return wall - start[0], cpu - start[1]
 
 
-def plain_run(config) -> tuple[float, float]:
-    """The base learner alone: same env stack (minus the recorder), same kwargs, constant rate."""
+class ProgressCyclicRate:
+    """Eq. 1 from SB3's own progress (t = (1 - progress_remaining) * T): the cyclic schedule with
+    no SEERL machinery, so the plain learner follows the same learning path as the SEERL run."""
+
+    def __init__(self, alpha0: float, total: int, cycles: int) -> None:
+        self.alpha0, self.total, self.cycles = alpha0, total, cycles
+
+    def __call__(self, progress_remaining: float) -> float:
+        t = round((1.0 - progress_remaining) * self.total) + 1
+        return cyclic_cosine_lr(min(t, self.total), alpha0=self.alpha0, total=self.total,
+                                cycles=self.cycles)  # fmt: skip
+
+
+def plain_run(config, *, cyclic: bool = False) -> tuple[float, float]:
+    """The base learner alone: same env stack (minus the recorder), same kwargs; a constant rate,
+    or with ``cyclic`` Eq. 1 computed inside SB3's schedule call (no callback, no snapshots, no
+    reservoir)."""
     spec = get_algo(config.algo)
     venv = build_vec_env(
         config.env, n_envs=config.n_envs, seed=config.seed, normalize=config.normalize
@@ -60,7 +76,11 @@ def plain_run(config) -> tuple[float, float]:
     model = spec.cls(
         config.policy,
         venv,
-        learning_rate=config.lr_max,
+        learning_rate=(
+            ProgressCyclicRate(config.lr_max, config.timesteps, config.cycles)
+            if cyclic
+            else config.lr_max
+        ),
         seed=config.seed,
         device="cpu",
         verbose=0,
@@ -89,6 +109,11 @@ def main() -> None:
         "--algos", default="all", help="comma-separated algorithms of the cases to run (all)"
     )
     parser.add_argument("--out", type=Path, default=RESULTS, help=f"results JSON ({RESULTS})")
+    parser.add_argument(
+        "--cyclic-plain",
+        action="store_true",
+        help="also time the plain learner on the same Eq. 1 schedule (isolates SEERL's own cost)",
+    )
     args = parser.parse_args()
     wanted = None if args.algos == "all" else set(args.algos.split(","))
     torch.set_num_threads(args.threads)
@@ -104,14 +129,17 @@ def main() -> None:
             settings=overrides,
             progress_bar=False,
         )
-        plain, seerl = [], []
+        plain, cyclic, seerl = [], [], []
         for _ in range(args.repeats):
             plain.append(plain_run(config))
+            if args.cyclic_plain:
+                cyclic.append(plain_run(config, cyclic=True))
             seerl.append(seerl_run(config))
+        sides = [("plain", plain), ("seerl", seerl)] + ([("cyclic", cyclic)] if cyclic else [])
         med = {
-            key: statistics.median(x[i] for x in runs)
-            for key, runs in (("plain", plain), ("seerl", seerl))
-            for i, key in ((0, f"{key}_wall"), (1, f"{key}_cpu"))
+            f"{side}_{kind}": statistics.median(x[i] for x in runs)
+            for side, runs in sides
+            for i, kind in ((0, "wall"), (1, "cpu"))
         }
         row = {
             "case": name,
@@ -128,6 +156,18 @@ def main() -> None:
             "overhead_wall_pct": 100.0 * (med["seerl_wall"] / med["plain_wall"] - 1),
             "overhead_cpu_pct": 100.0 * (med["seerl_cpu"] / med["plain_cpu"] - 1),
         }
+        if cyclic:
+            # SEERL's own machinery: the plain learner on the same cyclic schedule vs SEERL
+            row["cyclic_wall_s"] = [x[0] for x in cyclic]
+            row["overhead_vs_cyclic_wall_pct"] = 100.0 * (
+                med["seerl_wall"] / med["cyclic_wall"] - 1
+            )
+            row["overhead_vs_cyclic_cpu_pct"] = 100.0 * (med["seerl_cpu"] / med["cyclic_cpu"] - 1)
+            print(
+                f"{name}: plain on the cyclic schedule {med['cyclic_wall']:.2f}s -> SEERL "
+                f"{med['seerl_wall']:.2f}s ({row['overhead_vs_cyclic_wall_pct']:+.1f}%)",
+                flush=True,
+            )
         rows.append(row)
         print(
             f"{name}: wall {med['plain_wall']:.2f}s -> {med['seerl_wall']:.2f}s "
