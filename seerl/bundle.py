@@ -16,13 +16,10 @@ anything, and refuses paths that leave the bundle (``..``, absolute paths, symli
 
 from __future__ import annotations
 
-import ctypes
-import errno
 import hashlib
 import json
 import os
 import shutil
-import sys
 import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -34,6 +31,7 @@ from safetensors.torch import load as safetensors_load
 from safetensors.torch import save as safetensors_save
 from torch import Tensor
 
+from seerl.atomic import replace_dir
 from seerl.ensemble import ObsNormalization, StackedEnsemble
 from seerl.policies import PolicySpec, build_member, check_compatible
 from seerl.spaces import Space, space_from_json
@@ -195,7 +193,7 @@ def write_bundle(
         for name, data in blobs.items():
             _fsync_write(tmp / name, data)
         _fsync_write(tmp / MANIFEST, _json_dumps(ordered))  # last: its presence means complete
-        _replace_dir(tmp, out)
+        replace_dir(tmp, out)
     except BaseException as exc:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -218,59 +216,6 @@ def _bundle_id(manifest: Mapping[str, Any], files: Mapping[str, str]) -> str:
     chosen = [m["index"] for m in manifest.get("members", []) if m.get("selected")]
     content.update(json.dumps(chosen).encode())
     return f"{env}-{algo}-{content.hexdigest()[:12]}"
-
-
-_AT_FDCWD = -100
-_RENAME_EXCHANGE = 2  # linux/fs.h
-
-
-def _exchange(a: Path, b: Path) -> bool:
-    """Swap two paths in one atomic step (Linux ``renameat2(RENAME_EXCHANGE)``).
-
-    False where the platform or file system cannot, so the caller falls back to two renames.
-    """
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
-    except (OSError, AttributeError):  # no libc symbol (glibc < 2.28, musl)
-        return False
-    renameat2.argtypes = [
-        ctypes.c_int,
-        ctypes.c_char_p,
-        ctypes.c_int,
-        ctypes.c_char_p,
-        ctypes.c_uint,
-    ]
-    if renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
-        return True
-    err = ctypes.get_errno()
-    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):
-        return False
-    raise OSError(err, os.strerror(err), str(a), None, str(b))
-
-
-def _replace_dir(new: Path, target: Path) -> None:
-    """Move ``new`` to ``target``; an existing ``target`` is kept until ``new`` is in place."""
-    if not target.exists():
-        os.replace(new, target)
-        return
-    # Two renames (target -> old, new -> target) leave NO bundle at ``target`` when the process
-    # dies between them (found by tests/reliability/test_training_faults.py, which crashes a write
-    # at every step). One exchange has no such moment: ``target`` is the old or the new bundle.
-    if _exchange(new, target):
-        shutil.rmtree(new, ignore_errors=True)  # ``new`` now holds the previous bundle
-        return
-    old = target.with_name(f".{target.name}.old-{os.getpid()}")
-    if old.exists():
-        shutil.rmtree(old)
-    os.replace(target, old)
-    try:
-        os.replace(new, target)
-    except BaseException:
-        os.replace(old, target)  # put the previous bundle back
-        raise
-    shutil.rmtree(old, ignore_errors=True)
 
 
 def _safe_member_path(root: Path, name: str) -> Path:

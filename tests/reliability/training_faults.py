@@ -14,6 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import seerl.atomic
 import seerl.bundle
 from seerl.bundle import BundleError, load_bundle, verify_bundle
 from tests.factories import make_bundle
@@ -171,7 +172,7 @@ def _crash_child(target: Path, step: int, after: bool) -> None:
         return step_fn
 
     seerl.bundle._fsync_write = wrap(seerl.bundle._fsync_write)
-    seerl.bundle._exchange = wrap(seerl.bundle._exchange)
+    seerl.atomic.exchange_paths = wrap(seerl.atomic.exchange_paths)
     os.replace = wrap(os.replace)
     shutil.rmtree = wrap(shutil.rmtree)
     tempfile.mkdtemp = wrap(tempfile.mkdtemp)
