@@ -25,25 +25,13 @@ from hypothesis import HealthCheck, Phase
 from hypothesis import strategies as st
 from schemathesis.generation import GenerationMode
 
+import tests.schemathesis_msgpack  # noqa: F401  registers the msgpack serializer
 from server.codecs import MSGPACK, CodecError, decode, pack_array
 
 # --- schemathesis --------------------------------------------------------------------------------
 
 
-def _fit_msgpack(value):
-    """Generated JSON values msgpack cannot hold (ints beyond 64 bits) become strings."""
-    if isinstance(value, dict):
-        return {k: _fit_msgpack(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_fit_msgpack(v) for v in value]
-    if isinstance(value, int) and not isinstance(value, bool) and not -(2**63) <= value < 2**64:
-        return str(value)
-    return value
-
-
-@schemathesis.serializer("application/msgpack")
-def _msgpack(ctx, value) -> bytes:
-    return msgpack.packb(_fit_msgpack(value), use_bin_type=True)
+# the msgpack serializer: tests.schemathesis_msgpack (imported above)
 
 
 def schemathesis_run(url: str, token: str, *, max_examples: int) -> tuple[dict, list[str]]:

@@ -5,29 +5,15 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-import msgpack
 import schemathesis
 from hypothesis import HealthCheck, settings
 
+import tests.schemathesis_msgpack  # noqa: F401  registers the msgpack serializer
 from server.app import create_app
 from server.settings import ServerSettings
 from tests.factories import make_bundle
 
-
-def _fit_msgpack(value):
-    """Generated JSON values msgpack cannot hold (ints beyond 64 bits) become strings."""
-    if isinstance(value, dict):
-        return {k: _fit_msgpack(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_fit_msgpack(v) for v in value]
-    if isinstance(value, int) and not isinstance(value, bool) and not -(2**63) <= value < 2**64:
-        return str(value)
-    return value
-
-
-@schemathesis.serializer("application/msgpack")
-def _msgpack(ctx, value) -> bytes:
-    return msgpack.packb(_fit_msgpack(value), use_bin_type=True)
+# the msgpack serializer: tests.schemathesis_msgpack (imported above)
 
 
 _BUNDLE = make_bundle(Path(tempfile.mkdtemp(prefix="seerl-fuzz-")) / "bundle", "squashed_gaussian")
