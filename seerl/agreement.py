@@ -35,7 +35,6 @@ def agreement_batch(
     context = f"agreement for {wanted} actions"
     members = numeric_array(member_actions, "member_actions")
     check_members(members, wanted, context)
-    m, n_obs = members.shape[:2]
     chosen = numeric_array(actions, "actions")
     if chosen.shape != members.shape[1:]:
         raise ValueError(
@@ -47,14 +46,34 @@ def agreement_batch(
             raise ValueError(f"{context}: low/high apply to continuous actions")
         members = integer_actions(members, "member_actions", context)
         chosen = integer_actions(chosen, "actions", context)
-        return (members == chosen).mean(axis=0)
-
+        return agreement_checked(wanted, members, chosen)
     low_flat, high_flat = check_bounds(low, high, members.shape[2:])
-    n_dims = low_flat.size  # D = prod(action_shape); explicit, as -1 fails when N == 0
+    return agreement_checked(wanted, members, chosen, low=low_flat, high=high_flat)
+
+
+def agreement_checked(
+    kind: str,
+    members: np.ndarray,
+    chosen: np.ndarray,
+    *,
+    low: np.ndarray | None = None,
+    high: np.ndarray | None = None,
+) -> np.ndarray:
+    """``agreement_batch`` without the input checks, for inputs checked already (the serving path).
+
+    ``kind`` "discrete" or "continuous"; ``members`` (m, N) int64 or (m, N, *action_shape)
+    floats; ``chosen`` (N,) or (N, *action_shape); ``low``/``high`` (D,) float64 with +-inf where
+    unbounded (continuous only).
+    """
+    if kind == "discrete":
+        return (members == chosen).mean(axis=0)
+    assert low is not None and high is not None
+    m, n_obs = members.shape[:2]
+    n_dims = low.size  # D = prod(action_shape); explicit, as -1 fails when N == 0
     flat = members.astype(np.float64).reshape(m, n_obs, n_dims)
     chosen_flat = chosen.astype(np.float64).reshape(n_obs, n_dims)
-    bounded = np.isfinite(low_flat) & np.isfinite(high_flat)
-    extent = np.where(bounded, high_flat - low_flat, flat.max(axis=0) - flat.min(axis=0))
+    bounded = np.isfinite(low) & np.isfinite(high)
+    extent = np.where(bounded, high - low, flat.max(axis=0) - flat.min(axis=0))
     diagonal = np.sqrt((extent**2).sum(axis=-1))  # (N,)
     diagonal = np.where(diagonal > 0, diagonal, 1.0)
     mean_dist = np.sqrt(((flat - chosen_flat) ** 2).sum(axis=-1)).mean(axis=0)  # (N,)

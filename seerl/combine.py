@@ -14,9 +14,10 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from seerl.agreement import agreement_batch
+from seerl.agreement import agreement_checked
 from seerl.ensemble import StackedEnsemble
-from seerl.strategies import STRATEGIES, aggregate_batch
+from seerl.strategies import STRATEGIES, aggregate_checked
+from seerl.strategy_checks import check_bounds, check_weights, resolve_params
 
 SAMPLING_STREAM = 1
 
@@ -111,7 +112,14 @@ def combine(
 
     ``weights`` are the selection weights of those rows. Raises ``ValueError`` (from the core's
     checks) for strategy parameters it does not accept.
+
+    The member outputs come from this package's own forward, so their shapes and dtypes are known;
+    only what can vary is checked (params, weights, bounds, finite actions), once, and the
+    strategy and agreement kernels then run without re-checking (``aggregate_checked``). The
+    result is the one ``aggregate_batch``/``agreement_batch`` give (tested).
     """
+    strategy_ = STRATEGIES[strategy]
+    resolved = resolve_params(strategy_, params)
     if deterministic:
         member_actions = out.action[rows]
         tie_seed = 0 if seed is None else seed
@@ -126,19 +134,32 @@ def combine(
             rng=np.random.default_rng(stream),
         )
         member_actions, tie_seed = sampled[rows], seed
-    probs = None
-    if STRATEGIES[strategy].needs_probs:
-        assert out.logits is not None
-        probs = softmax(out.logits[rows])
-    actions = aggregate_batch(
-        strategy,
+    checked_weights = check_weights(weights, len(rows))
+    if kind == "discrete":
+        probs = None
+        if strategy_.needs_probs:
+            assert out.logits is not None
+            probs = softmax(out.logits[rows])
+        actions = aggregate_checked(
+            strategy_,
+            member_actions,
+            probs=probs,
+            weights=checked_weights,
+            params=resolved,
+            seed=tie_seed,
+        )
+        return Combined(actions, agreement_checked(kind, member_actions, actions), member_actions)
+    if not np.isfinite(member_actions).all():
+        raise ValueError("the members produced non-finite actions (NaN or inf)")
+    low_flat, high_flat = check_bounds(low, high, action_shape)
+    actions = aggregate_checked(
+        strategy_,
         member_actions,
-        low=low,
-        high=high,
-        probs=probs,
-        weights=weights,
-        params=params,
+        low=low_flat,
+        high=high_flat,
+        weights=checked_weights,
+        params=resolved,
         seed=tie_seed,
     )
-    agreement = agreement_batch(kind, member_actions, actions, low=low, high=high)
+    agreement = agreement_checked(kind, member_actions, actions, low=low_flat, high=high_flat)
     return Combined(actions, agreement, member_actions)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -37,6 +38,7 @@ __all__ = [
     "Strategy",
     "aggregate",
     "aggregate_batch",
+    "aggregate_checked",
     "agreement",
     "agreement_batch",
     "get_strategy",
@@ -58,7 +60,12 @@ class Context:
     probs: np.ndarray | None  # (m, N, n_actions) float64, discrete strategies only
     weights: np.ndarray | None  # (m,) float64 >= 0: the members' selection weights
     params: Mapping[str, Any]  # the strategy's defaults updated with the caller's params
-    rng: np.random.Generator  # np.random.default_rng(seed): used only to break vote ties
+    seed: int | None = None  # seeds ``rng``
+
+    @cached_property
+    def rng(self) -> np.random.Generator:
+        """np.random.default_rng(seed), built on first use (only vote tie breaks draw from it)."""
+        return np.random.default_rng(self.seed)
 
 
 # A kernel gets checked actions, (m, N) int64 (discrete) or (m, N, D) float64 (continuous), and
@@ -318,32 +325,65 @@ def aggregate_batch(
     check_members(actions, strategy.kind, context)
     m, n_obs = actions.shape[:2]
     checked_weights = check_weights(weights, m)
-    rng = np.random.default_rng(seed)
 
     if strategy.kind == "discrete":
         if low is not None or high is not None:
             raise ValueError(f"{context} is discrete; low/high apply to continuous strategies")
         if strategy.needs_probs and probs is None:
             raise ValueError(f"{context} needs probs of shape (m, N, n_actions); got None")
-        ctx = Context(
-            low=np.empty(0),
-            high=np.empty(0),
+        return aggregate_checked(
+            strategy,
+            integer_actions(actions, "member_actions", context),
             probs=None if probs is None else check_probs(probs, m, n_obs),
             weights=checked_weights,
             params=resolved,
-            rng=rng,
+            seed=seed,
         )
-        return strategy.fn(integer_actions(actions, "member_actions", context), ctx)
-
     if probs is not None:
         raise ValueError(f"{context} is continuous; probs apply to discrete strategies")
+    low_flat, high_flat = check_bounds(low, high, actions.shape[2:])
+    return aggregate_checked(
+        strategy,
+        actions,
+        low=low_flat,
+        high=high_flat,
+        weights=checked_weights,
+        params=resolved,
+        seed=seed,
+    )
+
+
+_NO_BOUNDS = np.empty(0)
+
+
+def aggregate_checked(
+    strategy: Strategy,
+    actions: np.ndarray,
+    *,
+    low: np.ndarray = _NO_BOUNDS,
+    high: np.ndarray = _NO_BOUNDS,
+    probs: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
+    params: Mapping[str, Any],
+    seed: int | None = None,
+) -> np.ndarray:
+    """The kernel of ``aggregate_batch`` for inputs that were checked already; no checks here.
+
+    For callers that validate once and aggregate often (``seerl.combine`` on the serving path):
+    ``actions`` (m, N) int64 (discrete) or (m, N, *action_shape) floats (continuous, N >= 0);
+    ``low``/``high`` (D,) float64 with +-inf where unbounded (continuous only); ``probs``
+    (m, N, n_actions) float64 or None; ``weights`` (m,) float64 >= 0 or None; ``params`` resolved
+    by ``resolve_params(strategy, ...)``. Wrong inputs give wrong answers, not errors: anything
+    that did not come through those checks goes through ``aggregate_batch``.
+    """
+    ctx = Context(low, high, probs, weights, params, seed)
+    if strategy.kind == "discrete":
+        return strategy.fn(actions, ctx)
+    m, n_obs = actions.shape[:2]
     action_shape = actions.shape[2:]
-    low_flat, high_flat = check_bounds(low, high, action_shape)
     out_dtype = actions.dtype if np.issubdtype(actions.dtype, np.floating) else np.float32
-    ctx = Context(low_flat, high_flat, None, checked_weights, resolved, rng)
-    n_dims = low_flat.size  # D = prod(action_shape); explicit, as -1 fails when N == 0
-    flat = actions.astype(np.float64).reshape(m, n_obs, n_dims)
-    result = np.clip(strategy.fn(flat, ctx), low_flat, high_flat)  # (N, D)
+    flat = actions.astype(np.float64).reshape(m, n_obs, low.size)  # D explicit: N may be 0
+    result = np.clip(strategy.fn(flat, ctx), low, high)  # (N, D)
     return result.reshape((n_obs, *action_shape)).astype(out_dtype)
 
 

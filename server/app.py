@@ -115,6 +115,7 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
     if settings.token_bytes():
         app.include_router(admin.router)
     install_error_handlers(app)
+    app.add_middleware(act.ActFastPath, state=app.state.seerl)  # inside the limits (added first)
     app.add_middleware(
         LimitsMiddleware,
         max_body_bytes=settings.max_body_bytes,

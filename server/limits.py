@@ -47,11 +47,24 @@ class InFlight:
         return True
 
 
+def error_body(status: int, detail: str) -> bytes:
+    """The JSON error body every error answer has: {"detail": ..., "status": ...}.
+
+    Byte for byte what FastAPI's JSONResponse makes of the same dict (the app's handlers use it).
+    """
+    return json.dumps(
+        {"detail": detail, "status": status},
+        ensure_ascii=False,
+        allow_nan=False,
+        separators=(",", ":"),
+    ).encode("utf-8")
+
+
 async def send_error(
     send: Send, status: int, detail: str, headers: dict[str, str] | None = None
 ) -> None:
     """A JSON error answer straight over ASGI (used before the app is reached)."""
-    body = json.dumps({"detail": detail, "status": status}).encode()
+    body = error_body(status, detail)
     raw_headers = [
         (b"content-type", b"application/json"),
         (b"content-length", str(len(body)).encode()),

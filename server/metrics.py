@@ -84,6 +84,31 @@ class ServerMetrics:
             "seerl_reloads", "bundle reloads, by outcome", ["outcome"], registry=r
         )
 
+        self._children: dict[tuple, object] = {}
+
+    def request_done(
+        self, transport: str, strategy: str, status: str, seconds: float, route: str
+    ) -> None:
+        """Count one act request: its counter, and its latency (200) or its error (otherwise).
+
+        The labelled children are cached: ``labels()`` costs a few µs per call, per request.
+        """
+        key = (transport, strategy, status)
+        children = self._children.get(key)
+        if children is None:
+            children = self._children[key] = (
+                self.requests.labels(transport=transport, strategy=strategy, status=status),
+                self.latency.labels(transport=transport, strategy=strategy)
+                if status == "200"
+                else self.errors.labels(route=route, status=status),
+            )
+        counter, second = children  # type: ignore[misc]
+        counter.inc()
+        if status == "200":
+            second.observe(seconds)
+        else:
+            second.inc()
+
     def set_bundle(self, bundle_id: str) -> None:
         self.bundle.clear()
         self.bundle.labels(bundle=bundle_id).set(1)

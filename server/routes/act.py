@@ -1,4 +1,11 @@
-"""POST /act and WS /act/ws: decode -> validate -> stacked forward -> aggregate -> encode."""
+"""POST /act and WS /act/ws: decode -> validate -> stacked forward -> aggregate -> encode.
+
+POST /act is answered by :class:`ActFastPath`, a plain ASGI layer ahead of FastAPI's router:
+routing, the Request object and the exception-handler machinery cost more than the ensemble's
+forward does for small MLPs (benchmarks/serve_bench.py). The FastAPI route below stays for
+the OpenAPI schema and docs, and answers /act only if the app is used without the fast path.
+Both call :func:`handle_act`, so they answer byte for byte the same.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +17,7 @@ from fastapi import APIRouter, Request, Response, WebSocket, WebSocketDisconnect
 
 from server.codecs import JSON, MSGPACK, CodecError, decode, encode, media_type
 from server.inference import ApiError, answer, parse_act
+from server.limits import ASGIApp, Receive, Scope, Send, error_body
 from server.metrics import strategy_label
 from server.schemas import ActRequest, ActResponse, ErrorResponse
 from server.state import API_KEY_HEADER, ServerState, check_api_key, current_bundle
@@ -62,16 +70,13 @@ async def run_act(state: ServerState, payload: dict[str, Any], transport: str) -
         status = "500"
         raise
     finally:
-        metrics = state.metrics
-        metrics.requests.labels(transport=transport, strategy=label, status=status).inc()
-        if status == "200":
-            metrics.latency.labels(transport=transport, strategy=label).observe(
-                time.perf_counter() - start
-            )
-        else:
-            metrics.errors.labels(
-                route="/act/ws" if transport == "ws" else "/act", status=status
-            ).inc()
+        state.metrics.request_done(
+            transport,
+            label,
+            status,
+            time.perf_counter() - start,
+            route="/act/ws" if transport == "ws" else "/act",
+        )
 
 
 @router.post(
@@ -85,13 +90,75 @@ async def run_act(state: ServerState, payload: dict[str, Any], transport: str) -
 async def act(request: Request) -> Response:
     """Send `observation` (one) or `observations` (a batch); choose the strategy, params, members,
     sampling and seed per request. The answer names the bundle that produced it."""
-    # The hot path resolves no FastAPI dependencies: each costs ~50 µs per request here.
     state: ServerState = request.app.state.seerl
-    check_api_key(state, request.headers.get(API_KEY_HEADER))
-    codec = media_type(request.headers.get("content-type"))
-    payload = decode(await request.body(), codec)
-    result = await run_act(state, payload, "http")
-    return Response(encode(result, codec), media_type=codec)
+    status, body, content_type, headers = await handle_act(
+        state, request.headers.get(API_KEY_HEADER), request.headers.get("content-type"),
+        await request.body(),
+    )  # fmt: skip
+    return Response(body, status_code=status, media_type=content_type, headers=headers)
+
+
+async def handle_act(
+    state: ServerState, api_key: str | None, content_type: str | None, raw: bytes
+) -> tuple[int, bytes, str, dict[str, str] | None]:
+    """One POST /act: (status, body, content type, extra headers); never raises.
+
+    Errors are JSON {detail, status}, as every other error of the app; an unexpected one is a 500
+    without internals (and logged).
+    """
+    try:
+        check_api_key(state, api_key)
+        codec = media_type(content_type)
+        result = await run_act(state, decode(raw, codec), "http")
+        return 200, encode(result, codec), codec, None
+    except ApiError as exc:
+        return exc.status, error_body(exc.status, exc.detail), JSON, exc.headers
+    except CodecError as exc:
+        return exc.status, error_body(exc.status, str(exc)), JSON, None
+    except Exception:
+        log.exception("unexpected error on POST /act")
+        return 500, error_body(500, "internal server error"), JSON, None
+
+
+class ActFastPath:
+    """Answers POST /act over plain ASGI; everything else goes on to the FastAPI app.
+
+    Sits inside :class:`server.limits.LimitsMiddleware`, so the body limit, the concurrency limit
+    and the in-flight count (graceful shutdown) apply to it as to every route.
+    """
+
+    def __init__(self, app: ASGIApp, state: ServerState) -> None:
+        self.app = app
+        self.state = state
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["path"] != "/act" or scope["method"] != "POST":
+            await self.app(scope, receive, send)
+            return
+        api_key = content_type = None
+        for name, value in scope["headers"]:  # ASGI header names are lower-case bytes
+            if name == b"content-type" and content_type is None:
+                content_type = value.decode("latin-1")
+            elif name == b"x-api-key" and api_key is None:
+                api_key = value.decode("latin-1")
+        chunks = []
+        while True:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return  # the client went away before its body arrived
+            chunks.append(message.get("body", b""))
+            if not message.get("more_body", False):
+                break
+        status, body, codec, headers = await handle_act(
+            self.state, api_key, content_type, b"".join(chunks)
+        )
+        raw_headers = [
+            (b"content-type", codec.encode()),
+            (b"content-length", str(len(body)).encode()),
+        ]
+        raw_headers += [(k.lower().encode(), v.encode()) for k, v in (headers or {}).items()]
+        await send({"type": "http.response.start", "status": status, "headers": raw_headers})
+        await send({"type": "http.response.body", "body": body})
 
 
 def _error_payload(status: int, detail: str) -> dict[str, Any]:

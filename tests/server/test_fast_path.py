@@ -1,0 +1,146 @@
+"""POST /act over plain ASGI (server.routes.act.ActFastPath), ahead of FastAPI's router."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+
+import numpy as np
+
+from server.app import create_app
+from server.settings import ServerSettings
+from tests.server.conftest import observations, serve_in_process
+
+
+def _http_scope(method: str, path: str, headers: list[tuple[bytes, bytes]]) -> dict:
+    return {
+        "type": "http",
+        "asgi": {"version": "3.0"},
+        "http_version": "1.1",
+        "method": method,
+        "scheme": "http",
+        "path": path,
+        "raw_path": path.encode(),
+        "query_string": b"",
+        "root_path": "",
+        "headers": [(b"host", b"test"), *headers],
+        "client": ("127.0.0.1", 1),
+        "server": ("127.0.0.1", 80),
+    }
+
+
+def _asgi(app, method: str, path: str, messages: list[dict], headers=()) -> list[dict]:
+    """Run one request straight through the app's ASGI callable (lifespan included)."""
+    sent: list[dict] = []
+
+    async def main() -> None:
+        startup, events = asyncio.Queue(), asyncio.Queue()
+        await startup.put({"type": "lifespan.startup"})
+        lifespan = asyncio.create_task(
+            app(
+                {"type": "lifespan", "asgi": {"version": "3.0"}, "state": {}},
+                startup.get,
+                events.put,
+            )
+        )
+        assert (await events.get())["type"] == "lifespan.startup.complete"
+        queue = list(messages)
+
+        async def receive() -> dict:
+            return queue.pop(0) if queue else {"type": "http.disconnect"}
+
+        async def send(message: dict) -> None:
+            sent.append(message)
+
+        await app(_http_scope(method, path, list(headers)), receive, send)
+        await startup.put({"type": "lifespan.shutdown"})
+        await events.get()
+        await lifespan
+
+    asyncio.run(main())
+    return sent
+
+
+def test_a_body_in_chunks_gets_the_same_answer_as_in_one(bundles):
+    bundle = bundles["squashed_gaussian"]
+    body = json.dumps({"observation": observations("squashed_gaussian", 1)[0].tolist()}).encode()
+    ctype = [(b"content-type", b"application/json")]
+    app = create_app(ServerSettings(bundle=str(bundle)))
+    whole = _asgi(app, "POST", "/act", [{"type": "http.request", "body": body}], ctype)
+    thirds = [body[: len(body) // 3], body[len(body) // 3 : -5], body[-5:]]
+    chunked = [{"type": "http.request", "body": c, "more_body": True} for c in thirds]
+    chunked[-1]["more_body"] = False
+    app = create_app(ServerSettings(bundle=str(bundle)))
+    pieces = _asgi(app, "POST", "/act", chunked, ctype)
+    assert whole[0]["status"] == pieces[0]["status"] == 200
+    assert json.loads(whole[1]["body"]) == json.loads(pieces[1]["body"])
+    headers = dict(whole[0]["headers"])
+    assert headers[b"content-type"] == b"application/json"
+    assert int(headers[b"content-length"]) == len(whole[1]["body"])
+
+
+def test_a_client_gone_before_its_body_gets_nothing_and_breaks_nothing(bundles):
+    app = create_app(ServerSettings(bundle=str(bundles["squashed_gaussian"])))
+    assert _asgi(app, "POST", "/act", [{"type": "http.disconnect"}]) == []
+
+
+def test_the_fast_path_and_the_fastapi_route_answer_byte_for_byte_alike(bundles):
+    """The app without the fast path (its FastAPI route) gives the same bytes, errors included."""
+    bundle = bundles["squashed_gaussian"]
+    obs = observations("squashed_gaussian", 2)
+    requests = [
+        ({"observations": obs.tolist(), "strategy": "density", "seed": 1}, "application/json"),
+        ({"observation": obs[0].tolist(), "return_members": True}, "application/json"),
+        ({"observation": obs[0].tolist(), "strategy": "majority_vote"}, "application/json"),
+        ({"observation": "nope"}, "application/json"),
+        ({"observation": obs[0].tolist()}, "text/plain"),
+    ]
+    answers = {}
+    for fast in (True, False):
+        app = create_app(ServerSettings(bundle=str(bundle)))
+        if not fast:
+            app.user_middleware = [
+                m for m in app.user_middleware if m.cls.__name__ != "ActFastPath"
+            ]
+        got = []
+        for payload, ctype in requests:
+            body = json.dumps(payload).encode()
+            sent = _asgi(
+                app,
+                "POST",
+                "/act",
+                [{"type": "http.request", "body": body}],
+                [(b"content-type", ctype.encode())],
+            )
+            got.append((sent[0]["status"], sent[1]["body"]))
+        answers[fast] = got
+    assert [s for s, _ in answers[True]] == [200, 200, 422, 422, 415]
+    assert answers[True] == answers[False]
+
+
+def test_an_unexpected_error_is_a_500_without_internals(bundles, caplog):
+    obs = observations("squashed_gaussian", 1)
+    with serve_in_process(bundles["squashed_gaussian"]) as client:
+        forwarder = client.app.state.seerl.forwarder
+
+        async def broken(loaded, observations):
+            raise RuntimeError("secret internals")
+
+        forwarder.forward = broken
+        with caplog.at_level(logging.ERROR, logger="seerl.server"):
+            response = client.post("/act", json={"observation": obs[0].tolist()})
+    assert response.status_code == 500
+    assert response.json() == {"detail": "internal server error", "status": 500}
+    assert "secret" not in response.text
+    assert any("POST /act" in r.getMessage() for r in caplog.records)
+
+
+def test_other_methods_and_routes_still_go_through_fastapi(bundles):
+    with serve_in_process(bundles["squashed_gaussian"]) as client:
+        assert client.get("/act").status_code == 405
+        assert "/act" in client.get("/openapi.json").json()["paths"]
+        ok = client.post(
+            "/act", json={"observation": observations("squashed_gaussian", 1)[0].tolist()}
+        )
+        assert ok.status_code == 200 and np.isfinite(ok.json()["agreement"])

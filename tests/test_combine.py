@@ -1,0 +1,142 @@
+"""seerl.combine's checked fast path gives exactly what the fully checked public API gives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from seerl.combine import MemberOutputs, combine, sample_members, softmax
+from seerl.strategies import STRATEGIES, aggregate_batch, agreement_batch, strategies_for
+
+M, N = 5, 7
+
+
+def discrete_outputs(rng: np.random.Generator, n_actions: int = 3) -> MemberOutputs:
+    logits = rng.standard_normal((M, N, n_actions)).astype(np.float32)
+    # few actions and rounded logits: ties in the votes happen, so the tie break is compared too
+    logits = np.round(logits, 0)
+    return MemberOutputs(logits.argmax(-1).astype(np.int64), logits, None, None)
+
+
+def continuous_outputs(rng: np.random.Generator, shape: tuple[int, ...]) -> MemberOutputs:
+    mean = rng.standard_normal((M, N, int(np.prod(shape)))).astype(np.float32)
+    log_std = rng.uniform(-2, 0, mean.shape).astype(np.float32)
+    action = np.clip(mean, -1.0, 1.0).reshape(M, N, *shape)
+    return MemberOutputs(action, None, mean, log_std)
+
+
+PARAMS = {"binning": [None, {"bins": 3}], "density": [None, {"h": 0.5}]}
+
+
+@pytest.mark.parametrize("deterministic", [True, False])
+@pytest.mark.parametrize("seed", [None, 3])
+@pytest.mark.parametrize("strategy", strategies_for("discrete"))
+def test_discrete_matches_public_api(strategy: str, seed: int | None, deterministic: bool) -> None:
+    rng = np.random.default_rng(0)
+    out = discrete_outputs(rng)
+    rows = np.array([4, 0, 2, 1])
+    weights = rng.uniform(0.1, 1.0, len(rows))
+    got = combine(
+        out,
+        kind="discrete",
+        head="categorical",
+        action_shape=(),
+        rows=rows,
+        strategy=strategy,
+        weights=weights,
+        deterministic=deterministic,
+        seed=seed,
+    )
+    if deterministic:
+        members, tie_seed = out.action[rows], 0 if seed is None else seed
+        np.testing.assert_array_equal(got.member_actions, members)
+    else:
+        members, tie_seed = got.member_actions, seed
+        if seed is not None:  # the same seed draws the same member samples
+            again = sample_members(
+                out,
+                head="categorical",
+                low=None,
+                high=None,
+                action_shape=(),
+                rng=np.random.default_rng([seed, 1]),
+            )
+            np.testing.assert_array_equal(members, again[rows])
+    probs = softmax(out.logits[rows]) if STRATEGIES[strategy].needs_probs else None
+    if tie_seed is not None:
+        want = aggregate_batch(strategy, members, probs=probs, weights=weights, seed=tie_seed)
+        np.testing.assert_array_equal(got.actions, want)
+    assert got.actions.dtype == np.int64 and got.actions.shape == (N,)
+    np.testing.assert_array_equal(got.agreement, agreement_batch("discrete", members, got.actions))
+
+
+@pytest.mark.parametrize("shape", [(1,), (3,), (2, 2)])
+@pytest.mark.parametrize("strategy", strategies_for("continuous"))
+def test_continuous_matches_public_api(strategy: str, shape: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(1)
+    out = continuous_outputs(rng, shape)
+    low, high = np.full(shape, -0.8, np.float32), np.full(shape, 0.9, np.float32)
+    rows = np.array([3, 1, 0])
+    weights = rng.uniform(0.1, 1.0, len(rows))
+    for params in PARAMS.get(strategy, [None]):
+        got = combine(
+            out,
+            kind="continuous",
+            head="gaussian",
+            action_shape=shape,
+            rows=rows,
+            strategy=strategy,
+            weights=weights,
+            low=low,
+            high=high,
+            params=params,
+        )
+        members = out.action[rows]
+        want = aggregate_batch(
+            strategy, members, low=low, high=high, weights=weights, params=params
+        )
+        np.testing.assert_array_equal(got.actions, want)
+        assert got.actions.dtype == want.dtype == np.float32
+        want_agreement = agreement_batch("continuous", members, want, low=low, high=high)
+        np.testing.assert_array_equal(got.agreement, want_agreement)
+
+
+def test_unbounded_dimensions_match_public_api() -> None:
+    out = continuous_outputs(np.random.default_rng(2), (2,))
+    low, high = np.array([-np.inf, -1.0]), np.array([np.inf, 1.0])
+    got = combine(
+        out,
+        kind="continuous",
+        head="gaussian",
+        action_shape=(2,),
+        rows=np.arange(M),
+        strategy="average",
+        weights=np.full(M, 0.2),
+        low=low,
+        high=high,
+    )
+    members = out.action
+    np.testing.assert_array_equal(
+        got.actions, aggregate_batch("average", members, low=low, high=high)
+    )
+    np.testing.assert_array_equal(
+        got.agreement, agreement_batch("continuous", members, got.actions, low=low, high=high)
+    )
+
+
+def test_what_can_vary_is_still_checked() -> None:
+    out = continuous_outputs(np.random.default_rng(3), (1,))
+    common = dict(
+        kind="continuous", head="gaussian", action_shape=(1,), rows=np.arange(M), low=-np.ones(1),
+        high=np.ones(1),
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="bins must be an int >= 1"):
+        combine(out, strategy="binning", weights=None, params={"bins": 0}, **common)
+    with pytest.raises(ValueError, match="accepts"):
+        combine(out, strategy="average", weights=None, params={"bogus": 1}, **common)
+    with pytest.raises(ValueError, match="weights must be >= 0"):
+        combine(out, strategy="weighted_average", weights=np.array([1, -1, 1, 1, 1.0]), **common)
+    bad = MemberOutputs(out.action.copy(), None, out.mean, out.log_std)
+    bad.action[2, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        combine(bad, strategy="average", weights=None, **common)
