@@ -1,10 +1,14 @@
-"""Small-budget validation of Rainbow, ACER and ACKTR against SB3 learners on CartPole-v1.
+"""Small-budget validation of Rainbow, ACER and ACKTR against SB3 learners.
 
-Rainbow vs SB3 DQN (same env steps), ACER and ACKTR vs SB3 A2C; each with its trainer preset
-(``trainer.presets`` / ``trainer.algos.EXTRA_PRESETS``, classic family) and a constant learning
-rate (the base learners themselves, no cyclic schedule). Score: mean return of deterministic
-evaluation episodes after training, plus the mean training return of the last 100 episodes;
-mean +- std over seeds. Writes ``results.json`` and ``results.md`` next to this file.
+Rainbow vs SB3 DQN / sb3-contrib QR-DQN (same env steps), ACER and ACKTR vs SB3 A2C; each with
+its trainer preset (``trainer.presets`` / ``trainer.algos.EXTRA_PRESETS``, classic family) plus
+the per-env overrides in ``ENV_OVERRIDES`` (RL Zoo's tuned values where it has them), at a
+constant learning rate (the base learners themselves, no cyclic schedule). Score: mean return of
+deterministic evaluation episodes after training, plus the mean training return of the last 100
+episodes; mean +- std over seeds. Writes ``results.json`` and ``results.md`` to ``--out``.
+
+With ``--runs-file`` every finished run is appended there as one JSON line and runs already in
+it are skipped, so an interrupted validation resumes where it stopped.
 
     .venv/bin/python experiments/algos/validate.py --seeds 0 1 2
 """
@@ -20,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from sb3_contrib import QRDQN
 from stable_baselines3 import A2C, DQN
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -29,22 +34,63 @@ from trainer.learners import sb3_kwargs
 from trainer.presets import PRESETS, split_settings
 
 HERE = Path(__file__).resolve().parent
-CLASSES = {"rainbow": Rainbow, "dqn": DQN, "acer": ACER, "acktr": ACKTR, "a2c": A2C}
-COMPARISONS = {"rainbow": "dqn", "acer": "a2c", "acktr": "a2c"}
+CLASSES = {"rainbow": Rainbow, "dqn": DQN, "qrdqn": QRDQN, "acer": ACER, "acktr": ACKTR, "a2c": A2C}
+COMPARISONS = {"rainbow": ["dqn", "qrdqn"], "acer": ["a2c"], "acktr": ["a2c"]}
+Q_LEARNERS = ("rainbow", "dqn", "qrdqn")
+
+# RL Zoo's tuned Acrobot-v1 values for DQN/QR-DQN (hyperparams/qrdqn.yml; its dqn.yml entry
+# for Acrobot uses the same ones): one gradient step per env step, like Rainbow's preset.
+_ZOO_ACROBOT_Q = {
+    "lr_max": 6.3e-4,
+    "batch_size": 128,
+    "buffer_size": 50_000,
+    "learning_starts": 0,
+    "gamma": 0.99,
+    "target_update_interval": 250,
+    "train_freq": 4,
+    "gradient_steps": -1,
+    "exploration_fraction": 0.12,
+    "exploration_final_eps": 0.1,
+    "policy_kwargs": {"net_arch": [256, 256]},
+}
+# LunarLander: RL Zoo's A2C entry (hyperparams/a2c.yml, LunarLander-v2: 8 envs, 5 steps,
+# gamma 0.995, lr lin_8.3e-4 -> constant here, ent_coef 1e-5); ACER/ACKTR get the same gamma.
+ENV_OVERRIDES: dict[tuple[str, str], dict] = {
+    ("dqn", "Acrobot-v1"): _ZOO_ACROBOT_Q,
+    ("qrdqn", "Acrobot-v1"): {
+        **_ZOO_ACROBOT_Q,
+        "policy_kwargs": {"net_arch": [256, 256], "n_quantiles": 25},
+    },
+    ("a2c", "LunarLander-v3"): {
+        "n_envs": 8,
+        "n_steps": 5,
+        "gamma": 0.995,
+        "ent_coef": 1e-5,
+        "lr_max": 8.3e-4,
+    },
+    ("acer", "LunarLander-v3"): {"gamma": 0.995},
+    ("acktr", "LunarLander-v3"): {"gamma": 0.995},
+}
+
+
+def learner_settings(algo: str, env_id: str) -> dict:
+    """The classic preset of ``algo`` with the env's overrides applied on top."""
+    settings = dict({**PRESETS, **EXTRA_PRESETS}[(algo, "classic")])
+    settings.update(ENV_OVERRIDES.get((algo, env_id), {}))
+    return settings
 
 
 def run_one(algo: str, env_id: str, steps: int, seed: int, eval_episodes: int) -> dict:
     """Train one learner with its classic preset; return its scores and wall time."""
-    settings = dict({**PRESETS, **EXTRA_PRESETS}[(algo, "classic")])
-    fields, hyper = split_settings(settings)
+    fields, hyper = split_settings(learner_settings(algo, env_id))
     env = make_vec_env(env_id, n_envs=int(fields.get("n_envs", 1)), seed=seed)
     kwargs = sb3_kwargs(hyper, algo=algo, action_space=env.action_space)
     model = CLASSES[algo](
         "MlpPolicy", env, learning_rate=float(fields["lr_max"]), seed=seed, device="cpu", **kwargs
     )
-    start = time.time()
+    start, cpu_start = time.time(), time.process_time()
     model.learn(total_timesteps=steps)
-    wall = time.time() - start
+    wall, cpu = time.time() - start, time.process_time() - cpu_start
     eval_env = make_vec_env(env_id, n_envs=1, seed=10_000 + seed)
     returns, _ = evaluate_policy(
         model,
@@ -56,11 +102,13 @@ def run_one(algo: str, env_id: str, steps: int, seed: int, eval_episodes: int) -
     train_return = float(np.mean([ep["r"] for ep in model.ep_info_buffer]))
     return {
         "algo": algo,
+        "env": env_id,
         "seed": seed,
         "steps": steps,
         "eval_return": float(np.mean(returns)),
         "train_return_last100": train_return,
         "wall_s": round(wall, 1),
+        "cpu_s": round(cpu, 1),
     }
 
 
@@ -78,6 +126,7 @@ def summarize(runs: list[dict]) -> dict[str, dict]:
             "train_mean": float(tr.mean()),
             "train_std": float(tr.std()),
             "wall_s_per_run": float(np.mean([r["wall_s"] for r in rows])),
+            "cpu_s_per_run": float(np.mean([r.get("cpu_s", r["wall_s"]) for r in rows])),
         }
     return table
 
@@ -89,15 +138,18 @@ def write_markdown(path: Path, table: dict, command: str, total_wall: float, env
         f"Command: `{command}`  ",
         f"Total wall time: {total_wall / 60:.1f} min",
         "",
-        "| learner | steps | eval return (mean ± std) | train return, last 100 ep. | s / run |",
+        "| learner | steps | eval return (mean ± std) | train return, last 100 ep. | CPU s / run |",
         "|---|---|---|---|---|",
     ]
     for algo, row in table.items():
         lines.append(
             f"| {algo} | {row['steps']} | {row['eval_mean']:.1f} ± {row['eval_std']:.1f} | "
-            f"{row['train_mean']:.1f} ± {row['train_std']:.1f} | {row['wall_s_per_run']:.0f} |"
+            f"{row['train_mean']:.1f} ± {row['train_std']:.1f} | {row['cpu_s_per_run']:.0f} |"
         )
-    lines += ["", "Pairs compared: " + ", ".join(f"{a} vs {b}" for a, b in COMPARISONS.items())]
+    pairs = [
+        f"{a} vs {b}" for a, bs in COMPARISONS.items() for b in bs if a in table and b in table
+    ]
+    lines += ["", "Pairs compared: " + ", ".join(pairs)]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -106,10 +158,18 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--env", default="CartPole-v1")
     parser.add_argument("--algos", nargs="+", default=list(CLASSES))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--q-steps", type=int, default=40_000, help="env steps, Rainbow and DQN")
+    parser.add_argument(
+        "--q-steps", type=int, default=40_000, help="env steps, Rainbow, DQN and QR-DQN"
+    )
     parser.add_argument("--pg-steps", type=int, default=50_000, help="env steps, ACER/ACKTR/A2C")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--out", type=Path, default=HERE)
+    parser.add_argument(
+        "--runs-file",
+        type=Path,
+        help="append each finished run here as a JSON line; runs already in it are skipped "
+        "(resume) and included in the tables",
+    )
     parser.add_argument(
         "--runs-from",
         nargs="+",
@@ -128,11 +188,25 @@ def main(argv: list[str] | None = None) -> None:
                 if line.startswith('{"algo"')]  # fmt: skip
         args.algos = []
         start -= sum(r["wall_s"] for r in runs)  # training time only (parallel logs overlap)
+    done: list[dict] = []
+    if args.runs_file and args.runs_file.exists():
+        done = [json.loads(line) for line in args.runs_file.read_text().splitlines() if line]
     for algo in args.algos:
-        steps = args.q_steps if algo in ("rainbow", "dqn") else args.pg_steps
+        steps = args.q_steps if algo in Q_LEARNERS else args.pg_steps
         for seed in args.seeds:
+            key = (algo, args.env, steps, seed)
+            prior = [r for r in done if (r["algo"], r.get("env"), r["steps"], r["seed"]) == key]
+            if prior:
+                runs.append(prior[-1])
+                start -= prior[-1]["wall_s"]
+                print(f"skip {key}: already in {args.runs_file}", flush=True)
+                continue
             runs.append(run_one(algo, args.env, steps, seed, args.eval_episodes))
             print(json.dumps(runs[-1]), flush=True)
+            if args.runs_file:
+                args.runs_file.parent.mkdir(parents=True, exist_ok=True)
+                with args.runs_file.open("a") as f:
+                    f.write(json.dumps(runs[-1]) + "\n")
     total = time.time() - start
     table = summarize(runs)
     args.out.mkdir(parents=True, exist_ok=True)
