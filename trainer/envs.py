@@ -62,7 +62,7 @@ class TransitionRecorder(VecEnvWrapper):
         return self._obs
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.array(actions)
+        self._actions = actions  # the reservoir copies what it keeps
         self.venv.step_async(actions)
 
     def step_wait(self):

@@ -1,4 +1,4 @@
-"""Algorithm R: capacity, uniformity, save/load continues the same stream."""
+"""Reservoir sampling (Algorithm R, then L): capacity, uniformity, resume, deferred copies."""
 
 from __future__ import annotations
 
@@ -61,3 +61,36 @@ def test_uniform_when_the_sample_fills_mid_step():
     assert abs(freq.mean() - 7 / 120) < 1e-12
     assert abs(freq[:60].mean() - freq[60:].mean()) < 0.015
     assert np.all(np.abs(freq - 7 / 120) < 0.05)
+
+
+def test_arrays_changed_after_the_step_do_not_change_the_sample():
+    # SB3's on-policy learners add the bootstrapped value to a truncated step's reward in place,
+    # after the recorder offered it; the sample must keep what the env returned.
+    res = Reservoir(4, seed=0)
+    obs, actions = np.zeros((2, 3), np.float32), np.array([1, 2])
+    rewards, dones = np.array([1.0, 2.0], np.float32), np.array([0.0, 1.0], np.float32)
+    res.add(obs, actions, rewards, obs + 1, dones)
+    obs += 7
+    actions[:] = 9
+    rewards += 100
+    dones[:] = 5
+    tr = res.transitions()
+    np.testing.assert_array_equal(tr.rewards, [1.0, 2.0])
+    np.testing.assert_array_equal(tr.actions, [1, 2])
+    np.testing.assert_array_equal(tr.obs, np.zeros((2, 3)))
+    np.testing.assert_array_equal(tr.next_obs, np.ones((2, 3)))
+    np.testing.assert_array_equal(tr.dones, [0.0, 1.0])
+
+
+def test_deferred_copies_equal_immediate_ones(monkeypatch):
+    # The same stream sampled with copies deferred over 64 steps and with a copy every step.
+    import trainer.reservoir as module
+
+    samples = []
+    for pending in (64, 1):
+        monkeypatch.setattr(module, "PENDING_STEPS", pending)
+        res = Reservoir(50, seed=11)
+        _offer(res, 0, 5_000, n_envs=8)
+        samples.append(res.transitions())
+    for a, b in zip(*samples, strict=True):
+        np.testing.assert_array_equal(a, b)
