@@ -132,7 +132,7 @@ def main() -> None:
         # One short untimed run of each side first: the first learn() in a process pays for lazy
         # imports and torch's first calls (~2 s), which would otherwise land on one side only.
         warm = resolve_config(
-            env_id, algo, min(steps, 2_000), cycles=1, settings=overrides, progress_bar=False
+            env_id, algo, min(steps, 2_000), cycles=3, settings=overrides, progress_bar=False
         )
         plain_run(warm)
         seerl_run(warm)

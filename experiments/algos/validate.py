@@ -38,8 +38,9 @@ CLASSES = {"rainbow": Rainbow, "dqn": DQN, "qrdqn": QRDQN, "acer": ACER, "acktr"
 COMPARISONS = {"rainbow": ["dqn", "qrdqn"], "acer": ["a2c"], "acktr": ["a2c"]}
 Q_LEARNERS = ("rainbow", "dqn", "qrdqn")
 
-# RL Zoo's tuned Acrobot-v1 values for DQN/QR-DQN (hyperparams/qrdqn.yml; its dqn.yml entry
-# for Acrobot uses the same ones): one gradient step per env step, like Rainbow's preset.
+# RL Zoo's tuned Acrobot-v1 values for DQN (rl-baselines3-zoo hyperparams/dqn.yml at ce95481, the
+# 100k-step entry) and QR-DQN (hyperparams/qrdqn.yml: the same, plus
+# 25 quantiles): one gradient step per env step, like Rainbow's classic preset.
 _ZOO_ACROBOT_Q = {
     "lr_max": 6.3e-4,
     "batch_size": 128,
