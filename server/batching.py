@@ -102,7 +102,6 @@ class MicroBatcher:
         self._task: asyncio.Task[None] | None = None
         self._executor: ThreadPoolExecutor | None = None
         self._closing = False
-        self._idle = False  # the worker waits for a first request (no batch being gathered)
 
     async def start(self) -> None:
         if self._task is None:
@@ -114,16 +113,6 @@ class MicroBatcher:
     async def forward(self, loaded: LoadedBundle, obs: np.ndarray) -> MemberOutputs:
         if self._closing or self._task is None or self._task.done():
             raise RuntimeError("the micro-batcher is not running")
-        if (
-            self._idle
-            and self._carry is None
-            and self._queue.empty()
-            and self.pending() <= 1
-            and runs_inline(loaded, obs, self.inline_max_elements)
-        ):
-            # Alone, with nothing queued or gathering, and small enough for the event loop: the
-            # batch would be this request only, so skip the worker's two loop hops (~50 µs).
-            return _timed_forward(loaded, obs, self.metrics, 1)
         future: asyncio.Future[MemberOutputs] = asyncio.get_running_loop().create_future()
         self._queue.put_nowait(_Pending(loaded, obs, future))
         return await future
@@ -157,9 +146,7 @@ class MicroBatcher:
         loop = asyncio.get_running_loop()
         assert self._executor is not None
         while True:
-            self._idle = self._carry is None
             first = await self._next(None)
-            self._idle = False
             if first is None or first is False:
                 return
             batch, n_obs = [first], first.obs.shape[0]

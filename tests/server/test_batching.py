@@ -121,36 +121,3 @@ def test_concurrent_http_requests_share_a_forward_with_their_own_answers(bundles
     # 7 requests in 2 forwards: the blocked one, then the 6 that queued behind it
     assert "seerl_forward_requests_count 2.0" in metrics
     assert "seerl_forward_requests_sum 7.0" in metrics
-
-
-def test_a_lone_request_skips_the_queue_and_concurrent_ones_still_share_a_forward(bundles):
-    loaded = load(bundles["squashed_gaussian"])
-    obs = observations("squashed_gaussian", 1)
-    in_flight = {"n": 0}
-
-    async def main():
-        metrics = ServerMetrics()
-        batcher = MicroBatcher(
-            metrics, window_s=0.001, pending=lambda: in_flight["n"], inline_max_elements=4096
-        )
-        await batcher.start()
-        await asyncio.sleep(0)  # the worker reaches its wait for a first request
-        queued = []
-        put = batcher._queue.put_nowait
-        batcher._queue.put_nowait = lambda item: (queued.append(item), put(item))[1]
-        in_flight["n"] = 1
-        alone = await batcher.forward(loaded, obs)
-        assert queued == []  # answered inline: the worker's hops skipped
-        in_flight["n"] = 3
-        together = await asyncio.gather(*(batcher.forward(loaded, obs) for _ in range(3)))
-        assert len(queued) == 3  # others on their way: queued, so they can be merged
-        await batcher.stop()
-        return alone, together, metrics
-
-    alone, together, metrics = _run(main())
-    direct = loaded.forward(obs)
-    for out in (alone, *together):
-        np.testing.assert_allclose(out.action, direct.action, rtol=1e-5, atol=1e-6)
-    samples = metrics.requests_per_forward.collect()[0].samples
-    assert next(s.value for s in samples if s.name.endswith("_count")) == 2
-    assert next(s.value for s in samples if s.name.endswith("_sum")) == 4

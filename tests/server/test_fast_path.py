@@ -144,3 +144,50 @@ def test_other_methods_and_routes_still_go_through_fastapi(bundles):
             "/act", json={"observation": observations("squashed_gaussian", 1)[0].tolist()}
         )
         assert ok.status_code == 200 and np.isfinite(ok.json()["agreement"])
+
+
+def test_requests_arriving_together_share_one_forward(bundles):
+    """Requests started in the same loop turn (as uvicorn starts those it read together) reach
+    the micro-batcher before its worker runs, so one stacked forward answers all of them."""
+    app = create_app(ServerSettings(bundle=str(bundles["squashed_gaussian"])))
+    obs = observations("squashed_gaussian", 8, seed=3)
+    bodies = [json.dumps({"observation": o.tolist()}).encode() for o in obs]
+
+    async def main():
+        startup, events = asyncio.Queue(), asyncio.Queue()
+        await startup.put({"type": "lifespan.startup"})
+        lifespan = asyncio.create_task(
+            app(
+                {"type": "lifespan", "asgi": {"version": "3.0"}, "state": {}},
+                startup.get,
+                events.put,
+            )
+        )
+        assert (await events.get())["type"] == "lifespan.startup.complete"
+
+        async def one(body: bytes) -> list[dict]:
+            sent: list[dict] = []
+
+            async def receive() -> dict:
+                return {"type": "http.request", "body": body}
+
+            async def send(message: dict) -> None:
+                sent.append(message)
+
+            scope = _http_scope("POST", "/act", [(b"content-type", b"application/json")])
+            await app(scope, receive, send)
+            return sent
+
+        answers = await asyncio.gather(*(one(b) for b in bodies))
+        metrics = app.state.seerl.metrics
+        await startup.put({"type": "lifespan.shutdown"})
+        await events.get()
+        await lifespan
+        return answers, metrics
+
+    answers, metrics = asyncio.run(main())
+    assert all(a[0]["status"] == 200 for a in answers)
+    samples = metrics.requests_per_forward.collect()[0].samples
+    count = next(s.value for s in samples if s.name.endswith("_count"))
+    total = next(s.value for s in samples if s.name.endswith("_sum"))
+    assert (count, total) == (1, 8)  # one forward for the 8 requests
