@@ -381,6 +381,7 @@ def markdown(result: dict) -> str:
         f"| torch.func.vmap | {f['vmap_us']:.0f} |",
         f"| baddbmm on stacked weights (ours) | {f['baddbmm_us']:.0f} |",
         f"| one member | {f['one_member_us']:.0f} |",
+        f"| baddbmm, right after reading 16 MB (cold caches) | {f['baddbmm_cold_cache_us']:.0f} |",
     ]
     return "\n".join(lines)
 

@@ -29,6 +29,19 @@ def _time_us(fn, iters: int, repeats: int = 7) -> float:
     return statistics.median(runs)
 
 
+def _cold_us(fn, iters: int = 500) -> float:
+    """Median time of ``fn`` right after reading 16 MB (weights and code out of the caches, as
+    between two requests of a server that does other work in between)."""
+    junk = np.ones(4_000_000, dtype=np.float32)
+    times = []
+    for _ in range(iters):
+        junk.sum()
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e6)
+    return statistics.median(times)
+
+
 def stacked_forward_micro(bundle: Path) -> dict:
     """Batch 1, five 256x256 MLPs: loop over members vs torch.func.vmap vs baddbmm (ours)."""
     from torch.func import functional_call, stack_module_state
@@ -54,6 +67,7 @@ def stacked_forward_micro(bundle: Path) -> dict:
             "vmap_us": _time_us(lambda: vmapped(params, buffers, obs), 2000),
             "baddbmm_us": _time_us(lambda: ensemble(obs), 2000),
             "one_member_us": _time_us(lambda: members[0](obs), 2000),
+            "baddbmm_cold_cache_us": _cold_us(lambda: ensemble(obs)),
         }
     return result
 

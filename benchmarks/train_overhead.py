@@ -5,6 +5,9 @@ a constant learning rate and no callback, the SEERL run adds the Eq. 1 schedule,
 (model + resume state, written atomically), the transition reservoir and progress.csv. Runs
 alternate plain/SEERL per repeat so machine-load drift hits both; the table reports medians of
 wall-clock and of process CPU time (the latter is less disturbed by other load on the machine).
+Every timed run happens in a fresh Python process (``--child``), after an untimed warm-up run of
+the same side in that process: runs sharing one process were seen to drift by 20-30 % with their
+position in the sequence (allocator and GC state), which swamps a 3 % target.
 Target: overhead <= 3 %.
 
     python benchmarks/train_overhead.py [--repeats 3] [--scale 1.0]
@@ -16,6 +19,8 @@ import argparse
 import json
 import platform
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -100,6 +105,37 @@ def seerl_run(config) -> tuple[float, float]:
         return _since(start)
 
 
+SIDES = {
+    "plain": lambda config: plain_run(config),
+    "cyclic": lambda config: plain_run(config, cyclic=True),
+    "seerl": seerl_run,
+}
+
+
+def child(side: str, case: str, scale: float, threads: int) -> None:
+    """One timed run of ``side`` for ``case`` in this (fresh) process; prints [wall, cpu]."""
+    torch.set_num_threads(threads)
+    _, env_id, algo, steps, cycles, overrides = next(c for c in CASES if c[0] == case)
+    config = resolve_config(
+        env_id, algo, int(steps * scale), cycles=cycles, settings=overrides, progress_bar=False
+    )
+    # The first learn() in a process pays for lazy imports and torch's first calls (~2 s).
+    warm = resolve_config(
+        env_id, algo, min(int(steps * scale), 2_000), cycles=3, settings=overrides,
+        progress_bar=False,
+    )  # fmt: skip
+    SIDES[side](warm)
+    print(json.dumps(list(SIDES[side](config))), flush=True)
+
+
+def timed_in_child(side: str, case: str, args: argparse.Namespace) -> tuple[float, float]:
+    cmd = [sys.executable, __file__, "--child", side, "--case", case]
+    cmd += ["--scale", str(args.scale), "--threads", str(args.threads)]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    wall, cpu = json.loads(out.strip().splitlines()[-1])
+    return wall, cpu
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3, help="runs per side and case")
@@ -114,7 +150,12 @@ def main() -> None:
         action="store_true",
         help="also time the plain learner on the same Eq. 1 schedule (isolates SEERL's own cost)",
     )
+    parser.add_argument("--child", choices=sorted(SIDES), help=argparse.SUPPRESS)
+    parser.add_argument("--case", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.child:
+        child(args.child, args.case, args.scale, args.threads)
+        return
     wanted = None if args.algos == "all" else set(args.algos.split(","))
     torch.set_num_threads(args.threads)
     rows = []
@@ -129,19 +170,13 @@ def main() -> None:
             settings=overrides,
             progress_bar=False,
         )
-        # One short untimed run of each side first: the first learn() in a process pays for lazy
-        # imports and torch's first calls (~2 s), which would otherwise land on one side only.
-        warm = resolve_config(
-            env_id, algo, min(steps, 2_000), cycles=3, settings=overrides, progress_bar=False
-        )
-        plain_run(warm)
-        seerl_run(warm)
         plain, cyclic, seerl = [], [], []
-        for _ in range(args.repeats):
-            plain.append(plain_run(config))
+        for r in range(args.repeats):
+            plain.append(timed_in_child("plain", name, args))
             if args.cyclic_plain:
-                cyclic.append(plain_run(config, cyclic=True))
-            seerl.append(seerl_run(config))
+                cyclic.append(timed_in_child("cyclic", name, args))
+            seerl.append(timed_in_child("seerl", name, args))
+            print(f"{name}: repeat {r + 1}/{args.repeats} done", flush=True)
         sides = [("plain", plain), ("seerl", seerl)] + ([("cyclic", cyclic)] if cyclic else [])
         med = {
             f"{side}_{kind}": statistics.median(x[i] for x in runs)
