@@ -132,12 +132,12 @@ def summarize(runs: list[dict]) -> dict[str, dict]:
     return table
 
 
-def write_markdown(path: Path, table: dict, command: str, total_wall: float, env_id: str) -> None:
+def write_markdown(path: Path, table: dict, command: str, total_cpu: float, env_id: str) -> None:
     lines = [
         f"# Validation on {env_id} (CPU, torch threads = 1)",
         "",
         f"Command: `{command}`  ",
-        f"Total wall time: {total_wall / 60:.1f} min",
+        f"Training time, summed over runs: {total_cpu / 60:.1f} min CPU",
         "",
         "| learner | steps | eval return (mean ± std) | train return, last 100 ep. | CPU s / run |",
         "|---|---|---|---|---|",
@@ -183,12 +183,11 @@ def main(argv: list[str] | None = None) -> None:
     command = "OMP_NUM_THREADS=1 .venv/bin/python experiments/algos/validate.py " + shlex.join(
         sys.argv[1:] if argv is None else argv
     )
-    runs, start = [], time.time()
+    runs: list[dict] = []
     if args.runs_from:
         runs = [json.loads(line) for log in args.runs_from for line in log.read_text().splitlines()
                 if line.startswith('{"algo"')]  # fmt: skip
         args.algos = []
-        start -= sum(r["wall_s"] for r in runs)  # training time only (parallel logs overlap)
     done: list[dict] = []
     if args.runs_file and args.runs_file.exists():
         done = [json.loads(line) for line in args.runs_file.read_text().splitlines() if line]
@@ -199,7 +198,6 @@ def main(argv: list[str] | None = None) -> None:
             prior = [r for r in done if (r["algo"], r.get("env"), r["steps"], r["seed"]) == key]
             if prior:
                 runs.append(prior[-1])
-                start -= prior[-1]["wall_s"]
                 print(f"skip {key}: already in {args.runs_file}", flush=True)
                 continue
             runs.append(run_one(algo, args.env, steps, seed, args.eval_episodes))
@@ -208,10 +206,10 @@ def main(argv: list[str] | None = None) -> None:
                 args.runs_file.parent.mkdir(parents=True, exist_ok=True)
                 with args.runs_file.open("a") as f:
                     f.write(json.dumps(runs[-1]) + "\n")
-    total = time.time() - start
+    total = sum(r.get("cpu_s", r["wall_s"]) for r in runs)  # wall time shares cores, pauses
     table = summarize(runs)
     args.out.mkdir(parents=True, exist_ok=True)
-    result = {"env": args.env, "command": command, "wall_s": total, "table": table, "runs": runs}
+    result = {"env": args.env, "command": command, "cpu_s": total, "table": table, "runs": runs}
     (args.out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
     write_markdown(args.out / "results.md", table, command, total, args.env)
     print((args.out / "results.md").read_text())

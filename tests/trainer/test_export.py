@@ -92,6 +92,25 @@ def test_atari_smoke(tmp_path):
     assert manifest["observation_space"]["shape"] == [4, 84, 84]
 
 
+@pytest.mark.parametrize("algo", ["rainbow", "acer", "acktr"])
+def test_atari_frames_reach_the_project_learners_scaled(algo, tmp_path):
+    """uint8 frames past the warm-up: Rainbow and ACER act and update on them (they once fed raw
+    uint8 to the conv stack and crashed at the first greedy action), and the bundle, which scales
+    images by 1/255 itself, acts like their predict."""
+    settings = {"policy_kwargs": {}, "reservoir_size": 64}
+    if algo == "rainbow":
+        settings.update(learning_starts=40, buffer_size=200, batch_size=8, train_freq=4)
+    elif algo == "acer":
+        settings.update(n_steps=8, buffer_size=200, replay_start=40)
+    else:  # few updates: K-FAC on the 3136x512 layer costs ~0.7 s per update here
+        settings.update(n_steps=40, inverse_every=1000)
+    config = tiny_config(algo, env_id="ALE/Pong-v5", timesteps=120, cycles=2, settings=settings)
+    assert config.policy == "CnnPolicy"
+    run_dir = train(config, tmp_path / "run")
+    manifest = check_bundle_matches_sb3(run_dir, algo, n_obs=16)
+    assert manifest["policy"]["features"]["type"] == "nature_cnn"
+
+
 def test_mujoco_smoke(tmp_path):
     config = tiny_config(
         "sac", env_id="Hopper-v5", timesteps=160, cycles=2, settings={"learning_starts": 40}

@@ -30,6 +30,7 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import FlattenExtractor, NatureCNN
 from torch import Tensor, nn
 
@@ -127,12 +128,17 @@ class ACERPolicy(BasePolicy):
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:  # type: ignore[override]
         """(policy logits, Q values), each (B, n_actions)."""
-        latent = self.trunk(self.features_extractor(obs))
+        latent = self.trunk(self.features_extractor(self._preprocess(obs)))
         return self.action_net(latent), self.q_net(latent)
+
+    def _preprocess(self, obs: Tensor) -> Tensor:
+        """SB3's preprocessing: float, and uint8 images scaled to [0, 1] (normalize_images)."""
+        return preprocess_obs(obs, self.observation_space, self.normalize_images)
 
     def avg_logits(self, obs: Tensor) -> Tensor:
         net = self.avg_net
-        return net["action_net"](net["trunk"](net["features_extractor"](obs)))
+        x = net["features_extractor"](self._preprocess(obs))
+        return net["action_net"](net["trunk"](x))
 
     @torch.no_grad()
     def update_average(self, decay: float) -> None:

@@ -53,6 +53,27 @@ def output_grad_covariance(grad_output: Tensor) -> Tensor:
     return g.T @ g / n
 
 
+def _eigh(factor: Tensor) -> tuple[Tensor, Tensor]:
+    """Eigen-decomposition of a symmetric PSD factor.
+
+    A factor estimated from fewer samples than its size (a conv stack's 3137-wide linear layer
+    early in training) is rank-deficient with many repeated zero eigenvalues, where float32
+    LAPACK can fail to converge; then float64 (with a relative jitter on the diagonal if even
+    that fails) takes over.
+    """
+    try:
+        return torch.linalg.eigh(factor)
+    except torch.linalg.LinAlgError:
+        pass
+    a = factor.double()
+    try:
+        d, q = torch.linalg.eigh(a)
+    except torch.linalg.LinAlgError:
+        jitter = 1e-10 * max(float(a.diagonal().abs().max()), 1e-30)
+        d, q = torch.linalg.eigh(a + jitter * torch.eye(a.shape[0], dtype=a.dtype))
+    return d.to(factor.dtype), q.to(factor.dtype)
+
+
 class KFACOptimizer(torch.optim.Optimizer):
     """K-FAC with ACKTR's trust region over the ``nn.Linear`` layers of ``model``.
 
@@ -127,8 +148,8 @@ class KFACOptimizer(torch.optim.Optimizer):
         """G^-1 [dW | db] A^-1 for one layer, (out, in + 1) (or (out, in) without bias)."""
         state = self.state[layer.weight]
         if refresh or "QA" not in state:
-            state["dA"], state["QA"] = torch.linalg.eigh(state["A"])
-            state["dG"], state["QG"] = torch.linalg.eigh(state["G"])
+            state["dA"], state["QA"] = _eigh(state["A"])
+            state["dG"], state["QG"] = _eigh(state["G"])
         grad = layer.weight.grad
         if layer.bias is not None:
             grad = torch.cat([grad, layer.bias.grad.unsqueeze(1)], dim=1)

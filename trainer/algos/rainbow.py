@@ -85,6 +85,8 @@ class RainbowPolicy(BasePolicy):
             int(self.action_space.n),
             self.net_arch,
             **self.head_kwargs,
+            observation_space=self.observation_space,
+            normalize_images=self.normalize_images,
         ).to(self.device)
 
     def forward(self, obs: Tensor, deterministic: bool = True) -> Tensor:

@@ -9,6 +9,8 @@ import itertools
 import math
 
 import torch
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import preprocess_obs
 from torch import Tensor, nn
 from torch.nn import functional as F
 
@@ -67,9 +69,13 @@ class RainbowNetwork(nn.Module):
         noisy: bool,
         sigma0: float,
         dueling: bool,
+        observation_space: spaces.Space | None = None,
+        normalize_images: bool = True,
     ) -> None:
         super().__init__()
         self.features_extractor = features_extractor
+        # SB3's preprocessing before the extractor: float, and uint8 images scaled to [0, 1]
+        self.observation_space, self.normalize_images = observation_space, normalize_images
         self.n_actions, self.atoms, self.dueling, self.noisy = n_actions, atoms, dueling, noisy
 
         def linear(i: int, o: int) -> nn.Module:
@@ -89,6 +95,8 @@ class RainbowNetwork(nn.Module):
         return layer(x, noise) if isinstance(layer, NoisyLinear) else layer(x)
 
     def logits(self, obs: Tensor, noise: bool = True) -> Tensor:
+        if self.observation_space is not None:
+            obs = preprocess_obs(obs, self.observation_space, self.normalize_images)
         x = self.features_extractor(obs)
         for layer in self.hidden:
             x = F.relu(self._layer(layer, x, noise))
