@@ -30,36 +30,39 @@ def _http_scope(method: str, path: str, headers: list[tuple[bytes, bytes]]) -> d
     }
 
 
-def _asgi(app, method: str, path: str, messages: list[dict], headers=()) -> list[dict]:
-    """Run one request straight through the app's ASGI callable (lifespan included)."""
-    sent: list[dict] = []
-
-    async def main() -> None:
-        startup, events = asyncio.Queue(), asyncio.Queue()
-        await startup.put({"type": "lifespan.startup"})
-        lifespan = asyncio.create_task(
-            app(
-                {"type": "lifespan", "asgi": {"version": "3.0"}, "state": {}},
-                startup.get,
-                events.put,
-            )
-        )
-        assert (await events.get())["type"] == "lifespan.startup.complete"
-        queue = list(messages)
-
-        async def receive() -> dict:
-            return queue.pop(0) if queue else {"type": "http.disconnect"}
-
-        async def send(message: dict) -> None:
-            sent.append(message)
-
-        await app(_http_scope(method, path, list(headers)), receive, send)
+async def _serving(app, work):
+    """Run the app's lifespan around ``await work()`` (the bundle loaded), return its result."""
+    startup, events = asyncio.Queue(), asyncio.Queue()
+    await startup.put({"type": "lifespan.startup"})
+    scope = {"type": "lifespan", "asgi": {"version": "3.0"}, "state": {}}
+    lifespan = asyncio.create_task(app(scope, startup.get, events.put))
+    assert (await events.get())["type"] == "lifespan.startup.complete"
+    try:
+        return await work()
+    finally:
         await startup.put({"type": "lifespan.shutdown"})
         await events.get()
         await lifespan
 
-    asyncio.run(main())
+
+async def _request(app, method: str, path: str, messages: list[dict], headers=()) -> list[dict]:
+    """One request straight through the app's ASGI callable; the messages it sent back."""
+    sent: list[dict] = []
+    queue = list(messages)
+
+    async def receive() -> dict:
+        return queue.pop(0) if queue else {"type": "http.disconnect"}
+
+    async def send(message: dict) -> None:
+        sent.append(message)
+
+    await app(_http_scope(method, path, list(headers)), receive, send)
     return sent
+
+
+def _asgi(app, method: str, path: str, messages: list[dict], headers=()) -> list[dict]:
+    """Run one request through the app (lifespan included)."""
+    return asyncio.run(_serving(app, lambda: _request(app, method, path, messages, headers)))
 
 
 def test_a_body_in_chunks_gets_the_same_answer_as_in_one(bundles):
@@ -153,39 +156,14 @@ def test_requests_arriving_together_share_one_forward(bundles):
     obs = observations("squashed_gaussian", 8, seed=3)
     bodies = [json.dumps({"observation": o.tolist()}).encode() for o in obs]
 
-    async def main():
-        startup, events = asyncio.Queue(), asyncio.Queue()
-        await startup.put({"type": "lifespan.startup"})
-        lifespan = asyncio.create_task(
-            app(
-                {"type": "lifespan", "asgi": {"version": "3.0"}, "state": {}},
-                startup.get,
-                events.put,
-            )
-        )
-        assert (await events.get())["type"] == "lifespan.startup.complete"
+    ctype = [(b"content-type", b"application/json")]
 
-        async def one(body: bytes) -> list[dict]:
-            sent: list[dict] = []
+    async def together():
+        requests = [_request(app, "POST", "/act", [{"type": "http.request", "body": b}], ctype)
+                    for b in bodies]  # fmt: skip
+        return await asyncio.gather(*requests), app.state.seerl.metrics
 
-            async def receive() -> dict:
-                return {"type": "http.request", "body": body}
-
-            async def send(message: dict) -> None:
-                sent.append(message)
-
-            scope = _http_scope("POST", "/act", [(b"content-type", b"application/json")])
-            await app(scope, receive, send)
-            return sent
-
-        answers = await asyncio.gather(*(one(b) for b in bodies))
-        metrics = app.state.seerl.metrics
-        await startup.put({"type": "lifespan.shutdown"})
-        await events.get()
-        await lifespan
-        return answers, metrics
-
-    answers, metrics = asyncio.run(main())
+    answers, metrics = asyncio.run(_serving(app, together))
     assert all(a[0]["status"] == 200 for a in answers)
     samples = metrics.requests_per_forward.collect()[0].samples
     count = next(s.value for s in samples if s.name.endswith("_count"))
