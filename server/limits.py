@@ -64,9 +64,15 @@ async def send_error(
     send: Send, status: int, detail: str, headers: dict[str, str] | None = None
 ) -> None:
     """A JSON error answer straight over ASGI (used before the app is reached)."""
-    body = error_body(status, detail)
+    await send_response(send, status, error_body(status, detail), "application/json", headers)
+
+
+async def send_response(
+    send: Send, status: int, body: bytes, content_type: str, headers: dict[str, str] | None = None
+) -> None:
+    """A whole response straight over ASGI: start (type, length, extra headers), then the body."""
     raw_headers = [
-        (b"content-type", b"application/json"),
+        (b"content-type", content_type.encode()),
         (b"content-length", str(len(body)).encode()),
     ]
     raw_headers += [(k.lower().encode(), v.encode()) for k, v in (headers or {}).items()]

@@ -17,7 +17,7 @@ from fastapi import APIRouter, Request, Response, WebSocket, WebSocketDisconnect
 
 from server.codecs import JSON, MSGPACK, CodecError, decode, encode, media_type
 from server.inference import ApiError, answer, parse_act
-from server.limits import ASGIApp, Receive, Scope, Send, error_body
+from server.limits import ASGIApp, Receive, Scope, Send, error_body, send_response
 from server.metrics import strategy_label
 from server.schemas import ActRequest, ActResponse, ErrorResponse
 from server.state import API_KEY_HEADER, ServerState, check_api_key, current_bundle
@@ -152,13 +152,7 @@ class ActFastPath:
         status, body, codec, headers = await handle_act(
             self.state, api_key, content_type, b"".join(chunks)
         )
-        raw_headers = [
-            (b"content-type", codec.encode()),
-            (b"content-length", str(len(body)).encode()),
-        ]
-        raw_headers += [(k.lower().encode(), v.encode()) for k, v in (headers or {}).items()]
-        await send({"type": "http.response.start", "status": status, "headers": raw_headers})
-        await send({"type": "http.response.body", "body": body})
+        await send_response(send, status, body, codec, headers)
 
 
 def _error_payload(status: int, detail: str) -> dict[str, Any]:
