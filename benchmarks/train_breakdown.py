@@ -59,7 +59,7 @@ def instrument(algo_cls) -> None:
     _wrap(algo_cls, "train", "learner update (train)")
     _wrap(algo_cls, "collect_rollouts", "rollouts (collect_rollouts)")
     _wrap(DummyVecEnv, "step_wait", "env step (DummyVecEnv)")
-    _wrap(envs.TransitionRecorder, "step_wait", "recorder step (env step included)")
+    _wrap(envs.TransitionRecorder, "step", "recorder step (env step included)")
     _wrap(reservoir.Reservoir, "add", "reservoir add")
     _wrap(callbacks.SeerlCallback, "_on_step", "callback on_step")
     _wrap(train_module, "save_snapshot", "snapshots (save_snapshot)")

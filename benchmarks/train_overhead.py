@@ -25,6 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from stable_baselines3.common.logger import Logger
 
@@ -52,14 +53,18 @@ def _since(start: tuple[float, float]) -> tuple[float, float]:
 
 
 class ProgressCyclicRate:
-    """Eq. 1 from SB3's own progress (t = (1 - progress_remaining) * T): the cyclic schedule with
-    no SEERL machinery, so the plain learner follows the same learning path as the SEERL run."""
+    """Eq. 1 from SB3's own progress (t = (1 - progress_remaining) * T = num_timesteps at the
+    update, the step SEERL's callback hands its schedule): the cyclic schedule with no SEERL
+    machinery. Where the rollout divides the cycle (every case here) the plain learner then gets
+    the very rates of the SEERL run at every update and plays the same episodes (checked on A2C
+    CartPole: the same 1,000 rates and 450 episodes in 40k steps; with t + 1, as before, the
+    rates differed by ~1e-5 relative and the runs' episodes diverged)."""
 
     def __init__(self, alpha0: float, total: int, cycles: int) -> None:
         self.alpha0, self.total, self.cycles = alpha0, total, cycles
 
     def __call__(self, progress_remaining: float) -> float:
-        t = round((1.0 - progress_remaining) * self.total) + 1
+        t = round((1.0 - progress_remaining) * self.total)
         return cyclic_cosine_lr(min(t, self.total), alpha0=self.alpha0, total=self.total,
                                 cycles=self.cycles)  # fmt: skip
 
@@ -136,6 +141,20 @@ def timed_in_child(side: str, case: str, args: argparse.Namespace) -> tuple[floa
     return wall, cpu
 
 
+def paired(numerator: list[float], denominator: list[float], seed: int = 0) -> dict:
+    """Per-repeat ratios of two sides (run back to back, order rotated): median and a 95 %
+    bootstrap interval of the median, in percent over 1."""
+    ratios = np.asarray(numerator) / np.asarray(denominator)
+    rng = np.random.default_rng(seed)
+    boot = np.median(rng.choice(ratios, size=(4000, len(ratios))), axis=1)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return {
+        "ratios": ratios.round(4).tolist(),
+        "median_pct": 100.0 * (float(np.median(ratios)) - 1),
+        "ci95_pct": [100.0 * (lo - 1), 100.0 * (hi - 1)],
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3, help="runs per side and case")
@@ -150,6 +169,12 @@ def main() -> None:
         action="store_true",
         help="also time the plain learner on the same Eq. 1 schedule (isolates SEERL's own cost)",
     )
+    parser.add_argument(
+        "--aa",
+        action="store_true",
+        help="also time the plain learner a second time per repeat: the plain-vs-plain ratio is "
+        "the measurement's own noise floor",
+    )
     parser.add_argument("--child", choices=sorted(SIDES), help=argparse.SUPPRESS)
     parser.add_argument("--case", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -158,6 +183,8 @@ def main() -> None:
         return
     wanted = None if args.algos == "all" else set(args.algos.split(","))
     torch.set_num_threads(args.threads)
+    sides = ["plain"] + (["cyclic"] if args.cyclic_plain else []) + ["seerl"]
+    sides += ["plain_again"] if args.aa else []
     rows = []
     for name, env_id, algo, steps, cycles, overrides in CASES:
         if wanted is not None and algo not in wanted:
@@ -170,19 +197,21 @@ def main() -> None:
             settings=overrides,
             progress_bar=False,
         )
-        plain, cyclic, seerl = [], [], []
+        runs: dict[str, list[tuple[float, float]]] = {side: [] for side in sides}
         for r in range(args.repeats):
-            plain.append(timed_in_child("plain", name, args))
-            if args.cyclic_plain:
-                cyclic.append(timed_in_child("cyclic", name, args))
-            seerl.append(timed_in_child("seerl", name, args))
+            # Rotate the order, so that a drift of the machine's speed within a repeat does not
+            # always hit the same side.
+            for side in sides[r % len(sides) :] + sides[: r % len(sides)]:
+                child_side = "plain" if side == "plain_again" else side
+                runs[side].append(timed_in_child(child_side, name, args))
             print(f"{name}: repeat {r + 1}/{args.repeats} done", flush=True)
-        sides = [("plain", plain), ("seerl", seerl)] + ([("cyclic", cyclic)] if cyclic else [])
         med = {
-            f"{side}_{kind}": statistics.median(x[i] for x in runs)
-            for side, runs in sides
+            f"{side}_{kind}": statistics.median(x[i] for x in runs[side])
+            for side in sides
             for i, kind in ((0, "wall"), (1, "cpu"))
         }
+        wall = {side: [x[0] for x in runs[side]] for side in sides}
+        cpu = {side: [x[1] for x in runs[side]] for side in sides}
         row = {
             "case": name,
             "env": env_id,
@@ -190,42 +219,55 @@ def main() -> None:
             "timesteps": config.timesteps,
             "cycles": cycles,
             "n_envs": config.n_envs,
-            "plain_wall_s": [x[0] for x in plain],
-            "seerl_wall_s": [x[0] for x in seerl],
-            "plain_cpu_s": [x[1] for x in plain],
-            "seerl_cpu_s": [x[1] for x in seerl],
+            **{f"{side}_wall_s": wall[side] for side in sides},
+            **{f"{side}_cpu_s": cpu[side] for side in sides},
             **{f"{k}_median_s": v for k, v in med.items()},
             "overhead_wall_pct": 100.0 * (med["seerl_wall"] / med["plain_wall"] - 1),
             "overhead_cpu_pct": 100.0 * (med["seerl_cpu"] / med["plain_cpu"] - 1),
+            "paired_cpu_vs_plain": paired(cpu["seerl"], cpu["plain"]),
+            # run-to-run spread of the plain learner: (max - min) / median of its CPU times
+            "plain_cpu_spread_pct": 100.0
+            * (max(cpu["plain"]) - min(cpu["plain"]))
+            / med["plain_cpu"],
         }
-        if cyclic:
+        if args.cyclic_plain:
             # SEERL's own machinery: the plain learner on the same cyclic schedule vs SEERL
-            row["cyclic_wall_s"] = [x[0] for x in cyclic]
             row["overhead_vs_cyclic_wall_pct"] = 100.0 * (
                 med["seerl_wall"] / med["cyclic_wall"] - 1
             )
             row["overhead_vs_cyclic_cpu_pct"] = 100.0 * (med["seerl_cpu"] / med["cyclic_cpu"] - 1)
-            print(
-                f"{name}: plain on the cyclic schedule {med['cyclic_wall']:.2f}s -> SEERL "
-                f"{med['seerl_wall']:.2f}s ({row['overhead_vs_cyclic_wall_pct']:+.1f}%)",
-                flush=True,
-            )
+            row["paired_cpu_vs_cyclic"] = paired(cpu["seerl"], cpu["cyclic"])
+        if args.aa:
+            row["paired_cpu_plain_vs_plain"] = paired(cpu["plain_again"], cpu["plain"])
         rows.append(row)
-        print(
-            f"{name}: wall {med['plain_wall']:.2f}s -> {med['seerl_wall']:.2f}s "
-            f"({row['overhead_wall_pct']:+.1f}%), cpu {med['plain_cpu']:.2f}s -> "
-            f"{med['seerl_cpu']:.2f}s ({row['overhead_cpu_pct']:+.1f}%)",
-            flush=True,
-        )
+        for key, label in (
+            ("paired_cpu_vs_plain", "vs plain"),
+            ("paired_cpu_vs_cyclic", "vs plain on Eq. 1"),
+            ("paired_cpu_plain_vs_plain", "plain vs plain (noise)"),
+        ):
+            if key in row:
+                p = row[key]
+                print(
+                    f"{name}: CPU {label}: median of paired ratios {p['median_pct']:+.1f}% "
+                    f"(95% CI {p['ci95_pct'][0]:+.1f}% .. {p['ci95_pct'][1]:+.1f}%)",
+                    flush=True,
+                )
+
+    def pct(row: dict, key: str) -> str:
+        if key not in row:
+            return "-"
+        p = row[key]
+        return f"{p['median_pct']:+.1f}% [{p['ci95_pct'][0]:+.1f}, {p['ci95_pct'][1]:+.1f}]"
+
     header = (
-        "| case | T | M | n_envs | plain wall (s) | SEERL wall (s) | wall overhead "
-        "| plain CPU (s) | SEERL CPU (s) | CPU overhead |\n|---|---|---|---|---|---|---|---|---|---|"
+        "| case | T | M | n_envs | plain CPU (s) | SEERL CPU (s) | overhead vs plain "
+        "| vs plain on Eq. 1 | plain vs plain (noise) |\n|---|---|---|---|---|---|---|---|---|"
     )
     lines = [header] + [
         f"| {r['case']} | {r['timesteps']} | {r['cycles']} | {r['n_envs']} | "
-        f"{r['plain_wall_median_s']:.2f} | {r['seerl_wall_median_s']:.2f} | "
-        f"{r['overhead_wall_pct']:+.1f}% | {r['plain_cpu_median_s']:.2f} | "
-        f"{r['seerl_cpu_median_s']:.2f} | {r['overhead_cpu_pct']:+.1f}% |"
+        f"{r['plain_cpu_median_s']:.2f} | {r['seerl_cpu_median_s']:.2f} | "
+        f"{pct(r, 'paired_cpu_vs_plain')} | {pct(r, 'paired_cpu_vs_cyclic')} | "
+        f"{pct(r, 'paired_cpu_plain_vs_plain')} |"
         for r in rows
     ]
     print("\n".join(lines))
@@ -240,6 +282,8 @@ def main() -> None:
                 "python": platform.python_version(),
                 "torch": torch.__version__,
                 "target_overhead_pct": 3.0,
+                "statistic": "median over repeats of the per-repeat CPU-time ratio (sides run "
+                "back to back in fresh processes, order rotated), 95% bootstrap CI in brackets",
                 "results": rows,
                 "table": "\n".join(lines),
             },

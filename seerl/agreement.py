@@ -72,12 +72,17 @@ def agreement_checked(
     n_dims = low.size  # D = prod(action_shape); explicit, as -1 fails when N == 0
     flat = members.astype(np.float64).reshape(m, n_obs, n_dims)
     chosen_flat = chosen.astype(np.float64).reshape(n_obs, n_dims)
-    bounded = np.isfinite(low) & np.isfinite(high)
-    extent = np.where(bounded, high - low, flat.max(axis=0) - flat.min(axis=0))
-    diagonal = np.sqrt((extent**2).sum(axis=-1))  # (N,)
-    diagonal = np.where(diagonal > 0, diagonal, 1.0)
+    span = high - low  # inf (or nan) where a bound is not finite
+    if np.isfinite(span).all():  # a bounded box: one diagonal for every observation
+        diagonal = np.sqrt((span**2).sum())
+        diagonal = diagonal if diagonal > 0 else 1.0
+    else:
+        bounded = np.isfinite(low) & np.isfinite(high)
+        extent = np.where(bounded, span, flat.max(axis=0) - flat.min(axis=0))
+        diagonal = np.sqrt((extent**2).sum(axis=-1))  # (N,)
+        diagonal = np.where(diagonal > 0, diagonal, 1.0)
     mean_dist = np.sqrt(((flat - chosen_flat) ** 2).sum(axis=-1)).mean(axis=0)  # (N,)
-    return np.clip(1.0 - mean_dist / diagonal, 0.0, 1.0)
+    return np.minimum(np.maximum(1.0 - mean_dist / diagonal, 0.0), 1.0)  # clip to [0, 1]
 
 
 def agreement(

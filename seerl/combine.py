@@ -107,11 +107,13 @@ def combine(
     params: dict[str, Any] | None = None,
     deterministic: bool = True,
     seed: int | None = None,
+    checked_bounds: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Combined:
     """Aggregate the members ``rows`` of one forward with ``strategy``.
 
     ``weights`` are the selection weights of those rows. Raises ``ValueError`` (from the core's
-    checks) for strategy parameters it does not accept.
+    checks) for strategy parameters it does not accept. ``checked_bounds``: ``check_bounds(low,
+    high, action_shape)`` computed once by a caller that combines often (the server, per bundle).
 
     The member outputs come from this package's own forward, so their shapes and dtypes are known;
     only what can vary is checked (params, weights, bounds, finite actions), once, and the
@@ -151,7 +153,7 @@ def combine(
         return Combined(actions, agreement_checked(kind, member_actions, actions), member_actions)
     if not np.isfinite(member_actions).all():
         raise ValueError("the members produced non-finite actions (NaN or inf)")
-    low_flat, high_flat = check_bounds(low, high, action_shape)
+    low_flat, high_flat = checked_bounds or check_bounds(low, high, action_shape)
     actions = aggregate_checked(
         strategy_,
         member_actions,

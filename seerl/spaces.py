@@ -128,23 +128,20 @@ def check_observations(obs: np.ndarray, space: Space, *, batched: bool) -> np.nd
         )
     if arr.shape[0] == 0:
         raise ValueError("empty batch: 'observations' needs at least one observation")
-    if arr.dtype == object or not (
-        np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.bool_)
-    ):
+    kind = arr.dtype.kind  # b bool, i/u integers, f floats, c complex; anything else refused
+    if kind not in "biufc":
         raise ValueError(f"observations must be numbers, got dtype {arr.dtype}")
     if isinstance(space, DiscreteSpace):
-        if not np.issubdtype(arr.dtype, np.integer) and not np.all(np.mod(arr, 1) == 0):
+        if kind not in "iu" and not np.all(np.mod(arr, 1) == 0):
             raise ValueError(f"a discrete observation is an integer in [0, {space.n})")
         arr = arr.astype(np.int64)
         if np.any(arr < 0) or np.any(arr >= space.n):
             raise ValueError(f"a discrete observation is an integer in [0, {space.n})")
         return arr
     target = np.dtype(space.dtype)
-    if np.issubdtype(target, np.integer):
+    if target.kind in "iu":
         # Images (Atari uint8): values must be integers inside the box.
-        if not np.issubdtype(arr.dtype, np.integer) and (
-            not np.all(np.isfinite(arr)) or not np.all(np.mod(arr, 1) == 0)
-        ):
+        if kind not in "iu" and (not np.isfinite(arr).all() or not (np.mod(arr, 1) == 0).all()):
             raise ValueError(f"observations must be integers of dtype {target} (images)")
         if np.any(arr < space.low) or np.any(arr > space.high):
             lo, hi = float(np.min(space.low)), float(np.max(space.high))
@@ -153,6 +150,6 @@ def check_observations(obs: np.ndarray, space: Space, *, batched: bool) -> np.nd
     # A value too large for float32 becomes inf here and is refused just below.
     with np.errstate(over="ignore", invalid="ignore"):
         arr = arr.astype(np.float32, copy=False)
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError("observations must be finite: found NaN or Inf")
     return arr

@@ -383,7 +383,7 @@ def aggregate_checked(
     action_shape = actions.shape[2:]
     out_dtype = actions.dtype if np.issubdtype(actions.dtype, np.floating) else np.float32
     flat = actions.astype(np.float64).reshape(m, n_obs, low.size)  # D explicit: N may be 0
-    result = np.clip(strategy.fn(flat, ctx), low, high)  # (N, D)
+    result = np.minimum(np.maximum(strategy.fn(flat, ctx), low), high)  # clip, (N, D)
     return result.reshape((n_obs, *action_shape)).astype(out_dtype)
 
 

@@ -4,7 +4,9 @@
 observations in a worker thread, then splits the outputs back per request. Forwards run one after
 another, so requests that arrive during a forward gather for the next one at no cost; while more
 requests are on their way to a forward (admitted, still being decoded) than gathered, it also
-waits up to ``window`` for them. A request at a time (one connection) therefore never waits. Every request keeps its own seed and member subset: only
+waits up to ``window`` for them. A request at a time (one connection) therefore never waits; when
+its forward runs inline (small MLPs) and nothing else is in flight, it skips the worker altogether
+and runs its forward in its own task. Every request keeps its own seed and member subset: only
 the forward is shared, and only between requests on the same loaded bundle.
 """
 
@@ -102,6 +104,8 @@ class MicroBatcher:
         self._task: asyncio.Task[None] | None = None
         self._executor: ThreadPoolExecutor | None = None
         self._closing = False
+        self._gathering = False  # the worker holds a batch (gathering it or running its forward)
+        self._callers = 0  # forward() calls not returned yet
 
     async def start(self) -> None:
         if self._task is None:
@@ -110,12 +114,28 @@ class MicroBatcher:
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="seerl-batch")
             self._task = asyncio.create_task(self._run(), name="seerl-micro-batcher")
 
+    def _idle(self) -> bool:
+        return not self._gathering and self._carry is None and self._queue.empty()
+
     async def forward(self, loaded: LoadedBundle, obs: np.ndarray) -> MemberOutputs:
         if self._closing or self._task is None or self._task.done():
             raise RuntimeError("the micro-batcher is not running")
-        future: asyncio.Future[MemberOutputs] = asyncio.get_running_loop().create_future()
-        self._queue.put_nowait(_Pending(loaded, obs, future))
-        return await future
+        self._callers += 1
+        try:
+            if self._idle() and runs_inline(loaded, obs, self.inline_max_elements):
+                # Maybe a lone request. One turn of the loop lets every request that arrived with
+                # it reach this point; if it is still alone, its forward runs here and saves the
+                # worker's two turns of the loop and the queue. Requests started together see
+                # each other (``_callers``) and still meet in one forward below.
+                await asyncio.sleep(0)
+                alone = self._callers == 1 and self.pending() <= 1
+                if alone and self._idle() and not self._closing:
+                    return _timed_forward(loaded, obs, self.metrics, 1)
+            future: asyncio.Future[MemberOutputs] = asyncio.get_running_loop().create_future()
+            self._queue.put_nowait(_Pending(loaded, obs, future))
+            return await future
+        finally:
+            self._callers -= 1
 
     async def stop(self) -> None:
         """Finish everything queued, then stop the worker."""
@@ -149,35 +169,42 @@ class MicroBatcher:
             first = await self._next(None)
             if first is None or first is False:
                 return
-            batch, n_obs = [first], first.obs.shape[0]
-            deadline = loop.time() + self.window_s
-            stop = False
-            while n_obs < self.max_observations:
-                item = await self._next(0)
-                if item is False:
-                    remaining = deadline - loop.time()
-                    if remaining <= 0 or self.pending() <= len(batch):
-                        break
-                    item = await self._next(remaining)
-                    if item is False:
-                        break
-                if item is None:
-                    stop = True
-                    break
-                if (
-                    item.loaded is not first.loaded
-                    or n_obs + item.obs.shape[0] > self.max_observations
-                ):
-                    self._carry = item  # another bundle (after a reload) or too big: next batch
-                    break
-                batch.append(item)
-                n_obs += item.obs.shape[0]
-            await self._forward(loop, batch, n_obs)
+            self._gathering = True
+            try:
+                stop = await self._gather_and_forward(loop, first)
+            finally:
+                self._gathering = False
             if stop:
-                while self._carry is not None:  # anything carried still gets its answer
-                    carried, self._carry = self._carry, None
-                    await self._forward(loop, [carried], carried.obs.shape[0])
                 return
+
+    async def _gather_and_forward(self, loop: asyncio.AbstractEventLoop, first: _Pending) -> bool:
+        """Gather a batch after ``first``, run its forward; True when told to stop."""
+        batch, n_obs = [first], first.obs.shape[0]
+        deadline = loop.time() + self.window_s
+        stop = False
+        while n_obs < self.max_observations:
+            item = await self._next(0)
+            if item is False:
+                remaining = deadline - loop.time()
+                if remaining <= 0 or self.pending() <= len(batch):
+                    break
+                item = await self._next(remaining)
+                if item is False:
+                    break
+            if item is None:
+                stop = True
+                break
+            if item.loaded is not first.loaded or n_obs + item.obs.shape[0] > self.max_observations:
+                self._carry = item  # another bundle (after a reload) or too big: next batch
+                break
+            batch.append(item)
+            n_obs += item.obs.shape[0]
+        await self._forward(loop, batch, n_obs)
+        if stop:
+            while self._carry is not None:  # anything carried still gets its answer
+                carried, self._carry = self._carry, None
+                await self._forward(loop, [carried], carried.obs.shape[0])
+        return stop
 
     async def _forward(
         self, loop: asyncio.AbstractEventLoop, batch: list[_Pending], n_obs: int

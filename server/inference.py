@@ -194,6 +194,7 @@ def answer(loaded: LoadedBundle, query: ActQuery, out: MemberOutputs) -> dict[st
             params=query.params,
             deterministic=query.deterministic,
             seed=query.seed,
+            checked_bounds=loaded.flat_bounds,
         )
     except ValueError as exc:  # bad params values: the core's message says what it accepts
         raise ApiError(422, f"strategy {query.strategy!r}: {exc}") from None

@@ -21,6 +21,7 @@ from seerl.embedded import embedded_bundle
 from seerl.ensemble import StackedEnsemble, action_kind
 from seerl.spaces import BoxSpace, DiscreteSpace, Space
 from seerl.strategies import strategies_for
+from seerl.strategy_checks import check_bounds
 
 log = logging.getLogger("seerl.server")
 
@@ -39,6 +40,7 @@ class LoadedBundle:
     high: np.ndarray | None
     strategies: tuple[str, ...]  # strategies valid for the action space
     default_strategy: str
+    flat_bounds: tuple[np.ndarray, np.ndarray] | None = None  # check_bounds(low, high), once
 
     @property
     def id(self) -> str:
@@ -118,6 +120,7 @@ def load(path: str | Path, members: str = "selected", strategy: str | None = Non
         high=high,
         strategies=valid,
         default_strategy=str(default),
+        flat_bounds=None if low is None else check_bounds(low, high, tuple(low.shape)),
     )
     try:
         warm = loaded.forward(zero_observation(bundle.observation_space))

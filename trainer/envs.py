@@ -66,17 +66,27 @@ class TransitionRecorder(VecEnvWrapper):
         self.venv.step_async(actions)
 
     def step_wait(self):
-        obs, rewards, dones, infos = self.venv.step_wait()
+        out = self.venv.step_wait()
+        self._record(self._actions, *out)
+        return out
+
+    def step(self, actions: np.ndarray):
+        # What SB3's learners call: one layer less than step_async + step_wait.
+        out = self.venv.step(actions)
+        self._record(actions, *out)
+        return out
+
+    def _record(self, actions, obs, rewards, dones, infos) -> None:
         next_obs = obs  # DummyVecEnv hands out a fresh copy every step; nothing mutates it
-        terminal = np.zeros(len(dones), dtype=np.float32)
         if dones.any():
             next_obs = np.array(obs)
+            dones = np.array(dones, dtype=np.float32)
             for i in np.flatnonzero(dones):
                 next_obs[i] = infos[i]["terminal_observation"]
-                terminal[i] = 0.0 if infos[i].get("TimeLimit.truncated", False) else 1.0
-        self.reservoir.add(self._obs, self._actions, rewards, next_obs, terminal)
+                if infos[i].get("TimeLimit.truncated", False):
+                    dones[i] = 0.0  # a time limit is not a termination
+        self.reservoir.add(self._obs, actions, rewards, next_obs, dones)
         self._obs = obs
-        return obs, rewards, dones, infos
 
 
 def build_vec_env(

@@ -1,19 +1,20 @@
 """A uniform sample of K transitions over the whole run: reservoir sampling.
 
 Every transition seen so far is in the sample with probability K / n. Once the sample is full it
-uses Li's Algorithm L (1994), which draws how many items to skip before the next replacement, so
-an env step that replaces nothing costs one comparison (Algorithm R draws a random number per
-item: ~15 µs per 8-env step here, 2 % of an A2C CartPole run). Its uniforms come from the
-seeded generator in blocks (a scalar draw from numpy costs ~1 µs, more than the rest of a
-replacement). A step with kept rows copies its arrays whole and notes which of its rows go to
-which slots; every ``PENDING_STEPS`` such steps (and before any read or save) one gather and one
-scatter per field move them into the sample. The sample, the counters, the generator state and
-the unused uniforms of the current block are saved together (``.npz``, no pickle), so a resumed
-run keeps sampling exactly as the uninterrupted one.
+uses Li's Algorithm L (1994): the positions of the next replacements in the stream, and their
+slots, are drawn ahead in vectorised blocks of ``SCHEDULE_BLOCK`` replacements (each replacement
+uses three uniforms: its slot, the next W, the next skip), so offering an env step costs one
+comparison when nothing of it is kept, and a copy of its rows into a preallocated staging buffer
+when something is (a scalar draw from numpy costs ~1 µs, and Python per replacement several).
+Every ``STAGE_STEPS`` staged steps (and before any read or save) one gather and one scatter per
+field move the kept rows into the sample. The sample, the counters, the generator state and the
+replacements drawn but not reached yet are saved together (``.npz``, no pickle), so a resumed run
+keeps sampling exactly as the uninterrupted one.
 """
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -24,8 +25,10 @@ import numpy as np
 from trainer.types import Transitions
 
 FIELDS = ("obs", "actions", "rewards", "next_obs", "dones")
-UNIFORM_BLOCK = 1024  # uniforms drawn from the generator at a time
-PENDING_STEPS = 64  # env steps with kept rows whose copy is deferred, at most
+SCHEDULE_BLOCK = 256  # replacements drawn ahead at a time
+STAGE_STEPS = 256  # env steps with kept rows staged before they move into the sample, at most
+STAGE_BYTES = 16 << 20  # ... and at most this much staging memory (Atari frames)
+MAX_SKIP = 1 << 40
 
 
 class Reservoir:
@@ -38,102 +41,147 @@ class Reservoir:
         self.seen = 0  # n, transitions offered so far
         self.rng = np.random.default_rng(seed)
         self.arrays: dict[str, np.ndarray] | None = None  # allocated at the first transition
-        # Algorithm L state once full: W, and the 0-based stream index of the next replacement.
-        self.w = 0.0
+        # Algorithm L once full: the 0-based stream positions of the replacements drawn ahead and
+        # their slots, from ``_ahead`` on; the next one, and W and the position that follow the
+        # last one drawn (where the next block starts).
+        self._positions: list[int] = []
+        self._slots: list[int] = []
+        self._ahead = 0
         self.next_accept = -1
-        self._uniforms: list[float] = []  # the current block, drawn from rng, used from the end
-        # Deferred copies: the steps' arrays, and for each kept row its row in their concatenation
-        # and its slot in the sample, in stream order.
-        self._pending: list[tuple] = []
-        self._pending_rows: list[int] = []
-        self._pending_slots: list[int] = []
-        self._pending_size = 0  # rows in the pending steps
+        self.w = 0.0
+        self._tail = -1
+        # Staged steps: rows copied at offer time, their stream positions, kept rows moved later.
+        self._stage: dict[str, np.ndarray] | None = None
+        self._stage_rows = 0
+        self._stage_starts: list[int] = []  # stream position of each staged step's first row
+        self._stage_offsets: list[int] = []  # its first row in the stage
 
-    def _uniform(self) -> float:
-        """The next U[0, 1) of the stream (blocks of UNIFORM_BLOCK from the generator)."""
-        if not self._uniforms:
-            self._uniforms = self.rng.random(UNIFORM_BLOCK)[::-1].tolist()
-        return self._uniforms.pop()
+    # --- Algorithm L ------------------------------------------------------------------------
+    def _start_l(self) -> None:
+        """The sample just filled: W and the first replacement (two uniforms), then a block."""
+        self._continue_l(self.capacity, w=1.0)
 
-    def _draw_w(self) -> float:
-        return math.exp(math.log(1.0 - self._uniform()) / self.capacity)  # U in (0, 1]
+    def _continue_l(self, position: int, *, w: float) -> None:
+        """Algorithm L from stream ``position`` on, with W = ``w`` before one more draw of W."""
+        u = self.rng.random(2)
+        self.w = w * math.exp(math.log1p(-u[0]) / self.capacity)
+        with np.errstate(divide="ignore"):
+            skip = np.floor(np.log1p(-u[1]) / np.log1p(-self.w))
+        self._tail = position + int(np.clip(np.nan_to_num(skip, nan=0.0), 0, MAX_SKIP))
+        self._draw_block()
+        self._ahead = 0
+        self.next_accept = self._positions[0]
 
-    def _skip(self) -> int:
-        # Items passed over before the next replacement: floor(log U / log(1 - W)).
-        return math.floor(math.log(1.0 - self._uniform()) / math.log1p(-self.w))
+    def _draw_block(self) -> None:
+        """SCHEDULE_BLOCK more replacements after ``_tail``: the slot of each, then the next W
+        (W *= U^(1/K)) and the skip to the next one (floor(log U / log(1 - W))), in order."""
+        k = self.capacity
+        u = self.rng.random((SCHEDULE_BLOCK, 3))
+        slots = np.minimum((u[:, 0] * k).astype(np.int64), k - 1)
+        w = self.w * np.cumprod(np.exp(np.log1p(-u[:, 1]) / k))
+        with np.errstate(divide="ignore"):  # W = 1 (U = 0 exactly) gives log1p(-1) = -inf
+            skips = np.floor(np.log1p(-u[:, 2]) / np.log1p(-w))
+        # Beyond 2^40 transitions (never reached) the clip only keeps the positions in int64.
+        skips = np.clip(np.nan_to_num(skips, nan=0.0), 0, MAX_SKIP).astype(np.int64)
+        positions = self._tail + np.concatenate(([0], np.cumsum(skips + 1)))
+        self._positions.extend(positions[:-1].tolist())
+        self._slots.extend(slots.tolist())
+        self._tail = int(positions[-1])
+        self.w = float(w[-1])
+
+    def _pass(self, stop: int) -> None:
+        """Move ``next_accept`` to the first replacement at or after stream position ``stop``."""
+        positions = self._positions
+        while positions[-1] < stop:
+            self._draw_block()
+        self._ahead = bisect.bisect_left(positions, stop, self._ahead)
+        self.next_accept = positions[self._ahead]
 
     def __len__(self) -> int:
         return min(self.seen, self.capacity)
 
-    def _allocate(self, batch: dict[str, np.ndarray]) -> None:
-        self.arrays = {
-            k: np.zeros((self.capacity, *v.shape[1:]), dtype=v.dtype) for k, v in batch.items()
-        }
-
+    # --- offering ---------------------------------------------------------------------------
     def add(self, obs, actions, rewards, next_obs, dones) -> None:
-        """Offer one env step of every env: arrays with a leading (n_envs,) axis."""
+        """Offer one env step of every env: arrays with a leading (n_envs,) axis. Rows that may
+        enter the sample are copied now (callers may change their arrays afterwards)."""
         n = len(rewards)
-        start, stop = self.seen, self.seen + n
-        self.seen = stop
-        if start >= self.capacity and stop <= self.next_accept:
+        start = self.seen
+        stop = self.seen = start + n
+        if stop <= self.next_accept:
             return  # the common case once full: nothing replaced, nothing to copy
-        capacity = self.capacity
-        positions: list[int] = []  # rows of this step that enter the sample, in stream order
-        slots: list[int] = []
-        if start < capacity:  # still filling: keep everything up to K
-            fill_stop = min(stop, capacity)
-            positions = list(range(fill_stop - start))
-            slots = list(range(start, fill_stop))
-            if fill_stop == capacity:  # just filled: start Algorithm L
-                self.w = self._draw_w()
-                self.next_accept = capacity + self._skip()
-        while capacity <= self.next_accept < stop:
-            positions.append(self.next_accept - start)
-            slots.append(min(int(self._uniform() * capacity), capacity - 1))
-            self.w *= self._draw_w()
-            self.next_accept += self._skip() + 1
-        if not positions:
-            return
-        base = self._pending_size
-        # Copies, not references: SB3 changes arrays it got from the env in place (on-policy
-        # learners add the bootstrapped value to the reward of a truncated episode's last step).
-        self._pending.append(
-            (
-                np.array(obs),
-                np.array(actions),
-                np.array(rewards, dtype=np.float32),
-                np.array(next_obs),
-                np.array(dones, dtype=np.float32),
-            )
-        )
-        self._pending_rows.extend(base + p for p in positions)
-        self._pending_slots.extend(slots)
-        self._pending_size += n
-        if len(self._pending) >= PENDING_STEPS:
+        stage = self._stage
+        r = self._stage_rows
+        if stage is None or r + n > len(stage["rewards"]):
             self._flush()
+            stage = self._stage = self._staging(n, obs, actions, next_obs)
+            r = 0
+        stage["obs"][r : r + n] = obs
+        stage["actions"][r : r + n] = actions
+        stage["rewards"][r : r + n] = rewards
+        stage["next_obs"][r : r + n] = next_obs
+        stage["dones"][r : r + n] = dones
+        self._stage_starts.append(start)
+        self._stage_offsets.append(r)
+        self._stage_rows = r + n
+        if start < self.capacity:
+            if stop < self.capacity:
+                return  # still filling: everything is kept
+            self._start_l()
+        self._pass(stop)
+
+    def _staging(self, n: int, obs, actions, next_obs) -> dict[str, np.ndarray]:
+        """A staging buffer for STAGE_STEPS steps of ``n`` rows (fewer if rows are large)."""
+        rows_of = {
+            "obs": np.asarray(obs),
+            "actions": np.asarray(actions),
+            "next_obs": np.asarray(next_obs),
+        }
+        row_bytes = sum(a.nbytes // max(1, len(a)) for a in rows_of.values()) + 8
+        steps = max(1, min(STAGE_STEPS, STAGE_BYTES // max(1, row_bytes * n)))
+        if self._stage is not None and len(self._stage["rewards"]) == steps * n:
+            return self._stage  # flushed: reuse
+        stage = {k: np.empty((steps * n, *a.shape[1:]), dtype=a.dtype) for k, a in rows_of.items()}
+        stage["rewards"] = np.empty(steps * n, dtype=np.float32)
+        stage["dones"] = np.empty(steps * n, dtype=np.float32)
+        return stage
 
     def _flush(self) -> None:
-        """Copy the deferred rows into the sample (the last row offered for a slot wins)."""
-        if not self._pending:
+        """Move the kept rows of the staged steps into the sample (the last row for a slot wins)."""
+        if not self._stage_starts:
             return
-        columns = [
-            np.concatenate([np.asarray(step[f]) for step in self._pending]) for f in range(5)
-        ]
-        columns[2] = columns[2].astype(np.float32)  # rewards
-        columns[4] = columns[4].astype(np.float32)  # dones
+        stage, used = self._stage, self._stage_rows
         if self.arrays is None:
-            self._allocate(dict(zip(FIELDS, columns, strict=True)))
-        rows, where = np.asarray(self._pending_rows), np.asarray(self._pending_slots)
+            self.arrays = {
+                k: np.zeros((self.capacity, *a.shape[1:]), dtype=a.dtype) for k, a in stage.items()
+            }
+        starts = np.asarray(self._stage_starts, dtype=np.int64)
+        offsets = np.asarray(self._stage_offsets, dtype=np.int64)
+        # Filling: stream positions below K go to the slot of the same number.
+        counts = np.diff(offsets, append=used)
+        stream = np.repeat(starts - offsets, counts) + np.arange(used)
+        fill_rows = np.flatnonzero(stream < self.capacity)
+        fill_slots = stream[fill_rows]
+        # Replacements reached so far (all lie in staged steps).
+        positions = np.asarray(self._positions[: self._ahead], dtype=np.int64)
+        slots = np.asarray(self._slots[: self._ahead], dtype=np.int64)
+        step = np.searchsorted(starts, positions, side="right") - 1
+        rows = np.concatenate((fill_rows, offsets[step] + positions - starts[step]))
+        where = np.concatenate((fill_slots, slots))
         # A slot offered twice keeps the later row, as in the sequential algorithm.
         _, last_from_end = np.unique(where[::-1], return_index=True)
         keep = len(where) - 1 - last_from_end
-        for key, values in zip(FIELDS, columns, strict=True):
-            self.arrays[key][where[keep]] = values[rows[keep]]  # type: ignore[index]
-        self._pending.clear()
-        self._pending_rows.clear()
-        self._pending_slots.clear()
-        self._pending_size = 0
+        rows, where = rows[keep], where[keep]
+        for key in FIELDS:
+            self.arrays[key][where] = stage[key][rows]
+        # Forget what is done: staged steps, and the replacements before ``_ahead``.
+        del self._positions[: self._ahead]
+        del self._slots[: self._ahead]
+        self._ahead = 0
+        self._stage_starts.clear()
+        self._stage_offsets.clear()
+        self._stage_rows = 0
 
+    # --- reading and saving -----------------------------------------------------------------
     def transitions(self) -> Transitions:
         """The current sample (fewer than K rows until K transitions were seen)."""
         self._flush()
@@ -155,9 +203,11 @@ class Reservoir:
                 seen=np.int64(self.seen),
                 capacity=np.int64(self.capacity),
                 w=np.float64(self.w),
+                tail=np.int64(self._tail),
                 next_accept=np.int64(self.next_accept),
+                ahead_positions=np.asarray(self._positions, dtype=np.int64),
+                ahead_slots=np.asarray(self._slots, dtype=np.int64),
                 rng_state=np.array(state),
-                uniforms=np.array(self._uniforms, dtype=np.float64),
                 **data,
             )
             fh.flush()
@@ -169,19 +219,28 @@ class Reservoir:
         with np.load(path, allow_pickle=False) as data:
             res = cls(int(data["capacity"]), seed=0)
             res.seen = int(data["seen"])
-            if "next_accept" in data:
-                res.w, res.next_accept = float(data["w"]), int(data["next_accept"])
-            elif res.seen >= res.capacity:  # saved by Algorithm R: start L from here
-                res.w = res._draw_w()
-                res.next_accept = res.seen + res._skip()
             res.rng.bit_generator.state = json.loads(str(data["rng_state"]))
-            if "uniforms" in data:  # the unused rest of the block the saved run was drawing from
-                res._uniforms = data["uniforms"].tolist()
+            if "tail" in data:
+                res.w, res._tail = float(data["w"]), int(data["tail"])
+                res._positions = data["ahead_positions"].tolist()
+                res._slots = data["ahead_slots"].tolist()
+                res.next_accept = int(data["next_accept"])
+            elif res.seen >= res.capacity:
+                # Saved by an earlier version: continue Algorithm L from its W and next position
+                # (or, saved by Algorithm R, start it here); still a uniform sample.
+                if "next_accept" in data:
+                    res._tail, res.w = int(data["next_accept"]), float(data["w"])
+                    res._draw_block()
+                    res.next_accept = res._positions[0]
+                else:
+                    res._continue_l(res.seen, w=1.0)
             if "obs" in data:
-                filled = {f: data[f] for f in FIELDS}
-                res._allocate({k: v[:1] if len(v) else v for k, v in filled.items()})
-                for k, v in filled.items():
-                    res.arrays[k][: len(v)] = v  # type: ignore[index]
+                res.arrays = {
+                    f: np.zeros((res.capacity, *data[f].shape[1:]), dtype=data[f].dtype)
+                    for f in FIELDS
+                }
+                for f in FIELDS:
+                    res.arrays[f][: len(data[f])] = data[f]
         return res
 
 

@@ -198,9 +198,14 @@ def _new_model(config: TrainConfig, venv, learning_rate, seed: int):
     )
 
 
-def _logger(config: TrainConfig, run_dir: Path, resume_from: int | None) -> OffsetLogger:
+def _logger(
+    config: TrainConfig, run_dir: Path, resume_from: int | None, *, offset: int = 0
+) -> Logger:
     base = make_logger(run_dir, resume_from=resume_from, tensorboard=config.tensorboard)
+    if not offset:
+        return base  # SB3's own record(): the learner calls it several times per update
     logger = OffsetLogger(folder=base.dir, output_formats=base.output_formats)
+    logger.offset = offset
     return logger
 
 
@@ -339,8 +344,7 @@ def _train_independent(config, run_dir, reservoir, start_cycle, on_snapshot) -> 
         seed = config.seed + cycle - 1
         venv = _build_env(config, reservoir, seed=seed)
         model = _new_model(config, venv, ConstantRate(config.lr_max), seed)
-        logger = _logger(config, run_dir, resume_from=offset if cycle > 1 else None)
-        logger.offset = offset
+        logger = _logger(config, run_dir, resume_from=offset if cycle > 1 else None, offset=offset)
         model.set_logger(logger)
 
         def on_cycle_end(_: int, t: int, cycle=cycle, offset=offset, model=model, venv=venv):

@@ -121,3 +121,30 @@ def test_concurrent_http_requests_share_a_forward_with_their_own_answers(bundles
     # 7 requests in 2 forwards: the blocked one, then the 6 that queued behind it
     assert "seerl_forward_requests_count 2.0" in metrics
     assert "seerl_forward_requests_sum 7.0" in metrics
+
+
+def test_a_lone_inline_request_skips_the_worker_and_requests_together_still_meet(bundles):
+    loaded = load(bundles["squashed_gaussian"])
+    batches = [observations("squashed_gaussian", 1, seed=n) for n in range(6)]
+
+    async def main():
+        metrics = ServerMetrics()
+        batcher = MicroBatcher(metrics, window_s=0.001, inline_max_elements=1_000)
+        worker_forwards = []
+        original = batcher._forward
+
+        async def counted(loop, batch, n_obs):
+            worker_forwards.append(len(batch))
+            await original(loop, batch, n_obs)
+
+        batcher._forward = counted
+        await batcher.start()
+        lone = [await batcher.forward(loaded, obs) for obs in batches[:2]]  # one at a time
+        together = await asyncio.gather(*(batcher.forward(loaded, obs) for obs in batches))
+        await batcher.stop()
+        return lone, together, worker_forwards
+
+    lone, together, worker_forwards = _run(main())
+    assert worker_forwards == [6]  # the lone ones never reached the worker; the six met in one
+    for obs, out in zip(batches[:2] + batches, lone + together, strict=True):
+        np.testing.assert_allclose(out.action, loaded.forward(obs).action, rtol=1e-5, atol=1e-6)

@@ -88,9 +88,99 @@ def test_deferred_copies_equal_immediate_ones(monkeypatch):
 
     samples = []
     for pending in (64, 1):
-        monkeypatch.setattr(module, "PENDING_STEPS", pending)
+        monkeypatch.setattr(module, "STAGE_STEPS", pending)
         res = Reservoir(50, seed=11)
         _offer(res, 0, 5_000, n_envs=8)
         samples.append(res.transitions())
     for a, b in zip(*samples, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_uniform_over_a_long_stream_in_the_replacement_phase():
+    # K = 40 of 4,000 items (8 per step): nearly all of the stream is seen after the sample filled,
+    # so this checks the drawn-ahead replacement schedule, not the fill.
+    hits = np.zeros(4_000)
+    seeds = 150
+    for seed in range(seeds):
+        res = Reservoir(40, seed=seed)
+        _offer(res, 0, 4_000, n_envs=8)
+        kept = res.transitions().obs[:, 0].astype(int)
+        assert len(set(kept)) == 40
+        hits[kept] += 1
+    freq = hits.reshape(10, 400).mean(axis=1) / seeds  # ten stretches of the stream
+    np.testing.assert_allclose(freq, 40 / 4_000, rtol=0.12)
+
+
+def test_saved_mid_run_with_rows_staged_continues_identically(tmp_path, monkeypatch):
+    # Saving flushes the staged rows and keeps the replacements drawn ahead, so a resumed run
+    # samples as the uninterrupted one whatever was staged at the time.
+    import trainer.reservoir as module
+
+    monkeypatch.setattr(module, "STAGE_STEPS", 1_000)  # nothing moves into the sample before save
+    a = Reservoir(30, seed=5)
+    _offer(a, 0, 1_000, n_envs=4)
+    assert a._stage_starts  # rows are staged
+    a.save(tmp_path / "r.npz")
+    b = Reservoir.load(tmp_path / "r.npz")
+    for res in (a, b):
+        _offer(res, 1_000, 3_000, n_envs=4)
+    for x, y in zip(a.transitions(), b.transitions(), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_loads_the_format_of_earlier_versions(tmp_path):
+    # Earlier versions saved W, the next replacement's position and unused uniforms; such a file
+    # continues as a full, aligned sample.
+    import json
+
+    rng = np.random.default_rng(1)
+    ids = np.arange(20, 30)
+    np.savez(
+        tmp_path / "old.npz",
+        seen=np.int64(100),
+        capacity=np.int64(10),
+        w=np.float64(0.9),
+        next_accept=np.int64(104),
+        rng_state=np.array(json.dumps(rng.bit_generator.state)),
+        uniforms=np.array([0.5, 0.25]),
+        obs=ids[:, None].astype(np.float32),
+        actions=ids,
+        rewards=ids.astype(np.float32),
+        next_obs=ids[:, None] + 0.5,
+        dones=(ids % 2).astype(np.float32),
+    )
+    res = Reservoir.load(tmp_path / "old.npz")
+    np.testing.assert_array_equal(res.transitions().actions, ids)
+    _offer(res, 100, 2_000, n_envs=4)
+    tr = res.transitions()
+    assert res.seen == 2_000 and len(tr.obs) == 10
+    np.testing.assert_allclose(tr.next_obs[:, 0], tr.obs[:, 0] + 0.5)
+    assert (tr.obs[:, 0] >= 104).sum() >= 5  # replacements happened after the saved position
+
+
+def test_recorder_keeps_terminal_observations_and_marks_only_terminations():
+    from trainer.envs import build_vec_env
+
+    res = Reservoir(10_000, seed=0)  # keeps every transition, in stream order
+    spec = {"id": "CartPole-v1", "kwargs": {"max_episode_steps": 15}, "wrappers": []}
+    venv = build_vec_env(spec, n_envs=2, seed=0, reservoir=res)
+    obs = venv.reset()
+    expected, kinds = [], {"terminated": 0, "truncated": 0}
+    for t in range(80):
+        actions = np.array([1, t % 2])  # env 0 falls over; env 1 balances into the time limit
+        new_obs, rewards, dones, infos = venv.step(actions)
+        for i in range(2):
+            truncated = bool(infos[i].get("TimeLimit.truncated", False))
+            if dones[i]:
+                kinds["truncated" if truncated else "terminated"] += 1
+            nxt = infos[i]["terminal_observation"] if dones[i] else new_obs[i]
+            expected.append(
+                (obs[i], actions[i], rewards[i], nxt, float(dones[i] and not truncated))
+            )
+        obs = new_obs
+    venv.close()
+    assert kinds["terminated"] > 0 and kinds["truncated"] > 0
+    tr = res.transitions()
+    assert len(tr.obs) == len(expected) == 160
+    for field, column in zip(tr, zip(*expected, strict=True), strict=True):
+        np.testing.assert_allclose(field, np.array(column, dtype=field.dtype))
