@@ -4,8 +4,9 @@ Order of events in an SB3 ``learn()`` loop: ``on_rollout_start`` -> env steps (`
 each, ``num_timesteps`` already advanced) -> ``on_rollout_end`` -> ``train()`` (reads the rate
 from the schedule) -> next ``on_rollout_start``. So:
 
-- ``on_step`` moves the schedule's counter to ``num_timesteps``; the next ``train()`` uses Eq. 1 at
-  that step (TRPO's ``target_kl`` is cycled here with the same cosine shape).
+- ``on_rollout_end`` moves the schedule's counter to ``num_timesteps``; the ``train()`` that
+  follows uses Eq. 1 at that step (TRPO's ``target_kl`` is cycled here with the same cosine
+  shape). Nothing reads the rate between updates, so ``on_step`` (every env step) does not.
 - Cycle i closes at the first update boundary at or after ``t = i * c`` (``on_rollout_start``,
   after the update, or at the end of training). When the rollout length divides the cycle that is
   exactly ``i * c``; otherwise the update whose rollout straddles the cycle end is run at the
@@ -111,7 +112,6 @@ class SeerlCallback(BaseCallback):
             self._bar_t = self.model.num_timesteps
 
     def _on_step(self) -> bool:
-        self._advance()
         if self.bar is not None:
             now = time.monotonic()
             if now - self._bar_time > 0.5:
@@ -164,6 +164,9 @@ class SeerlCallback(BaseCallback):
         self._close_cycles(final=False)
         if self.model.num_timesteps >= self.next_log:
             self._dump(min(self.next_cycle, len(self.cycle_ends)))
+
+    def _on_rollout_end(self) -> None:
+        self._advance()  # the update that follows reads the rate at this step
 
     def _on_training_end(self) -> None:
         self._close_cycles(final=True)
