@@ -105,8 +105,10 @@ async def _load(
     record_from, stop_at = start + warmup, start + warmup + duration
     latencies: list[float] = []
     statuses: dict[int, int] = {}
+    sent = 0  # warm-up requests included
 
     async def connection() -> None:
+        nonlocal sent
         reader, writer = await asyncio.open_connection("127.0.0.1", port)
         writer.get_extra_info("socket").setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         try:
@@ -117,6 +119,7 @@ async def _load(
                     return
                 writer.write(request)
                 status, _ = await _read_response(reader)
+                sent += 1
                 if now >= record_from:
                     latencies.append(time.perf_counter() - t0)
                     statuses[status] = statuses.get(status, 0) + 1
@@ -127,11 +130,18 @@ async def _load(
     lat = np.asarray(latencies)
     return {
         "requests": int(lat.size),
+        "sent": sent,
         "throughput_rps": lat.size / duration,
         "p50_ms": float(np.percentile(lat, 50) * 1e3) if lat.size else float("nan"),
         "p99_ms": float(np.percentile(lat, 99) * 1e3) if lat.size else float("nan"),
         "statuses": statuses,
     }
+
+
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def load(port: int, request: bytes, connections: int, duration: float, warmup: float = 0.5) -> dict:

@@ -44,7 +44,7 @@ from seerl.spaces import BoxSpace, DiscreteSpace, space_to_json  # noqa: E402
 from server.codecs import MSGPACK, pack_array  # noqa: E402
 
 sys.path.insert(0, str(REPO / "benchmarks"))
-from loadgen import Server, http_request, load, one_request  # noqa: E402
+from loadgen import Server, http_request, load, one_request, process_cpu_s  # noqa: E402
 from serve_micro import PENDULUM_OBS, codec_micro, stacked_forward_micro  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results" / "serve.json"
@@ -258,7 +258,13 @@ def main(argv: list[str] | None = None) -> int:
         runs: dict[str, list[dict]] = {name: [] for name in scenarios}
         for r in range(args.repeats):
             for name, (server, request, conns) in scenarios.items():
+                pid = servers[server].proc.pid
+                cpu_before = process_cpu_s(pid)
                 result = load(servers[server].port, request, conns, args.duration)
+                # the server's own CPU per request: latency at 1 conn is mostly this, on this VM
+                result["server_cpu_us_per_request"] = (
+                    1e6 * (process_cpu_s(pid) - cpu_before) / max(1, result["sent"])
+                )
                 if set(result["statuses"]) != {200}:
                     raise RuntimeError(f"{name}: unexpected statuses {result['statuses']}")
                 runs[name].append(result)
@@ -284,6 +290,8 @@ def main(argv: list[str] | None = None) -> int:
     summary = {
         "act5_vs_act1_p50_ratio": med("act5_c1", "p50_ms") / med("act1_c1", "p50_ms"),
         "act_vs_healthz_p50_ratio": med("act5_c1", "p50_ms") / med("healthz_c1", "p50_ms"),
+        "act_vs_healthz_server_cpu_ratio": med("act5_c1", "server_cpu_us_per_request")
+        / med("healthz_c1", "server_cpu_us_per_request"),
         "ours_vs_naive_throughput_c16": med("ours_c16", "throughput_rps")
         / med("naive_c16", "throughput_rps"),
         "cnn_msgpack_vs_json_act_p50_speedup": med("cnn_json_c1", "p50_ms")
@@ -311,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
                 "p50_ms": med(name, "p50_ms"),
                 "p99_ms": med(name, "p99_ms"),
                 "throughput_rps": med(name, "throughput_rps"),
+                "server_cpu_us_per_request": med(name, "server_cpu_us_per_request"),
                 "p50_spread": noise[name],
                 "runs": runs[name],
             }
@@ -354,14 +363,14 @@ def markdown(result: dict) -> str:
         f"{result['settings']['repeats']} interleaved repeats x {result['settings']['duration_s']} s, "
         "medians; spread = (max - min) / median of p50 over repeats.",
         "",
-        "| scenario | req/s | p50 ms | p99 ms | p50 spread |",
-        "|---|---:|---:|---:|---:|",
+        "| scenario | req/s | p50 ms | p99 ms | p50 spread | server CPU µs/req |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for label, key in rows:
         r = s[key]
         lines.append(
             f"| {label} | {r['throughput_rps']:.0f} | {r['p50_ms']:.3f} | {r['p99_ms']:.3f} | "
-            f"{r['p50_spread']:.0%} |"
+            f"{r['p50_spread']:.0%} | {r['server_cpu_us_per_request']:.0f} |"
         )
     lines += [
         "",
@@ -369,6 +378,7 @@ def markdown(result: dict) -> str:
         "|---|---:|---|",
         f"| /act 5 vs 1 member, p50 ratio | {sm['act5_vs_act1_p50_ratio']:.2f} | <= 1.2 |",
         f"| /act vs /healthz, p50 ratio | {sm['act_vs_healthz_p50_ratio']:.2f} | <= 1.6 |",
+        f"| /act vs /healthz, server CPU per request | {sm['act_vs_healthz_server_cpu_ratio']:.2f} | |",
         f"| ours / naive throughput, 16 conns | {sm['ours_vs_naive_throughput_c16']:.1f}x | >= 3x |",
         f"| msgpack vs JSON, codec round trip (4,84,84) | {sm['codec_msgpack_vs_json_speedup']:.0f}x "
         f"({c['msgpack_us']:.0f} vs {c['json_us']:.0f} µs; {c['msgpack_bytes']} vs {c['json_bytes']} B) | >= 5x |",
