@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import re
 import shutil
@@ -57,7 +58,9 @@ def instructions(side: str, case: str, steps: int, tmp: Path) -> int:
     out = tmp / f"{side}-{steps}.callgrind"
     cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable]
     cmd += [__file__, "--child", side, "--case", case, "--steps", str(steps)]
-    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    # A fixed hash seed: str hashing and set order change the instruction count otherwise.
+    env = {**os.environ, "PYTHONHASHSEED": "0"}
+    subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
     match = re.search(r"^summary:\s+(\d+)", out.read_text(errors="replace"), re.MULTILINE)
     if match is None:
         raise RuntimeError(f"no instruction summary in {out}")

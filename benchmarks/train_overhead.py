@@ -1,14 +1,16 @@
 """SEERL's training overhead: a plain SB3 learner vs the same learner under ``trainer.train``.
 
 Same env, seed, env steps and hyperparameters (the SEERL preset, resolved once); the plain run uses
-a constant learning rate and no callback, the SEERL run adds the Eq. 1 schedule, M snapshots
-(model + resume state, written atomically), the transition reservoir and progress.csv. Runs
-alternate plain/SEERL per repeat so machine-load drift hits both; the table reports medians of
-wall-clock and of process CPU time (the latter is less disturbed by other load on the machine).
-Every timed run happens in a fresh Python process (``--child``), after an untimed warm-up run of
-the same side in that process: runs sharing one process were seen to drift by 20-30 % with their
-position in the sequence (allocator and GC state), which swamps a 3 % target.
-Target: overhead <= 3 %.
+a constant learning rate and no callback (``--cyclic-plain`` adds the plain learner on exactly the
+SEERL run's Eq. 1 rates), the SEERL run adds the Eq. 1 schedule, M snapshots (model + resume
+state, written atomically), the transition reservoir and progress.csv. Every timed run happens in
+a fresh Python process (``--child``), after an untimed warm-up run of the same side in that
+process (runs sharing one process drifted by 20-30 % with their position in the sequence). The
+sides run back to back in each repeat, in an order rotated per repeat; the table reports the
+median over repeats of the per-repeat CPU-time ratio with a 95 % bootstrap interval, and ``--aa``
+adds the plain learner timed twice per repeat: the noise floor of the measurement itself (about
++-10 % on the shared VM this was written on, more than the 3 % target;
+``train_instructions.py`` counts instructions instead). Target: overhead <= 3 %.
 
     python benchmarks/train_overhead.py [--repeats 3] [--scale 1.0]
 """
