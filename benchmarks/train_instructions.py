@@ -43,14 +43,8 @@ def child(side: str, case: str, steps: int) -> None:
     sys.path.insert(0, str(Path(__file__).parent))
     import train_overhead
 
-    from trainer.train import resolve_config
-
     torch.set_num_threads(1)
-    _, env_id, algo, _, cycles, overrides = next(c for c in train_overhead.CASES if c[0] == case)
-    config = resolve_config(
-        env_id, algo, steps, cycles=cycles, settings=overrides, progress_bar=False
-    )
-    train_overhead.SIDES[side](config)
+    train_overhead.SIDES[side](train_overhead.case_config(case, steps))
 
 
 def instructions(side: str, case: str, steps: int, tmp: Path) -> int:

@@ -119,16 +119,23 @@ SIDES = {
 }
 
 
+def case_config(case: str, steps: int | None = None, *, scale: float = 1.0):
+    """The resolved config of ``case`` at ``steps`` env steps (default: its own, times scale)."""
+    _, env_id, algo, own_steps, cycles, overrides = next(c for c in CASES if c[0] == case)
+    steps = int(own_steps * scale) if steps is None else steps
+    return resolve_config(
+        env_id, algo, steps, cycles=cycles, settings=overrides, progress_bar=False
+    )
+
+
 def child(side: str, case: str, scale: float, threads: int) -> None:
     """One timed run of ``side`` for ``case`` in this (fresh) process; prints [wall, cpu]."""
     torch.set_num_threads(threads)
-    _, env_id, algo, steps, cycles, overrides = next(c for c in CASES if c[0] == case)
-    config = resolve_config(
-        env_id, algo, int(steps * scale), cycles=cycles, settings=overrides, progress_bar=False
-    )
+    config = case_config(case, scale=scale)
     # The first learn() in a process pays for lazy imports and torch's first calls (~2 s).
+    overrides = next(c for c in CASES if c[0] == case)[5]
     warm = resolve_config(
-        env_id, algo, min(int(steps * scale), 2_000), cycles=3, settings=overrides,
+        config.env_id, config.algo, min(config.timesteps, 2_000), cycles=3, settings=overrides,
         progress_bar=False,
     )  # fmt: skip
     SIDES[side](warm)

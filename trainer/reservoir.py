@@ -57,17 +57,20 @@ class Reservoir:
         self._stage_offsets: list[int] = []  # its first row in the stage
 
     # --- Algorithm L ------------------------------------------------------------------------
-    def _start_l(self) -> None:
-        """The sample just filled: W and the first replacement (two uniforms), then a block."""
-        self._continue_l(self.capacity, w=1.0)
+    @staticmethod
+    def _skips(u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Items passed over before the next replacement: floor(log U / log(1 - W)), as int64."""
+        with np.errstate(divide="ignore"):  # W = 1 (U = 0 exactly) gives log1p(-1) = -inf
+            skips = np.floor(np.log1p(-u) / np.log1p(-w))
+        # Beyond 2^40 transitions (never reached) the clip only keeps the positions in int64.
+        return np.clip(np.nan_to_num(skips, nan=0.0), 0, MAX_SKIP).astype(np.int64)
 
     def _continue_l(self, position: int, *, w: float) -> None:
-        """Algorithm L from stream ``position`` on, with W = ``w`` before one more draw of W."""
+        """Algorithm L from stream ``position`` on, with W = ``w`` before one more draw of W
+        (``position`` K and ``w`` 1 when the sample just filled)."""
         u = self.rng.random(2)
         self.w = w * math.exp(math.log1p(-u[0]) / self.capacity)
-        with np.errstate(divide="ignore"):
-            skip = np.floor(np.log1p(-u[1]) / np.log1p(-self.w))
-        self._tail = position + int(np.clip(np.nan_to_num(skip, nan=0.0), 0, MAX_SKIP))
+        self._tail = position + int(self._skips(u[1:], np.array([self.w]))[0])
         self._draw_block()
         self._ahead = 0
         self.next_accept = self._positions[0]
@@ -79,10 +82,7 @@ class Reservoir:
         u = self.rng.random((SCHEDULE_BLOCK, 3))
         slots = np.minimum((u[:, 0] * k).astype(np.int64), k - 1)
         w = self.w * np.cumprod(np.exp(np.log1p(-u[:, 1]) / k))
-        with np.errstate(divide="ignore"):  # W = 1 (U = 0 exactly) gives log1p(-1) = -inf
-            skips = np.floor(np.log1p(-u[:, 2]) / np.log1p(-w))
-        # Beyond 2^40 transitions (never reached) the clip only keeps the positions in int64.
-        skips = np.clip(np.nan_to_num(skips, nan=0.0), 0, MAX_SKIP).astype(np.int64)
+        skips = self._skips(u[:, 2], w)
         positions = self._tail + np.concatenate(([0], np.cumsum(skips + 1)))
         self._positions.extend(positions[:-1].tolist())
         self._slots.extend(slots.tolist())
@@ -126,7 +126,7 @@ class Reservoir:
         if start < self.capacity:
             if stop < self.capacity:
                 return  # still filling: everything is kept
-            self._start_l()
+            self._continue_l(self.capacity, w=1.0)  # the sample just filled
         self._pass(stop)
 
     def _staging(self, n: int, obs, actions, next_obs) -> dict[str, np.ndarray]:
