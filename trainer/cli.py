@@ -34,7 +34,8 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         prog=f"seerl {command}",
         description=(
             "Train one agent with the cyclic cosine learning rate of Eq. 1, save a snapshot at the "
-            "end of every cycle, select m members and write RUN_DIR/bundle."
+            "end of every cycle, select m members and write RUN_DIR/bundle. --baseline trains "
+            "the paper's baselines instead, with the same budget T and M snapshots."
         ),
         formatter_class=_DefaultsFormatter,
         epilog=(
@@ -63,7 +64,12 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         default=None,
         help="m, members the selection keeps (default: 3, at most --cycles)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of learner, envs and reservoir")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="run seed (>= 0) of learner, envs and reservoir; B1 derives its members' from it",
+    )
     parser.add_argument(
         "--n-envs", type=int, default=None, help="parallel envs (default: the preset's)"
     )
@@ -71,7 +77,15 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         "--baseline",
         choices=BASELINES,
         default="none",
-        help="B1 = independent runs, B3 = random gradient perturbation",
+        help=(
+            "none = SEERL; independent = B1: M learners of c = ceil(T/M) steps each at the "
+            "constant rate alpha_0, member seeds drawn from SeedSequence(--seed); "
+            "random-perturbation = B3: one learner at the constant rate alpha_0, its parameters "
+            "+ Gaussian noise (std = perturb_scale x each tensor's std, --set perturb_scale=0.1) "
+            "at the start of every c-step interval but the first, a snapshot at each interval's "
+            "end; cyclic-gradient-noise = ablation: SEERL's cyclic rate with random gradients for "
+            "the first perturb_updates updates of each cycle"
+        ),
     )
     parser.add_argument(
         "--selector", choices=SELECTORS, default="qp", help="policy selection at the end"

@@ -10,7 +10,11 @@ from typing import Any
 
 from seerl import __version__
 
-BASELINES = ("none", "independent", "random-perturbation")
+# none: SEERL itself. independent: B1, M learners of T/M steps from SeedSequence-derived seeds.
+# random-perturbation: B3, constant rate, parameters perturbed with Gaussian noise every c steps.
+# cyclic-gradient-noise: ablation, SEERL's cyclic rate with random gradients at each cycle start.
+# (trainer/train.py and trainer/perturbation.py describe each.)
+BASELINES = ("none", "independent", "random-perturbation", "cyclic-gradient-noise")
 CONFIG_FILE = "config.json"
 
 
@@ -24,9 +28,9 @@ class TrainConfig:
     cycles: int = 5  # M, cycles = snapshots
     lr_max: float | None = None  # alpha_0 of Eq. 1; None: the preset's rate
     members: int = 3  # m, members the selection keeps
-    seed: int = 0  # seeds the learner, the envs and the transition reservoir
+    seed: int = 0  # seeds learner, envs, reservoir; B1 derives member seeds (trainer.seeds)
     n_envs: int | None = None  # parallel envs (DummyVecEnv); None: the preset's
-    baseline: str = "none"  # none | independent (B1) | random-perturbation (B3)
+    baseline: str = "none"  # one of BASELINES above ("none": SEERL itself)
     selector: str = "qp"  # selection run at the end (trainer.selection)
     env: dict = field(default_factory=dict)  # env spec (seerl.envspec) the manifest records
     family: str = "classic"  # preset family: classic | mujoco | atari
@@ -39,7 +43,8 @@ class TrainConfig:
         None  # TD3/DDPG Gaussian exploration noise (fraction of range)
     )
     reservoir_size: int = 10_000  # K, transitions sampled uniformly over the run
-    perturb_updates: int = 10  # B3: updates per cycle start whose gradients are randomised
+    perturb_scale: float = 0.1  # B3: noise std added to each tensor, as a fraction of its std
+    perturb_updates: int = 10  # cyclic-gradient-noise: updates per cycle start with random grads
     logs_per_cycle: int = 10  # progress.csv rows per cycle (at least)
     tensorboard: bool = False  # also write TensorBoard logs to RUN_DIR/tb
     progress_bar: bool = True  # tqdm bar with cycle, lr and recent return

@@ -1,13 +1,13 @@
 """``seerl experiment GRID.toml``: a grid of trainings and evaluations, locally or as Ray tasks.
 
-A grid is envs x algorithms x seeds x methods (:data:`METHODS`: SEERL, the plain learner, B1,
-B3). Every run trains into its own directory under ``--out``, writes its bundle, evaluates it
-in-process (:func:`trainer.evaluation.evaluate_bundle`) and, last, writes ``done.json``
-atomically; a run with that marker is skipped, so an interrupted grid resumes where it stopped (an
-unfinished run continues from its last snapshot). With ``--ray`` each run is a Ray task with one
-CPU (on a local Ray, or the cluster at ``--address``); without it the same runs go one after
-another in this process. At the end ``summary.json`` and ``summary.md`` give, per env / algorithm
-/ method, the mean ± std over seeds of each run's mean evaluation return.
+A grid is envs x algorithms x seeds x methods (:data:`METHODS`: SEERL, the plain learner, B1, B3 and
+B3's cyclic-rate ablation). Every run trains into its own directory under ``--out``, writes its
+bundle, evaluates it in-process (:func:`trainer.evaluation.evaluate_bundle`) and, last, writes
+``done.json`` atomically; a run with that marker is skipped, so an interrupted grid resumes where it
+stopped (an unfinished run continues from its last snapshot). With ``--ray`` each run is a Ray task
+with one CPU (on a local Ray, or the cluster at ``--address``); without it the same runs go one
+after another in this process. At the end ``summary.json`` and ``summary.md`` give, per env /
+algorithm / method, the mean ± std over seeds of each run's mean evaluation return.
 
 Grid file (see ``experiments/grids/tiny.toml``)::
 
@@ -58,7 +58,14 @@ METHODS: dict[str, Method] = {
         "independent", True, "the base learner alone for T steps at its usual constant rate"
     ),
     "b1": Method("independent", False, "B1: M independent learners of T/M steps, selection of m"),
-    "b3": Method("random-perturbation", False, "B3: cyclic LR with randomised gradients"),
+    "b3": Method(
+        "random-perturbation",
+        False,
+        "B3: constant LR, parameters + Gaussian noise every c steps, snapshot per interval",
+    ),
+    "b3-cyclic": Method(
+        "cyclic-gradient-noise", False, "ablation: cyclic LR with random gradients each cycle start"
+    ),
 }
 
 TRAIN_KEYS = {"timesteps", "cycles", "members", "n_envs", "lr_max", "selector"}
@@ -75,7 +82,7 @@ class RunSpec:
     method: str
     seed: int
     timesteps: int
-    cycles: int = 5  # M for seerl/b1/b3; plain always trains one cycle
+    cycles: int = 5  # M for seerl/b1/b3/b3-cyclic; plain always trains one cycle
     members: int | None = None  # m; default min(3, cycles), as seerl train
     n_envs: int | None = None
     lr_max: float | None = None

@@ -22,6 +22,7 @@ CONFIG_KEYS = (
     "action_noise_sigma",
     "lr_max",
     "reservoir_size",
+    "perturb_scale",
     "perturb_updates",
     "logs_per_cycle",
 )

@@ -2,10 +2,19 @@
 
 :func:`resolve_config` turns CLI arguments + preset + overrides into a validated
 :class:`~trainer.config.TrainConfig` (every bad argument fails here, before anything is written);
-:func:`train` runs it (or resumes it) into a run directory. Baselines: ``independent`` (B1) trains M
-independent learners with their usual constant rate, ``sum = T`` env steps (each run one cycle's
-budget, so the sample cost matches SEERL's), the final model of run i becomes snapshot i;
-``random-perturbation`` (B3) is the cyclic run with :class:`~trainer.perturbation.GradientPerturbation`.
+:func:`train` runs it (or resumes it) into a run directory. Baselines (``--baseline``), each with
+the same budget of T env steps and M snapshots:
+
+- ``independent`` (B1): M independent learners at the preset's constant rate alpha_0, learner k
+  trained for cycle k's budget (``c = ceil(T/M)`` steps, so the sample cost matches SEERL's) from
+  its own seed :func:`trainer.seeds.member_seed` (``SeedSequence(seed).spawn(M)``: two run seeds
+  never share a member); its final model is snapshot k, whose record keeps that seed.
+- ``random-perturbation`` (B3, the paper's): one learner at the constant rate alpha_0; at the
+  start of every interval of c steps but the first its parameters get Gaussian noise scaled per
+  tensor (:func:`trainer.perturbation.perturb_learner`, ``perturb_scale``); a snapshot at each
+  interval's end, whose record keeps the perturbation that opened it.
+- ``cyclic-gradient-noise`` (ablation): the cyclic run of Eq. 1 with
+  :class:`~trainer.perturbation.GradientPerturbation` (random gradients at each cycle start).
 """
 
 from __future__ import annotations
@@ -30,7 +39,7 @@ from trainer.envs import (
 )
 from trainer.learners import check_algo_fits, get_algo, sb3_kwargs
 from trainer.logs import STEP_COLUMN, make_logger
-from trainer.perturbation import GradientPerturbation
+from trainer.perturbation import GradientPerturbation, check_perturbation_settings, perturb_learner
 from trainer.presets import merge, preset, split_settings
 from trainer.reservoir import Reservoir
 from trainer.run import (
@@ -47,6 +56,7 @@ from trainer.run import (
     snapshot_dir,
 )
 from trainer.schedule import ConstantRate, CyclicSchedule, cycle_length
+from trainer.seeds import check_run_seed, member_seed, perturbation_seed
 
 SnapshotHook = Callable[[dict], None]
 
@@ -82,6 +92,7 @@ def resolve_config(
         raise ValueError(f"--members must be in [1, cycles={cycles}], got {members}")
     if baseline not in BASELINES:
         raise ValueError(f"unknown baseline {baseline!r}; choose from {list(BASELINES)}")
+    check_run_seed(seed)
     if tensorboard:
         try:
             import tensorboard as _  # noqa: F401
@@ -125,6 +136,7 @@ def resolve_config(
     finally:
         env.close()
     check_cycle_fits(config)
+    check_perturbation_settings(scale=config.perturb_scale, updates=config.perturb_updates)
     return config
 
 
@@ -269,8 +281,14 @@ def _snapshot(config, run_dir, model, venv, reservoir, record, on_snapshot) -> N
 
 
 def _train_cyclic(config, run_dir, reservoir, last, on_snapshot) -> None:
+    """SEERL (Eq. 1), and the one-learner baselines: B3 (constant rate) and its cyclic ablation."""
     spec = get_algo(config.algo)
-    schedule = CyclicSchedule(config.lr_max, config.timesteps, config.cycles)
+    b3 = config.baseline == "random-perturbation"
+    schedule = (
+        ConstantRate(config.lr_max)
+        if b3
+        else CyclicSchedule(config.lr_max, config.timesteps, config.cycles)
+    )
     start_cycle = 1 if last is None else int(last["cycle"]) + 1
     venv = _build_env(config, reservoir, seed=config.seed + 1000 * (start_cycle - 1))
     if last is None:
@@ -297,11 +315,26 @@ def _train_cyclic(config, run_dir, reservoir, last, on_snapshot) -> None:
     model.set_logger(_logger(config, run_dir, resume_from=step if last else None))
     perturbation = (
         GradientPerturbation(model, config.perturb_updates)
-        if config.baseline == "random-perturbation"
+        if config.baseline == "cyclic-gradient-noise"
         else None
     )
 
+    def perturb(interval: int, t: int) -> dict | None:
+        """B3: noise at the start of ``interval`` (never the first); its record, else None."""
+        if not b3 or interval < 2 or interval > config.cycles:
+            return None
+        seed = perturbation_seed(config.seed, interval)
+        done = perturb_learner(
+            model, interval=interval, step=t, scale=config.perturb_scale, seed=seed
+        )
+        return done.to_json()
+
+    # A resumed B3 run reopens interval start_cycle from snapshot start_cycle - 1, which was saved
+    # before that perturbation: the same seeded noise on the same parameters as without the stop.
+    opened_by = perturb(start_cycle, step)
+
     def on_cycle_end(cycle: int, t: int) -> None:
+        nonlocal opened_by
         record = {
             "index": cycle - 1,
             "cycle": cycle,
@@ -309,17 +342,23 @@ def _train_cyclic(config, run_dir, reservoir, last, on_snapshot) -> None:
             "train_return": recent_return(model),
             "lr": schedule(1.0),
             "baseline": config.baseline,
+            "seed": config.seed,
         }
+        if b3:
+            record["perturbation"] = opened_by  # the noise that opened this interval (None: 1st)
+        if perturbation is not None:  # ablation: this cycle's optimizer steps with random grads
+            record["noisy_updates"] = perturbation.take_perturbed()
         _snapshot(config, run_dir, model, venv, reservoir, record, on_snapshot)
+        opened_by = perturb(cycle + 1, t)  # the next interval starts now
 
     callback = SeerlCallback(
         cycle_ends=cycle_ends(config),
         next_cycle=start_cycle,
         on_cycle_end=on_cycle_end,
-        schedule=schedule,
+        schedule=None if b3 else schedule,
         logs_per_cycle=config.logs_per_cycle,
         target_kl=config.hyperparameters.get("target_kl", 0.01)
-        if spec.cycles_trust_region
+        if spec.cycles_trust_region and not b3
         else None,
         perturbation=perturbation,
         progress_bar=config.progress_bar,
@@ -341,13 +380,15 @@ def _train_independent(config, run_dir, reservoir, start_cycle, on_snapshot) -> 
     ends = cycle_ends(config)
     for cycle in range(start_cycle, config.cycles + 1):
         offset = ends[cycle - 2] if cycle > 1 else 0
-        seed = config.seed + cycle - 1
+        seed = member_seed(config.seed, cycle)  # a pure function of (run seed, k): resumable
         venv = _build_env(config, reservoir, seed=seed)
         model = _new_model(config, venv, ConstantRate(config.lr_max), seed)
         logger = _logger(config, run_dir, resume_from=offset if cycle > 1 else None, offset=offset)
         model.set_logger(logger)
 
-        def on_cycle_end(_: int, t: int, cycle=cycle, offset=offset, model=model, venv=venv):
+        def on_cycle_end(
+            _: int, t: int, cycle=cycle, offset=offset, model=model, venv=venv, seed=seed
+        ):
             record = {
                 "index": cycle - 1,
                 "cycle": cycle,
@@ -355,6 +396,7 @@ def _train_independent(config, run_dir, reservoir, start_cycle, on_snapshot) -> 
                 "train_return": recent_return(model),
                 "lr": config.lr_max,
                 "baseline": config.baseline,
+                "seed": seed,
             }
             _snapshot(config, run_dir, model, venv, reservoir, record, on_snapshot)
 

@@ -8,6 +8,7 @@ import pytest
 
 from seerl.bundle import load_bundle
 from seerl.cli import main
+from trainer.config import BASELINES
 from trainer.run import list_snapshots
 
 TINY = ["--set", "n_steps=16", "--set", "policy_kwargs.net_arch=[8]", "--no-progress"]
@@ -28,6 +29,10 @@ def train_args(out, *extra, env="CartPole-v1", algo="a2c", timesteps="320"):
         (dict(extra=("--members", "9")), "--members must be in"),
         (dict(extra=("--set", "n_stepz=3")), "unknown a2c hyperparameters"),
         (dict(extra=("--set", "n_steps=512")), "longer than a cycle"),
+        (dict(extra=("--seed", "-1")), "--seed must be a non-negative integer"),
+        (dict(extra=("--set", "perturb_scale=0")), "perturb_scale must be > 0"),
+        (dict(extra=("--set", "perturb_scale=lots")), "perturb_scale must be a finite number"),
+        (dict(extra=("--set", "perturb_updates=0")), "perturb_updates must be an integer >= 1"),
     ],
 )
 def test_bad_arguments_fail_cleanly(tmp_path, capsys, args, message):
@@ -61,6 +66,17 @@ def test_help_shows_defaults(capsys):
     for flag in ("--cycles", "--members", "--baseline", "--selector", "--resume", "--set"):
         assert flag in text
     assert "(default: 5)" in text and "(default: qp)" in text
+
+
+def test_help_says_what_each_baseline_trains(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "1000")  # no line breaks inside the names
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for name in BASELINES:
+        assert f"{name} =" in text
+    assert "B3: one learner at the constant rate alpha_0" in text
+    assert "SeedSequence(--seed)" in text
 
 
 def test_cli_run_writes_run_dir_and_bundle(tmp_path, capsys):

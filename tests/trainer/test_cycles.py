@@ -1,4 +1,4 @@
-"""Snapshots at cycle ends, Eq. 1 on every optimizer, TRPO's trust region, baselines B1/B3."""
+"""Snapshots at cycle ends, Eq. 1 on every optimizer, TRPO's trust region, B1, B3's ablation."""
 
 from __future__ import annotations
 
@@ -96,7 +96,7 @@ def test_trpo_cycles_target_kl(tmp_path):
         assert model.target_kl == pytest.approx(0.01 * shape)
 
 
-def test_b3_perturbation_replaces_gradients_with_same_norm():
+def test_gradient_noise_replaces_gradients_with_same_norm():
     class Policy(torch.nn.Module):
         def __init__(self):
             super().__init__()
@@ -121,12 +121,27 @@ def test_b3_perturbation_replaces_gradients_with_same_norm():
     assert perturbation.perturbed == 1
 
 
-def test_b3_run_perturbs_each_cycle_start(tmp_path):
-    config = tiny_config(
-        "a2c", 640, 4, baseline="random-perturbation", settings={"perturb_updates": 2}
-    )
+def test_gradient_noise_ablation_perturbs_each_cycle_start(tmp_path):
+    """``cyclic-gradient-noise``: Eq. 1 unchanged, the first updates of every cycle random."""
+    total, cycles = 640, 4
+    settings = {"n_steps": 8, "perturb_updates": 3}  # 20 updates a cycle, the first 3 random
+    config = tiny_config("a2c", total, cycles, baseline="cyclic-gradient-noise", settings=settings)
     train(config, tmp_path / "run")
-    assert len(list_snapshots(tmp_path / "run")) == 4
+    records = list_snapshots(tmp_path / "run")
+    assert [r["step"] for r in records] == expected_steps(total, cycles, 8)
+    assert [r["noisy_updates"] for r in records] == [3] * cycles
+    for row in read_progress(tmp_path / "run"):
+        t = int(float(row["time/total_timesteps"]))
+        assert float(row["train/learning_rate"]) == pytest.approx(
+            cyclic_cosine_lr(t, alpha0=config.lr_max, total=total, cycles=cycles)
+        )
+    # Same seed without the noise: SEERL's run, whose members the random gradients moved away from.
+    plain = tiny_config("a2c", total, cycles, settings=settings)
+    train(plain, tmp_path / "seerl")
+    for r in records:
+        noisy = load_snapshot_model(tmp_path / "run", r["cycle"])[0].policy.action_net.weight
+        clean = load_snapshot_model(tmp_path / "seerl", r["cycle"])[0].policy.action_net.weight
+        assert not torch.allclose(noisy, clean)
 
 
 def test_b1_independent_runs(tmp_path):

@@ -28,6 +28,14 @@ def test_methods_map_onto_train_arguments(method):
     assert (args["cycles"], args["members"]) == ((1, 1) if method == "plain" else (4, 2))
 
 
+def test_methods_name_registered_baselines():
+    from trainer.config import BASELINES
+
+    assert {m.baseline for m in METHODS.values()} <= set(BASELINES)
+    assert METHODS["b3"].baseline == "random-perturbation"  # the paper's B3: constant rate
+    assert METHODS["b3-cyclic"].baseline == "cyclic-gradient-noise"
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from tests.trainer.helpers import read_progress, tiny_config
 from trainer.run import (
@@ -11,6 +12,7 @@ from trainer.run import (
     RESERVOIR,
     list_snapshots,
     load_config,
+    load_snapshot_model,
     load_transitions,
     snapshot_dir,
 )
@@ -81,3 +83,33 @@ def test_replay_buffer_round_trip(tmp_path):
     assert b.replay_buffer.pos == a.replay_buffer.pos == 120
     np.testing.assert_array_equal(b.replay_buffer.observations, a.replay_buffer.observations)
     np.testing.assert_array_equal(b.replay_buffer.actions, a.replay_buffer.actions)
+
+
+@pytest.mark.parametrize(
+    "baseline", ["independent", "random-perturbation", "cyclic-gradient-noise"]
+)
+def test_baselines_resume_after_interruption(tmp_path, baseline):
+    config = tiny_config("a2c", 640, 4, baseline=baseline, settings={"n_steps": 8})
+    train(config, tmp_path / "whole")
+    run_dir = tmp_path / "run"
+    with pytest.raises(Interrupt):
+        train(config, run_dir, on_snapshot=interrupt_after(2))
+    train(load_config(run_dir), run_dir, resume=True)
+    records, whole = list_snapshots(run_dir), list_snapshots(tmp_path / "whole")
+    assert [r["step"] for r in records] == [r["step"] for r in whole] == [160, 320, 480, 640]
+    assert [r["seed"] for r in records] == [r["seed"] for r in whole]
+    lrs = {float(r["train/learning_rate"]) for r in read_progress(run_dir)}
+    if baseline == "independent":
+        # Member k is rebuilt from its own seed: the resumed members are the uninterrupted ones.
+        for r in records:
+            resumed = load_snapshot_model(run_dir, r["cycle"])[0].policy.state_dict()
+            kept = load_snapshot_model(tmp_path / "whole", r["cycle"])[0].policy.state_dict()
+            assert all(torch.equal(resumed[k], kept[k]) for k in kept)
+    if baseline == "random-perturbation":
+        # Interval 3 reopens from snapshot 2 with the same seeded noise as without the stop.
+        assert [r["perturbation"] for r in records[:3]] == [r["perturbation"] for r in whole[:3]]
+        assert records[3]["perturbation"]["step"] == 480
+        assert lrs == {config.lr_max}
+    if baseline == "cyclic-gradient-noise":
+        assert [r["noisy_updates"] for r in records] == [10] * 4  # resume re-arms cycle 3
+        assert len(lrs) > 4
