@@ -9,7 +9,9 @@ Run directory layout (the contract between training, selection and export)::
       snapshots/cycle-{i}/        i = 1..M, one per cycle end, each written atomically
         model.zip                 the learner's full SB3 state (trainer side only, never served)
         normalization.json        VecNormalize statistics at that moment (when used)
-        snapshot.json             {"index": i-1, "cycle": i, "step": t, "train_return": ..., "lr": ...}
+        snapshot.json             {"index": i-1, "cycle": i, "step": t, "train_return": ...,
+                                  "lr": ..., "baseline": ..., "seed": the learner's seed (B1:
+                                  member i's), B3 also "perturbation" (docs/baselines.md)}
       transitions.npz             the reservoir sample over the whole run: obs, actions, rewards,
                                   next_obs, dones (raw observations; each snapshot normalises them
                                   with its own statistics)

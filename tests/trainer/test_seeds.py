@@ -62,7 +62,7 @@ def test_b1_runs_with_seeds_0_and_1_share_no_member(tmp_path):
         for r in records:
             model, _ = load_snapshot_model(run_dir, r["cycle"])
             members[seed, r["cycle"]] = model.policy.state_dict()
-    assert not set(member_seeds(0, 3)) & set(member_seeds(1, 3))
     for a, b in itertools.combinations(members, 2):
         same = [torch.equal(members[a][k], members[b][k]) for k in members[a]]
         assert not any(same), f"members {a} and {b} share parameters"
+    assert not set(member_seeds(0, 3)) & set(member_seeds(1, 3))
