@@ -56,7 +56,10 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
     parser.add_argument("--timesteps", type=int, help="T, env steps of the whole run")
     parser.add_argument("--cycles", type=int, default=5, help="M, cycles = snapshots")
     parser.add_argument(
-        "--lr-max", type=float, default=None, help="alpha_0 of Eq. 1 (default: the preset's rate)"
+        "--lr-max",
+        type=float,
+        default=None,
+        help="alpha_0 of Eq. 1, and the constant rate of B1 and B3 (default: the preset's rate)",
     )
     parser.add_argument(
         "--members",
