@@ -1,0 +1,236 @@
+"""Write ``benchmarks/README.md`` from ``benchmarks/results/*.json``: every table from the data.
+
+    .venv/bin/python benchmarks/make_readme.py          # rewrite benchmarks/README.md
+    .venv/bin/python benchmarks/make_readme.py --check  # exit 1 if the README is out of date
+
+Nothing in the README is typed by hand except the prose around the tables, kept here; rerun a
+benchmark, then this script, and the README follows. A results file that is missing leaves its
+section saying so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+README = HERE / "README.md"
+
+SERVE_ROWS = [
+    ("healthz_c1", "GET /healthz, 1 conn"),
+    ("act5_c1", "/act 5 members, 1 conn"),
+    ("act1_c1", "/act 1 member, 1 conn"),
+    ("naive_c1", "naive FastAPI looping SB3 `predict` over 5 models, 1 conn"),
+    ("ours_c16", "/act 5 members, 16 conns"),
+    ("naive_c16", "naive SB3 loop, 16 conns"),
+    ("batching_on_c32", "/act 5 members, 32 conns, micro-batching on"),
+    ("batching_off_c32", "/act 5 members, 32 conns, micro-batching off"),
+    ("cnn_json_c1", "/act (4,84,84) uint8, JSON"),
+    ("cnn_msgpack_c1", "/act (4,84,84) uint8, msgpack"),
+]
+
+SERVE_TARGETS = [
+    ("act5_vs_act1_p50_ratio", "/act 5 vs 1 member, p50 ratio", "≤ 1.2", lambda v: v <= 1.2),
+    (
+        "ours_vs_naive_throughput_c16",
+        "ours / naive throughput at 16 connections",
+        "≥ 3×",
+        lambda v: v >= 3,
+    ),
+    (
+        "codec_msgpack_vs_json_speedup",
+        "msgpack vs JSON codec round trip, (4,84,84) uint8",
+        "≥ 5×",
+        lambda v: v >= 5,
+    ),
+    ("act_vs_healthz_p50_ratio", "/act vs /healthz, p50 ratio", "≤ 1.6", lambda v: v <= 1.6),
+    ("act_vs_healthz_server_cpu_ratio", "/act vs /healthz, server CPU per request", "—", None),
+    ("batching_on_vs_off_throughput_c32", "micro-batching on / off, 32 connections", "—", None),
+]
+
+FORWARD_ROWS = [
+    ("loop_us", "loop over members"),
+    ("vmap_us", "`torch.func.vmap`"),
+    ("baddbmm_us", "`baddbmm` on stacked weights (ours)"),
+    ("one_member_us", "one member"),
+    ("baddbmm_cold_cache_us", "`baddbmm`, right after reading 16 MB (cold caches)"),
+]
+
+
+def _load(name: str) -> dict[str, Any] | None:
+    path = RESULTS / name
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _missing(name: str) -> str:
+    return f"_No `results/{name}` yet: run the benchmark to fill this section._\n"
+
+
+def serve_section() -> str:
+    data = _load("serve.json")
+    out = ["## Serving (`serve_bench.py`, `serve_micro.py`)", ""]
+    if data is None:
+        return "\n".join(out) + "\n" + _missing("serve.json")
+    out += [
+        "Real uvicorn servers on 127.0.0.1, a raw keep-alive asyncio load client, interleaved "
+        f"repeats ({data['settings'].get('repeats')}), medians. Five SAC members with 256x256 "
+        "MLPs, Pendulum-sized observations unless noted. *p50 spread* is (max − min) / median of "
+        "the repeats' p50: the machine's noise. *Server CPU* is the server process's user + "
+        "system time over the requests it answered.",
+        "",
+        "| scenario | req/s | p50 ms | p99 ms | p50 spread | server CPU µs/request |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for key, label in SERVE_ROWS:
+        row = data["scenarios"].get(key)
+        if row is None:
+            continue
+        cpu = row.get("server_cpu_us_per_request")
+        out.append(
+            f"| {label} | {row['throughput_rps']:.0f} | {row['p50_ms']:.3f} | "
+            f"{row['p99_ms']:.3f} | {100 * row.get('p50_spread', 0):.0f} % | "
+            f"{'—' if cpu is None else f'{cpu:.0f}'} |"
+        )
+    out += ["", "| comparison | measured | target |", "|---|---:|---|"]
+    summary = data.get("summary", {})
+    for key, label, target, ok in SERVE_TARGETS:
+        if key not in summary:
+            continue
+        value = summary[key]
+        mark = "" if ok is None else (" ✓" if ok(value) else " ✗")
+        out.append(f"| {label} | {value:.2f} | {target}{mark} |")
+    forward = data.get("stacked_forward_batch1_us")
+    if forward:
+        out += ["", "Stacked forward at batch 1, five 256x256 MLPs:", "", "| variant | µs |"]
+        out.append("|---|---:|")
+        out += [f"| {label} | {forward[k]:.0f} |" for k, label in FORWARD_ROWS if k in forward]
+    machine = data.get("machine", {})
+    out += [
+        "",
+        f"Machine: {machine.get('cpus')} CPUs, torch {machine.get('torch')}, "
+        f"load average {machine.get('loadavg_1m_before', 0):.2f} before / "
+        f"{machine.get('loadavg_1m_after', 0):.2f} after.",
+    ]
+    return "\n".join(out) + "\n"
+
+
+def training_section() -> str:
+    out = ["## Training overhead (`train_overhead.py`, `train_instructions.py`)", ""]
+    cyclic = _load("train_overhead_cyclic.json")
+    if cyclic is None:
+        out.append(_missing("train_overhead_cyclic.json"))
+    else:
+        out += [
+            "The same SB3 learner, seed, steps and hyperparameters, plain vs under SEERL (Eq. 1 "
+            "schedule, snapshots with resume state, the K = 10,000 reservoir, progress.csv); "
+            f"{cyclic.get('repeats')} repeats, one torch thread, every run in a fresh process, "
+            "the order of the sides rotated per repeat; medians of the per-repeat CPU-time ratios "
+            "with 95 % bootstrap intervals. *Plain on Eq. 1* is the plain learner given exactly "
+            "the rates of the SEERL run; *plain vs plain* times the plain learner twice per "
+            "repeat: the measurement's own noise.",
+            "",
+            cyclic["table"].strip(),
+            "",
+        ]
+    rows = [d for d in (_load(f"train_instructions_{a}.json") for a in ("a2c", "ppo")) if d]
+    if not rows:
+        out.append(_missing("train_instructions_<algo>.json"))
+    else:
+        out += [
+            "Wall-clock noise on a shared 2-core VM is several times a 3 % effect; executed "
+            "instructions (valgrind's callgrind, both sides at two lengths so start-up cancels) "
+            "are not:",
+            "",
+            "| case | instr./env step, plain on Eq. 1 | SEERL | per step | SEERL's fixed cost "
+            "| overhead at T |",
+            "|---|---:|---:|---:|---:|---:|",
+        ]
+        for d in rows:
+            per = d["per_env_step"]
+            out.append(
+                f"| {d['case']} | {per['cyclic']:,.0f} | {per['seerl']:,.0f} | "
+                f"{d['per_step_overhead_pct']:+.2f} % | "
+                f"{d['fixed_overhead_instructions'] / 1e6:.0f} M instr. "
+                f"(~{d['fixed_in_env_steps_of_the_plain_learner']:.0f} env steps) | "
+                f"{d['total_overhead_at_pct']:+.2f} % at {d['at_steps']:,} |"
+            )
+        out += ["", "Instructions are not time (a cache miss costs many of them)."]
+    return "\n".join(out) + "\n"
+
+
+def selection_section() -> str:
+    data = _load("selection.json")
+    out = ["## Selection cost (`selection_bench.py`)", ""]
+    if data is None:
+        return "\n".join(out) + "\n" + _missing("selection.json")
+    out += [
+        "| case | M | K | selection s | one training cycle s | share of a cycle |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in data["rows"]:
+        out.append(
+            f"| {r['case']} | {r['M']} | {r['K']:,} | {r['selection_s']:.1f} | "
+            f"{r['cycle_s']:.0f} | {100 * r['ratio']:.2f} % |"
+        )
+    return "\n".join(out) + "\n"
+
+
+def ray_section() -> str:
+    data = _load("ray.json")
+    out = ["## Ray Serve (`ray_bench.py`)", ""]
+    if data is None:
+        return "\n".join(out) + "\n" + _missing("ray.json")
+    out += ["| scenario | req/s | p50 ms | p99 ms |", "|---|---:|---:|---:|"]
+    for key, row in data["scenarios"].items():
+        out.append(
+            f"| {key} | {row['throughput_rps']:.0f} | {row['p50_ms']:.2f} | {row['p99_ms']:.2f} |"
+        )
+    out += [
+        "",
+        "On a 2-core machine the Ray proxy hop has no spare core to run on; see `docs/ray.md`.",
+    ]
+    return "\n".join(out) + "\n"
+
+
+def render() -> str:
+    parts = [
+        "# Benchmarks",
+        "",
+        "Generated by `benchmarks/make_readme.py` from `benchmarks/results/*.json`; do not edit "
+        "by hand. Each benchmark compares its sides in one run (ratios, not absolute times: the "
+        "machines are noisy); rerun one with `.venv/bin/python benchmarks/<name>.py`, then this "
+        "script.",
+        "",
+        serve_section(),
+        training_section(),
+        selection_section(),
+        ray_section(),
+    ]
+    return "\n".join(parts).rstrip() + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="fail if README.md is stale")
+    args = parser.parse_args(argv)
+    text = render()
+    if args.check:
+        current = README.read_text() if README.is_file() else ""
+        if current != text:
+            print(f"{README} is out of date: run benchmarks/make_readme.py", file=sys.stderr)
+            return 1
+        return 0
+    tmp = README.with_name(f".{README.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, README)
+    print(f"wrote {README}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,36 @@
+"""benchmarks/README.md is generated from benchmarks/results/*.json and must match them."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("make_readme", ROOT / "benchmarks/make_readme.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_benchmarks_readme_is_generated_from_results():
+    module = _module()
+    assert (ROOT / "benchmarks/README.md").read_text() == module.render(), (
+        "benchmarks/README.md is stale: run .venv/bin/python benchmarks/make_readme.py"
+    )
+
+
+def test_tables_carry_the_numbers_of_the_results():
+    import json
+
+    module = _module()
+    serve = json.loads((ROOT / "benchmarks/results/serve.json").read_text())
+    text = module.serve_section()
+    act5 = serve["scenarios"]["act5_c1"]
+    assert (
+        f"| /act 5 members, 1 conn | {act5['throughput_rps']:.0f} | {act5['p50_ms']:.3f} |" in text
+    )
+    ratio = serve["summary"]["act_vs_healthz_p50_ratio"]
+    assert f"{ratio:.2f} | ≤ 1.6 {'✓' if ratio <= 1.6 else '✗'}" in text
