@@ -44,6 +44,8 @@ from seerl.envspec import make_env  # noqa: E402
 from seerl.spaces import BoxSpace, check_observations  # noqa: E402
 from seerl.strategies import strategies_for  # noqa: E402
 
+VOTES = ("majority_vote", "soft_vote")  # the strategies whose ties draw from the seed
+
 
 @dataclass(frozen=True)
 class Policy:
@@ -84,6 +86,7 @@ def evaluate_policies(
     seed: int,
     subsets: bool,
     subset_strategies: list[str] | None,
+    subset_episodes: int | None = None,
     max_live: int = 512,
     max_episode_steps: int | None = None,
 ) -> dict:
@@ -96,8 +99,15 @@ def evaluate_policies(
     sub = subset_strategies or strategies_for(kind)[:1]
     policies = _policies(bundle, kind, subsets, sub)
     weights = np.asarray(bundle.weights, dtype=np.float64)  # (M,)
-    returns: dict[str, list[float | None]] = {p.label: [None] * episodes for p in policies}
-    queue = [(p, k) for k in range(episodes) for p in range(len(policies))]
+    returns: dict[str, list[float | None]] = {p.label: [] for p in policies}
+    slots: dict[str, dict[int, float]] = {p.label: {} for p in policies}
+    n_sub = episodes if subset_episodes is None else min(subset_episodes, episodes)
+    queue = [
+        (p, k)
+        for k in range(episodes)
+        for p in range(len(policies))
+        if k < n_sub or not policies[p].label.startswith("subset/")
+    ]
     live: list[Episode] = []
     spare: list = []
     steps_total = 0
@@ -120,25 +130,32 @@ def evaluate_policies(
             by_policy.setdefault(e.policy, []).append(j)
         for p, js in by_policy.items():
             pol = policies[p]
-            cols = np.asarray(js)
-            part = MemberOutputs(*(None if f is None else f[:, cols] for f in out))
             rows = np.asarray(pol.rows)
-            combined = combine(
-                part,
-                kind=kind,
-                head=bundle.spec.head,
-                action_shape=tuple(space.shape),
-                rows=rows,
-                strategy=pol.strategy,
-                weights=weights[rows] / max(weights[rows].sum(), 1e-12)
-                if weights[rows].sum() > 0
-                else np.full(len(rows), 1.0 / len(rows)),
-                low=space.low if box else None,
-                high=space.high if box else None,
-                seed=live[js[0]].steps,
-            )
-            for c, j in enumerate(js):
-                actions[j] = combined.actions[c]
+            w = weights[rows]
+            w = w / w.sum() if w.sum() > 0 else np.full(len(rows), 1.0 / len(rows))
+            # Vote ties draw from the request seed, one uniform per row of a call: each episode
+            # gets its own call seeded by (episode, step), so paired episodes of two policies
+            # break their ties alike whatever else is in the batch.
+            vote = pol.strategy in VOTES
+            calls = [[j] for j in js] if vote else [js]
+            for call in calls:
+                cols = np.asarray(call)
+                part = MemberOutputs(*(None if f is None else f[:, cols] for f in out))
+                e0 = live[call[0]]
+                combined = combine(
+                    part,
+                    kind=kind,
+                    head=bundle.spec.head,
+                    action_shape=tuple(space.shape),
+                    rows=rows,
+                    strategy=pol.strategy,
+                    weights=w,
+                    low=space.low if box else None,
+                    high=space.high if box else None,
+                    seed=(e0.k * 1_000_003 + e0.steps) % 2**31,
+                )
+                for c, j in enumerate(call):
+                    actions[j] = combined.actions[c]
         still = []
         for e, a in zip(live, actions, strict=True):
             obs, reward, terminated, truncated, _ = e.env.step(a if box else int(a))
@@ -147,7 +164,7 @@ def evaluate_policies(
             steps_total += 1
             limit = max_episode_steps is not None and e.steps >= max_episode_steps
             if terminated or truncated or limit:
-                returns[policies[e.policy].label][e.k] = e.total
+                slots[policies[e.policy].label][e.k] = e.total
                 spare.append(e.env)
             else:
                 e.obs = np.asarray(obs)
@@ -155,6 +172,8 @@ def evaluate_policies(
         live = still
     for env in spare:
         env.close()
+    for label, by_k in slots.items():
+        returns[label] = [by_k[k] for k in sorted(by_k)]
     indices = bundle.member_indices
     return {
         "bundle": str(bundle_dir),
@@ -165,6 +184,7 @@ def evaluate_policies(
         "weights": [float(w) for w in weights],
         "last_member": indices[-1],
         "episodes": episodes,
+        "subset_episodes": n_sub,
         "seed": seed,
         "env_steps": steps_total,
         "returns": returns,
@@ -206,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
         "--subset-strategies", default=None, help="strategies for subsets (default: the first)"
     )
     parser.add_argument(
+        "--subset-episodes", type=int, default=None, help="episodes per subset (the first N)"
+    )
+    parser.add_argument(
         "--selectors", default="", help="comma list of selectors to record (qp,qp-diverse,...)"
     )
     parser.add_argument("--max-episode-steps", type=int, default=None, help="cap per episode")
@@ -228,6 +251,7 @@ def main(argv: list[str] | None = None) -> int:
             seed=args.seed,
             subsets=args.subsets,
             subset_strategies=args.subset_strategies.split(",") if args.subset_strategies else None,
+            subset_episodes=args.subset_episodes,
             max_episode_steps=args.max_episode_steps,
         )
         doc["run"] = run_dir.name
