@@ -2,15 +2,23 @@
 
     .venv/bin/python scripts/make_embedded_bundles.py            # both
     .venv/bin/python scripts/make_embedded_bundles.py pendulum-sac
+    .venv/bin/python scripts/make_embedded_bundles.py --refresh-manifests   # no training
 
 Each is a real SEERL run (cyclic cosine LR, M = 5 snapshots, QP selection of m = 3) at a size
 that trains in a few minutes on 2 CPU cores. The run directories go to ``runs/embedded/``
 (not committed); only the bundles are copied into the package.
+
+``--refresh-manifests`` retrains nothing: it adds to each shipped manifest the fields that newer
+exporters write and that follow from the manifest itself (``schedule``, from ``algorithm``'s
+``lr_max``/``timesteps``/``cycles``/``baseline``). The manifest is not among the hashed files and
+the bundle id hashes only the files, so every sha256 and the id stay as they were (checked).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -20,6 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from seerl.bundle import verify_bundle  # noqa: E402
 from seerl.cli import main as seerl_main  # noqa: E402
+from seerl.lr_schedule import read_schedule  # noqa: E402
 
 # name -> seerl train arguments
 RECIPES: dict[str, list[str]] = {
@@ -70,14 +79,48 @@ def build(name: str) -> Path:
     return target
 
 
+def refresh_manifest(name: str) -> Path:
+    """Add the derivable newer fields to a shipped manifest, atomically; nothing else changes."""
+    target = ROOT / "seerl" / "bundles" / name
+    before = verify_bundle(target)
+    schedule, why = read_schedule({k: v for k, v in before.items() if k != "schedule"})
+    if schedule is None:
+        raise SystemExit(f"{name}: cannot derive the schedule: {why}")
+    manifest: dict = {}
+    for key, value in before.items():  # the exporter's order: schedule right after algorithm
+        if key != "schedule":
+            manifest[key] = value
+        if key == "algorithm":
+            manifest["schedule"] = schedule.to_json()
+    path = target / "manifest.json"
+    tmp = path.with_name(".manifest.json.tmp")
+    with open(tmp, "w") as fh:
+        fh.write(json.dumps(manifest, indent=2, allow_nan=False) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    tmp.replace(path)
+    after = verify_bundle(target)
+    if after["bundle_id"] != before["bundle_id"] or after["files"] != before["files"]:
+        raise SystemExit(f"{name}: refreshing the manifest changed the bundle id or its files")
+    return target
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", default=sorted(RECIPES), help=f"of {sorted(RECIPES)}")
+    parser.add_argument(
+        "--refresh-manifests",
+        action="store_true",
+        help="add derivable newer manifest fields (schedule) without retraining",
+    )
     args = parser.parse_args()
     for name in args.names:
         if name not in RECIPES:
             parser.error(f"unknown bundle {name!r}; choose from {sorted(RECIPES)}")
-        print(f"embedded bundle {name}: {build(name)}")
+        if args.refresh_manifests:
+            print(f"embedded bundle {name}: manifest refreshed: {refresh_manifest(name)}")
+        else:
+            print(f"embedded bundle {name}: {build(name)}")
 
 
 if __name__ == "__main__":

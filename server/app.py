@@ -18,7 +18,7 @@ from server.codecs import CodecError
 from server.inference import ApiError
 from server.limits import InFlight, LimitsMiddleware
 from server.metrics import ServerMetrics
-from server.routes import act, admin, health, info
+from server.routes import act, admin, health, info, page, stats
 from server.runtime import Runtime, resolve_bundle_path
 from server.settings import ServerSettings
 from server.state import ServerState
@@ -112,6 +112,8 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
     app.include_router(act.router)
     app.include_router(info.router)
     app.include_router(health.router)
+    app.include_router(stats.router)
+    app.include_router(page.router)  # GET /: the page of the served ensemble
     if settings.token_bytes():
         app.include_router(admin.router)
     install_error_handlers(app)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import hmac
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated
 
 from fastapi import Depends, Request
@@ -14,6 +14,7 @@ from server.limits import InFlight
 from server.metrics import ServerMetrics
 from server.runtime import LoadedBundle, Runtime
 from server.settings import ServerSettings
+from server.stats import StatsWindow
 
 API_KEY_HEADER = "x-api-key"
 
@@ -27,6 +28,7 @@ class ServerState:
     metrics: ServerMetrics
     in_flight: InFlight
     forwarder: Forwarder
+    stats: StatsWindow = field(default_factory=StatsWindow)  # GET /stats's sliding window
 
 
 # Dependencies are ``async def``: FastAPI runs plain ``def`` ones in a thread pool (~0.3 ms each).

@@ -24,6 +24,7 @@ import torch
 from torch import Tensor, nn
 
 from seerl.bundle import write_bundle
+from seerl.lr_schedule import BASELINE_SCHEDULES, LrSchedule
 from seerl.spaces import space_to_json
 from trainer.learners import action_space_kind, get_algo
 from trainer.run import list_snapshots, load_config, load_snapshot_model
@@ -155,6 +156,18 @@ def exploration_sigma(model) -> float:
     return float(torch.as_tensor(sigma, dtype=torch.float64).mean())
 
 
+def run_schedule(config) -> LrSchedule:
+    """The learning-rate schedule a run trained with, as the bundle's ``schedule`` records it."""
+    kind = BASELINE_SCHEDULES.get(config.baseline)
+    if kind is None:
+        raise ValueError(
+            f"no schedule known for baseline {config.baseline!r}; known: {sorted(BASELINE_SCHEDULES)}"
+        )
+    return LrSchedule(
+        type=kind, alpha0=float(config.lr_max), timesteps=config.timesteps, cycles=config.cycles
+    )
+
+
 def default_strategy_for(action_space) -> str:
     return "majority_vote" if action_space_kind(action_space) == "discrete" else "average"
 
@@ -233,6 +246,7 @@ def write_run_bundle(
             "n_envs": config.n_envs,
             "seerl_version": config.seerl_version,
         },
+        "schedule": run_schedule(config).to_json(),
         "policy": spec,
         "members": [
             {

@@ -1,32 +1,20 @@
 """The cyclic cosine learning rate of Eq. 1 (cosine annealing with warm restarts, SGDR).
 
 ``alpha(t) = alpha0 / 2 * (cos(pi * ((t - 1) mod c) / c) + 1)`` with ``c = ceil(T / M)`` for env
-steps ``t = 1..T``. The math is the pure function :func:`cyclic_cosine_lr`; :class:`CyclicSchedule`
-is the picklable callable SB3 receives as ``learning_rate``: SB3 calls it with its
-``progress_remaining`` before every ``train()`` and writes the value into every param group of every
-optimizer (actor, critic, SAC's entropy coefficient), so all of them follow Eq. 1. The env-step
-counter comes from the SEERL callback (``schedule.t = model.num_timesteps``), not from
-``progress_remaining``, so resuming a run never shifts the phase.
+steps ``t = 1..T``. The math is the pure function :func:`cyclic_cosine_lr`, which lives in the core
+(``seerl.lr_schedule``) so the server's page draws the same curve; :class:`CyclicSchedule` is the
+picklable callable SB3 receives as ``learning_rate``: SB3 calls it with its ``progress_remaining``
+before every ``train()`` and writes the value into every param group of every optimizer (actor,
+critic, SAC's entropy coefficient), so all of them follow Eq. 1. The env-step counter comes from
+the SEERL callback (``schedule.t = model.num_timesteps``), not from ``progress_remaining``, so
+resuming a run never shifts the phase.
 """
 
 from __future__ import annotations
 
-import math
+from seerl.lr_schedule import cycle_length, cyclic_cosine_lr
 
-
-def cycle_length(total: int, cycles: int) -> int:
-    """Env steps per cycle, ``c = ceil(T / M)``."""
-    return -(-int(total) // int(cycles))
-
-
-def cyclic_cosine_lr(t: int, *, alpha0: float, total: int, cycles: int) -> float:
-    """Eq. 1: the rate at env step ``t`` (1-based) of a run of ``total`` steps in ``cycles`` cycles.
-
-    ``t < 1`` (before the first step, when SB3 builds its optimizers) gives ``alpha0``.
-    """
-    c = cycle_length(total, cycles)
-    t = max(int(t), 1)
-    return alpha0 / 2.0 * (math.cos(math.pi * ((t - 1) % c) / c) + 1.0)
+__all__ = ["ConstantRate", "CyclicSchedule", "cycle_length", "cycle_of", "cyclic_cosine_lr"]
 
 
 def cycle_of(t: int, *, total: int, cycles: int) -> int:

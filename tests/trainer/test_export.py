@@ -119,3 +119,19 @@ def test_mujoco_smoke(tmp_path):
     run_dir = train(config, tmp_path / "run")
     manifest = check_bundle_matches_sb3(run_dir, "sac", n_obs=32)
     assert manifest["action_space"]["shape"] == [3]
+
+
+@pytest.mark.parametrize("baseline", ["none", "independent"])
+def test_bundle_records_the_schedule_the_run_trained_with(tmp_path, baseline):
+    """The manifest's ``schedule`` gives, at each snapshot's step, the rate the run logged there."""
+    from seerl.lr_schedule import read_schedule
+
+    config = tiny_config("a2c", timesteps=320, cycles=2, baseline=baseline)
+    run_dir = train(config, tmp_path / "run")
+    manifest = check_bundle_matches_sb3(run_dir, "a2c")
+    schedule, why = read_schedule(manifest)
+    assert why is None and manifest["schedule"] == schedule.to_json()
+    assert schedule.type == ("constant" if baseline == "independent" else "cyclic_cosine")
+    assert (schedule.alpha0, schedule.timesteps, schedule.cycles) == (config.lr_max, 320, 2)
+    for record in list_snapshots(run_dir):
+        assert schedule.rate(record["step"]) == pytest.approx(record["lr"], rel=1e-9)
