@@ -3,7 +3,8 @@
 A directory::
 
     manifest.json                     format version, env, spaces, algorithm, policy spec,
-                                      members, selection summary, default strategy, sha256 of files
+                                      members, selection summary, default strategy, sha256 of files;
+                                      optionally the run's LR schedule (seerl.lr_schedule)
     policies/member-K.safetensors     exported policy weights of snapshot K
     normalization.safetensors         per-member observation statistics (when training used them)
     selection.json                    the full selection result

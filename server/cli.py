@@ -28,8 +28,9 @@ def build_parser(command: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=f"seerl {command}",
         description="Serve a SEERL bundle over HTTP: POST /act (JSON or msgpack), WS /act/ws, "
-        "GET /info, /healthz, /readyz, /metrics, POST /admin/reload. Every flag can also be set "
-        "as SEERL_<NAME> in the environment (e.g. SEERL_TOKEN).",
+        "GET /info, /healthz, /readyz, /metrics, /stats, POST /admin/reload, and a page of the "
+        "ensemble at GET /. Every flag can also be set as SEERL_<NAME> in the environment "
+        "(e.g. SEERL_TOKEN).",
     )
     parser.add_argument(
         "bundle",

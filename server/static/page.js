@@ -183,7 +183,10 @@
     const obs = randomObservation(page.info.observation_space);
     if (page.imageLike) {
       page.observation = obs;
-      $("obs-help").dataset.drawn = String((Number($("obs-help").dataset.drawn) || 0) + 1);
+      page.drawn = (page.drawn || 0) + 1;
+      $("observation").placeholder =
+        "random observation no. " + page.drawn + " of " + describeSpace(page.info.observation_space) +
+        " drawn; Act sends it, Random draws another";
     } else {
       $("observation").value = JSON.stringify(obs);
     }

@@ -59,6 +59,18 @@ def test_probes_and_metrics(http):
     assert metrics.status_code == 200 and "seerl_bundle_info" in metrics.text
 
 
+def test_the_page_and_its_stats_under_ray(http):
+    """GET / (the page), its script and GET /stats: the same app's routes on every replica."""
+    page = http.get("/")
+    assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
+    assert page.text.count('<tr data-member="') == 5 and 'id="kl-heatmap"' not in page.text
+    assert http.get("/page/assets/page.js").status_code == 200
+    stats = http.get("/stats")
+    assert (
+        stats.status_code == 200 and stats.json()["bundle"] == http.get("/readyz").json()["bundle"]
+    )
+
+
 def test_info_is_the_single_process_info(http, bundle):
     with serve_in_process(bundle) as local:
         expected = local.get("/info").json()
