@@ -27,6 +27,9 @@ from seerl.policies import (
     build_member,
     c51_q,
     c51_support,
+    dueling_q,
+    dueling_shape,
+    dueling_support,
     finish_action,
     preprocess,
 )
@@ -109,10 +112,20 @@ class StackedEnsemble(torch.nn.Module):
             "deterministic": ["action"],
             "qvalues": ["q"],
             "c51": ["logits"],
+            "dueling": [],
         }[head]:
             self.heads[name] = linear(f"head.{name}")
+        # dueling: each stream's layers, hidden ones then the output (V: atoms; A: n x atoms)
+        self.streams: dict[str, list[tuple[Tensor, Tensor]]] = {}
+        self.support = None  # (atoms,) of a distributional head
+        if head == "dueling":
+            depth = len(dueling_shape(self.spec)[1]) + 1
+            for name in ("value", "advantage"):
+                self.streams[name] = [linear(f"head.{name}.{i}") for i in range(depth)]
+            self.support = dueling_support(self.spec)
+        elif head == "c51":
+            self.support = c51_support(self.spec)
         self.log_std_param = stack("head.log_std") if head == "gaussian" else None  # (m, d)
-        self.support = c51_support(self.spec) if head == "c51" else None  # (atoms,)
         self.bounds = box_bounds(action_space)
 
     def member_policy(self, k: int) -> MemberPolicy:
@@ -155,6 +168,18 @@ class StackedEnsemble(torch.nn.Module):
             return PolicyOutput(action=q.argmax(-1), logits=q)
         if spec.head == "c51":
             q = c51_q(out("logits"), self.support)  # (m, N, n)
+            return PolicyOutput(action=q.argmax(-1), logits=q)
+        if spec.head == "dueling":
+
+            def run(stream: list[tuple[Tensor, Tensor]]) -> Tensor:
+                h = x
+                for w, b in stream[:-1]:
+                    h = self.act(torch.baddbmm(b, h, w))
+                w, b = stream[-1]
+                return torch.baddbmm(b, h, w)
+
+            value, advantage = run(self.streams["value"]), run(self.streams["advantage"])
+            q = dueling_q(value, advantage, self.support)  # (m, N, n)
             return PolicyOutput(action=q.argmax(-1), logits=q)
         if spec.head == "deterministic":
             raw = torch.tanh(out("action"))

@@ -14,6 +14,11 @@ The architecture spec (``manifest["policy"]``) is plain JSON::
             | {"type": "deterministic",          # tanh(actor(s))           (TD3/DDPG)
                "exploration_sigma": 0.1}
             | {"type": "qvalues", "quantiles": 1} # Q (mean over quantiles)  (DQN/QR-DQN/Rainbow)
+            | {"type": "c51", "atoms": 51,       # Q = sum_j softmax_j z_j   (Rainbow, one stream)
+               "v_min": -10.0, "v_max": 10.0}
+            | {"type": "dueling", "atoms": 51,   # two-stream dueling Q      (Rainbow)
+               "v_min": -10.0, "v_max": 10.0,    #   (no support when atoms is 1)
+               "hidden": [512]}                  #   each stream's hidden widths
     }
 
 Tensor names (torch ``nn.Linear``/``nn.Conv2d`` layouts, ``weight`` is (out, in)):
@@ -21,7 +26,13 @@ Tensor names (torch ``nn.Linear``/``nn.Conv2d`` layouts, ``weight`` is (out, in)
 ``trunk.{i}.{weight,bias}``, and per head: categorical ``head.logits.*``; gaussian ``head.mean.*``
 plus ``head.log_std`` (d,); squashed_gaussian ``head.mean.*`` and ``head.log_std.*``;
 deterministic ``head.action.*``; qvalues ``head.q.*`` with n_actions * quantiles outputs
-(quantile-major per action: index ``a * quantiles + j``).
+(quantile-major per action: index ``a * quantiles + j``); c51 ``head.logits.*`` with n_actions *
+atoms outputs (index ``a * atoms + j``); dueling ``head.value.{i}.*`` and ``head.advantage.{i}.*``
+for i = 0..len(hidden), the last layer of each giving V (atoms) and A (n_actions * atoms, index
+``a * atoms + j``), hidden layers with the trunk's activation. The dueling head computes, per
+atom, logit = V + A_a - mean_b A_b (Wang et al. 2016, Eq. 9), then Q as the c51 head does (or
+Q = logit with one atom). It is a head of its own, not a c51 variant: the c51 head of earlier
+exports (the dueling combination folded into one layer) keeps its meaning.
 
 Actions come out in the env's units: box heads in [-1, 1] (squashed, deterministic) are rescaled to
 [low, high]; the gaussian mean is clipped to [low, high] (what SB3's ``predict`` does).
@@ -32,6 +43,7 @@ of them into one fused forward.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -41,10 +53,18 @@ from torch import Tensor, nn
 
 from seerl.spaces import BoxSpace, DiscreteSpace, Space
 
-HEAD_TYPES = ("categorical", "gaussian", "squashed_gaussian", "deterministic", "qvalues", "c51")
+HEAD_TYPES = (
+    "categorical",
+    "gaussian",
+    "squashed_gaussian",
+    "deterministic",
+    "qvalues",
+    "c51",
+    "dueling",
+)
 FEATURE_TYPES = ("flatten", "nature_cnn")
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
-DISCRETE_HEADS = ("categorical", "qvalues", "c51")
+DISCRETE_HEADS = ("categorical", "qvalues", "c51", "dueling")
 # Nature CNN conv stack: (out_channels, kernel, stride) per layer.
 NATURE_CONVS = ((32, 8, 4), (64, 4, 2), (64, 3, 1))
 
@@ -218,18 +238,64 @@ def c51_atoms(spec: PolicySpec) -> int:
     return atoms
 
 
+def _support(spec: PolicySpec, atoms: int) -> Tensor:
+    try:
+        v_min, v_max = float(spec.head_params["v_min"]), float(spec.head_params["v_max"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(
+            f"a {spec.head} head with atoms > 1 needs numbers v_min and v_max"
+        ) from exc
+    if not v_min < v_max:
+        raise ValueError(f"a {spec.head} head needs v_min < v_max, got {v_min}, {v_max}")
+    return torch.linspace(v_min, v_max, atoms)
+
+
 def c51_support(spec: PolicySpec) -> Tensor:
     """z_j = linspace(v_min, v_max, atoms) of a c51 head (Bellemare et al. 2017)."""
-    v_min, v_max = float(spec.head_params["v_min"]), float(spec.head_params["v_max"])
-    if not v_min < v_max:
-        raise ValueError(f"a c51 head needs v_min < v_max, got {v_min}, {v_max}")
-    return torch.linspace(v_min, v_max, c51_atoms(spec))
+    return _support(spec, c51_atoms(spec))
 
 
 def c51_q(logits: Tensor, support: Tensor) -> Tensor:
     """(..., n * atoms) action-major logits -> Q (..., n) = sum_j softmax_j(logits[a]) z_j."""
     probs = logits.view(*logits.shape[:-1], -1, support.numel()).softmax(-1)
     return (probs * support).sum(-1)
+
+
+def dueling_shape(spec: PolicySpec) -> tuple[int, tuple[int, ...]]:
+    """(atoms, each stream's hidden widths) of a dueling head, validated."""
+    atoms, hidden = spec.head_params.get("atoms", 1), spec.head_params.get("hidden", [])
+    if isinstance(atoms, bool) or not isinstance(atoms, int) or atoms < 1:
+        raise ValueError(f"a dueling head needs an integer atoms >= 1, got {atoms!r}")
+    if not isinstance(hidden, (list, tuple)) or not all(
+        isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden
+    ):
+        raise ValueError(f"a dueling head needs hidden: a list of positive widths, got {hidden!r}")
+    return atoms, tuple(hidden)
+
+
+def dueling_support(spec: PolicySpec) -> Tensor | None:
+    """The atoms' values z_j of a dueling head, None for expected-value Q (one atom)."""
+    atoms, _ = dueling_shape(spec)
+    return _support(spec, atoms) if atoms > 1 else None
+
+
+def dueling_q(value: Tensor, advantage: Tensor, support: Tensor | None) -> Tensor:
+    """Stream outputs value (..., atoms), advantage (..., n * atoms) -> Q (..., n).
+
+    Per atom j: logit[a, j] = V_j + A[a, j] - mean_b A[b, j] (Wang et al. 2016, Eq. 9); then
+    Q = sum_j softmax_j(logit[a]) z_j (Bellemare et al. 2017), or Q = logit with one atom.
+    """
+    atoms = value.shape[-1]
+    adv = advantage.view(*advantage.shape[:-1], -1, atoms)  # (..., n, atoms)
+    logits = value.unsqueeze(-2) + adv - adv.mean(dim=-2, keepdim=True)
+    if support is None:
+        return logits.squeeze(-1)
+    return (logits.softmax(-1) * support).sum(-1)
+
+
+def _stream(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.ModuleList:
+    widths = [in_dim, *hidden, out_dim]
+    return nn.ModuleList(nn.Linear(i, o) for i, o in itertools.pairwise(widths))
 
 
 class _Head(nn.Module):
@@ -249,6 +315,12 @@ class _Head(nn.Module):
         elif spec.head == "c51":
             self.logits = nn.Linear(in_dim, d * c51_atoms(spec))
             self.register_buffer("support", c51_support(spec), persistent=False)
+        elif spec.head == "dueling":
+            atoms, hidden = dueling_shape(spec)
+            self.value = _stream(in_dim, hidden, atoms)
+            self.advantage = _stream(in_dim, hidden, d * atoms)
+            self.act = ACTIVATIONS[spec.activation]()
+            self.register_buffer("support", dueling_support(spec), persistent=False)
         else:
             self.q = nn.Linear(in_dim, d * spec.quantiles)
 
@@ -294,6 +366,16 @@ def head_output(
         return PolicyOutput(action=q.argmax(-1), logits=q)
     if spec.head == "c51":
         q = c51_q(head.logits(x), head.support)
+        return PolicyOutput(action=q.argmax(-1), logits=q)
+    if spec.head == "dueling":
+
+        def run(stream: nn.ModuleList) -> Tensor:
+            h = x
+            for layer in stream[:-1]:
+                h = head.act(layer(h))
+            return stream[-1](h)
+
+        q = dueling_q(run(head.value), run(head.advantage), head.support)
         return PolicyOutput(action=q.argmax(-1), logits=q)
     if spec.head == "gaussian":
         mean = head.mean(x)

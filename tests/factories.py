@@ -71,6 +71,15 @@ HEAD_CASES = {
         BoxSpace((4,), "float32", np.full(4, -np.inf), np.full(4, np.inf)),
         DiscreteSpace(3),
     ),
+    "dueling": (
+        {
+            "features": {"type": "flatten"},
+            "trunk": {"hidden": [16], "activation": "relu"},
+            "head": {"type": "dueling", "atoms": 7, "v_min": -5.0, "v_max": 5.0, "hidden": [8]},
+        },
+        BoxSpace((4,), "float32", np.full(4, -np.inf), np.full(4, np.inf)),
+        DiscreteSpace(3),
+    ),
     "cnn_categorical": (
         {
             "features": {"type": "nature_cnn", "features_dim": 64},

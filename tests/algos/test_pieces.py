@@ -1,5 +1,5 @@
 """Unit tests of the pieces against hand computations: C51 projection, n-step returns, PER, the
-sum tree, Retrace targets, the ACER trust region, K-FAC factors and the dueling fold."""
+sum tree, Retrace targets, the ACER trust region and K-FAC factors."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ from gymnasium import spaces
 from torch import nn
 
 from trainer.algos.acer import retrace_targets, trust_region_direction
-from trainer.algos.export import fold_dueling
 from trainer.algos.kfac import KFACOptimizer
 from trainer.algos.rainbow_net import NoisyLinear, project_distribution
 from trainer.algos.replay import (
@@ -193,18 +192,6 @@ def test_kfac_step_is_natural_gradient_scaled_by_trust_region():
     # natural gradient G^-1 dW A^-1 = [0.5 / 0.5, 1.0 / 2] = [1, 0.5]; step lr * that
     torch.testing.assert_close(before - layer.weight.detach(), torch.tensor([[0.1, 0.05]]))
     assert opt.state["kfac"]["nu"] == 1.0
-
-
-def test_dueling_fold_is_exact():
-    torch.manual_seed(0)
-    n, atoms, hidden = 3, 4, 5
-    weight, bias = torch.randn((n + 1) * atoms, hidden), torch.randn((n + 1) * atoms)
-    h = torch.randn(7, hidden)
-    out = h @ weight.T + bias
-    value, adv = out[:, :atoms].unsqueeze(1), out[:, atoms:].view(7, n, atoms)
-    expected = (value + adv - adv.mean(1, keepdim=True)).reshape(7, -1)
-    w, b = fold_dueling(weight, bias, n, atoms)
-    torch.testing.assert_close(h @ w.T + b, expected)
 
 
 def test_noisy_linear_mean_weights_without_noise():

@@ -21,7 +21,6 @@ from trainer.algos import (
     EXTRA_PRESETS,
     Rainbow,
 )
-from trainer.algos.export import c51_q_values
 from trainer.learners import ALGOS, AlgoSpec
 from trainer.types import Transitions
 
@@ -56,8 +55,6 @@ def observations(n: int = 128) -> np.ndarray:
 
 def exported_actions(kind: str, model, obs: np.ndarray) -> np.ndarray:
     spec, tensors = EXTRA_EXPORTERS[kind.split("_")[0]](model)
-    if spec["head"]["type"] == "c51":  # not in seerl.policies yet: the reference forward
-        return c51_q_values(spec, tensors, torch.as_tensor(obs)).argmax(-1).numpy()
     env = gym.make("CartPole-v1")
     member = build_member(
         spec,
@@ -77,7 +74,7 @@ def test_export_matches_predict_and_save_load(kind, tmp_path):
     np.testing.assert_array_equal(exported_actions(kind, model, obs), expected)
     spec, _ = EXTRA_EXPORTERS[kind.split("_")[0]](model)
     assert spec["head"]["type"] == {
-        "rainbow": "c51", "rainbow_q": "qvalues", "acer": "categorical", "acktr": "categorical"
+        "rainbow": "dueling", "rainbow_q": "dueling", "acer": "categorical", "acktr": "categorical"
     }[kind]  # fmt: skip
     model.save(tmp_path / "model.zip")
     loaded = CLASSES[kind].load(tmp_path / "model.zip", device="cpu")

@@ -139,7 +139,8 @@ def test_weighted_average_uses_the_selection_weights(bundles, tmp_path):
 
 
 @pytest.mark.parametrize(
-    "case", ["categorical", "qvalues", "squashed_gaussian", "gaussian", "deterministic"]
+    "case",
+    ["categorical", "qvalues", "c51", "dueling", "squashed_gaussian", "gaussian", "deterministic"],
 )
 def test_sampling_is_seeded(clients, case):
     client = clients[case]

@@ -22,10 +22,10 @@ from trainer.algos.acktr import ACKTR
 from trainer.algos.rainbow import Rainbow
 
 EXTRA_ALGOS: dict[str, dict] = {
-    # head: "c51" with atoms > 1 (a head seerl.policies must add), "qvalues" with atoms = 1
+    # head: "dueling" (two streams, any atoms); without dueling "c51" (atoms > 1) or "qvalues"
     "rainbow": dict(
         name="rainbow", cls=Rainbow, discrete=True, box=False, lr_max=6.25e-5,
-        on_policy=False, head="c51|qvalues",
+        on_policy=False, head="dueling|c51|qvalues",
     ),
     # off-policy for the trainer: it keeps a replay buffer (saved with the snapshot)
     "acer": dict(

@@ -1,6 +1,7 @@
 """ACKTR (Wu et al. 2017, "Scalable trust-region method for deep reinforcement learning using
 Kronecker-factored approximation"): SB3's A2C with the K-FAC natural-gradient optimiser and its
-trust-region step size (:mod:`trainer.algos.kfac`).
+trust-region step size (:mod:`trainer.algos.kfac`), over every linear and conv layer (the Nature
+CNN's convs use the KFC factors of Grosse & Martens 2016, as in Wu et al. 2017 on Atari).
 
 The loss is A2C's (policy gradient, value MSE, entropy). Before the loss backward pass, a Fisher
 backward pass updates the Kronecker factors: the negative log-likelihood of the rollout's actions

@@ -6,23 +6,18 @@ Mapping (module -> seerl tensor names):
   (``trainer.export.export_policy(model, "a2c")``: categorical or gaussian head).
 - ACER: ``features_extractor`` -> ``features``, ``trunk`` linears -> ``trunk.{i}``,
   ``action_net`` -> ``head.logits`` (categorical head; the Q head and pi_avg are training-only).
-- Rainbow: ``q_net.hidden`` -> ``trunk.{i}`` and ``q_net.out`` -> the head, using the *mean*
-  weights (mu) of noisy layers (what ``predict(deterministic=True)`` acts with). The dueling
-  combination is folded exactly into one layer: the streams share the trunk and split only in
-  ``out`` (rows ``[V (atoms); A (n x atoms)]``), and V + A_a - mean_b A_b is linear in the last
-  hidden layer h, so per action a and atom j::
+- Rainbow, always with the *mean* weights (mu) of noisy layers (what
+  ``predict(deterministic=True)`` acts with):
 
-      W_logit[a, j] = W_v[j] + W_a[a, j] - mean_b W_a[b, j]   (same for the biases)
-
-  - ``atoms == 1`` (expected-value Rainbow): the logits are Q -> head
-    ``{"type": "qvalues", "quantiles": 1}`` with ``head.q`` (n, H). Exact.
-  - ``atoms > 1`` (C51): Q(s, a) = sum_j softmax_j(logit[a, :]) z_j is not linear in h, so it
-    needs a new head type, proposed here for ``seerl.policies`` (the lead adds it):
-    ``{"type": "c51", "atoms": K, "v_min": v_min, "v_max": v_max}`` with ``head.logits.weight``
-    (n K, H) and ``head.logits.bias`` (n K,) in action-major order (row ``a * K + j``, as the
-    qvalues head's quantiles), support z_j = linspace(v_min, v_max, K), and
-    ``Q = (softmax(logits.view(N, n, K), -1) * z).sum(-1)``; ``PolicyOutput(action=Q.argmax(-1),
-    logits=Q)``. :func:`c51_q_values` is that forward (the reference the tests use).
+  - dueling: the two streams are the ``dueling`` head, ``q_net.value[i]`` ->
+    ``head.value.{i}`` and ``q_net.advantage[i]`` -> ``head.advantage.{i}`` (the last layer of
+    each is its output: V (atoms) and A (n x atoms, row ``a * atoms + j``, the learner's own
+    ``view(n, atoms)`` order)), with an empty trunk: ``{"type": "dueling", "atoms": K,
+    "hidden": [...]}`` plus ``v_min``/``v_max`` when K > 1. The served head computes the
+    learner's ``V + A - mean A`` and C51 mean, so its Q (and greedy action) is the learner's.
+  - without dueling: ``q_net.q[:-1]`` -> ``trunk.{i}``; the last layer -> ``head.q``
+    (``{"type": "qvalues", "quantiles": 1}``, atoms = 1) or ``head.logits`` (``{"type": "c51",
+    "atoms": K, "v_min": ..., "v_max": ...}``, rows ``a * K + j``).
 """
 
 from __future__ import annotations
@@ -38,13 +33,8 @@ def _finish(spec: dict, tensors: dict[str, Tensor]) -> tuple[dict, dict[str, Ten
     return spec, {k: v.detach().to(torch.float32).cpu().clone() for k, v in tensors.items()}
 
 
-def fold_dueling(weight: Tensor, bias: Tensor, n_actions: int, atoms: int) -> tuple[Tensor, Tensor]:
-    """Rows [V (atoms); A (n x atoms)] -> per-action logit rows (n atoms): V + A - mean A."""
-    w_v, w_a = weight[:atoms], weight[atoms:].view(n_actions, atoms, -1)
-    b_v, b_a = bias[:atoms], bias[atoms:].view(n_actions, atoms)
-    w = w_v.unsqueeze(0) + w_a - w_a.mean(dim=0, keepdim=True)  # (n, atoms, H)
-    b = b_v.unsqueeze(0) + b_a - b_a.mean(dim=0, keepdim=True)  # (n, atoms)
-    return w.reshape(n_actions * atoms, -1), b.reshape(-1)
+def _mean_weights(layer: nn.Module) -> tuple[Tensor, Tensor]:
+    return layer.weight, layer.bias  # a NoisyLinear keeps mu in weight/bias
 
 
 def export_rainbow(model: Rainbow) -> tuple[dict, dict[str, Tensor]]:
@@ -52,27 +42,32 @@ def export_rainbow(model: Rainbow) -> tuple[dict, dict[str, Tensor]]:
     net = model.policy.q_net
     tensors: dict[str, Tensor] = {}
     spec = _features(net.features_extractor, bool(model.policy.normalize_images), tensors)
-    for i, layer in enumerate(net.hidden):  # NoisyLinear keeps mu in weight/bias
-        tensors[f"trunk.{i}.weight"], tensors[f"trunk.{i}.bias"] = layer.weight, layer.bias
-    weight, bias = net.out.weight, net.out.bias
+    support = net.support
+    distribution = {"v_min": float(support[0]), "v_max": float(support[-1])}
     if net.dueling:
-        weight, bias = fold_dueling(weight, bias, net.n_actions, net.atoms)
-    spec["trunk"] = {
-        "hidden": [int(layer.out_features) for layer in net.hidden],
-        "activation": "relu",
-    }
+        for name in ("value", "advantage"):
+            for i, layer in enumerate(getattr(net, name)):
+                w, b = _mean_weights(layer)
+                tensors[f"head.{name}.{i}.weight"], tensors[f"head.{name}.{i}.bias"] = w, b
+        spec["trunk"] = {"hidden": [], "activation": "relu"}
+        spec["head"] = {
+            "type": "dueling",
+            "atoms": int(net.atoms),
+            "hidden": [int(h) for h in net.net_arch],
+        }
+        if net.atoms > 1:
+            spec["head"].update(distribution)
+        return _finish(spec, tensors)
+    *hidden, out = net.q
+    for i, layer in enumerate(hidden):
+        tensors[f"trunk.{i}.weight"], tensors[f"trunk.{i}.bias"] = _mean_weights(layer)
+    spec["trunk"] = {"hidden": [int(layer.out_features) for layer in hidden], "activation": "relu"}
     if net.atoms == 1:
         spec["head"] = {"type": "qvalues", "quantiles": 1}
-        tensors["head.q.weight"], tensors["head.q.bias"] = weight, bias
+        tensors["head.q.weight"], tensors["head.q.bias"] = _mean_weights(out)
     else:
-        support = net.support
-        spec["head"] = {
-            "type": "c51",
-            "atoms": int(net.atoms),
-            "v_min": float(support[0]),
-            "v_max": float(support[-1]),
-        }
-        tensors["head.logits.weight"], tensors["head.logits.bias"] = weight, bias
+        spec["head"] = {"type": "c51", "atoms": int(net.atoms), **distribution}
+        tensors["head.logits.weight"], tensors["head.logits.bias"] = _mean_weights(out)
     return _finish(spec, tensors)
 
 
@@ -97,24 +92,6 @@ def export_acer(model) -> tuple[dict, dict[str, Tensor]]:
 def export_acktr(model) -> tuple[dict, dict[str, Tensor]]:
     """(spec, tensors) of an ACKTR model: exactly A2C's mapping."""
     return export_policy(model, "a2c")
-
-
-def c51_q_values(spec: dict, tensors: dict[str, Tensor], obs: Tensor) -> Tensor:
-    """Reference forward of the proposed ``c51`` head over a flatten-features MLP trunk.
-
-    obs (N, obs_dim) -> Q (N, n_actions). Mirrors what ``seerl.policies`` would compute.
-    """
-    if spec["features"]["type"] != "flatten":
-        raise ValueError("the reference c51 forward covers flatten features only")
-    act = {"relu": torch.relu, "tanh": torch.tanh}[spec["trunk"]["activation"]]
-    x = obs.float().flatten(1)
-    for i in range(len(spec["trunk"]["hidden"])):
-        x = act(nn.functional.linear(x, tensors[f"trunk.{i}.weight"], tensors[f"trunk.{i}.bias"]))
-    head = spec["head"]
-    atoms = int(head["atoms"])
-    logits = nn.functional.linear(x, tensors["head.logits.weight"], tensors["head.logits.bias"])
-    support = torch.linspace(float(head["v_min"]), float(head["v_max"]), atoms)
-    return (logits.view(x.shape[0], -1, atoms).softmax(-1) * support).sum(-1)
 
 
 EXTRA_EXPORTERS = {"rainbow": export_rainbow, "acer": export_acer, "acktr": export_acktr}

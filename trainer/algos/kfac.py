@@ -1,11 +1,24 @@
-"""K-FAC natural-gradient optimiser for ``nn.Linear`` layers (Martens & Grosse 2015), with the
-trust-region step size of ACKTR (Wu et al. 2017, Sec. 3.1-3.2).
+"""K-FAC natural-gradient optimiser for ``nn.Linear`` (Martens & Grosse 2015) and ``nn.Conv2d``
+layers (KFC, Grosse & Martens 2016), with the trust-region step size of ACKTR (Wu et al. 2017,
+Sec. 3.1-3.2).
 
 For a linear layer s = W a (bias folded in as a trailing 1 on a), the Fisher block is
 approximated as A (x) G with A = E[a a^T] and G = E[g g^T], g = dlog p / ds the per-sample
-gradient of the model's log-likelihood with respect to the pre-activation. The natural gradient of
-the layer is then G^-1 dW A^-1, computed through eigendecompositions with damping (as in
-Wu et al. 2017 / OpenAI Baselines / ikostrikov's pytorch-a2c-ppo-acktr).
+gradient of the model's log-likelihood with respect to the pre-activation.
+
+A conv layer is a linear layer applied at every output location t of the set T (|T| = Oh Ow)
+to the expanded patch a_t (the C kh kw inputs under the kernel, plus the trailing 1), so its
+weight is the (out, C kh kw + 1) matrix ``[weight.view(out, -1) | bias]``. Under KFC's
+assumptions (independent activations and derivatives, spatial homogeneity, spatially
+uncorrelated derivatives) its Fisher block is Omega (x) Gamma with Omega = E[sum_t a_t a_t^T]
+and Gamma = (1/|T|) E[sum_t g_t g_t^T] (Grosse & Martens 2016, Sec. 3). The |T| is moved from
+Omega to Gamma, as in the ACKTR code (OpenAI Baselines / ikostrikov's pytorch-a2c-ppo-acktr):
+A = E[a_t a_t^T] averaged over samples and locations, G = E[sum_t g_t g_t^T] = |T| times the
+average over locations; A (x) G is the same product, and the damping below sees only products.
+
+The natural gradient of either kind of layer is G^-1 dW A^-1, computed through
+eigendecompositions with damping added to the products of the factors' eigenvalues, i.e.
+(A (x) G + damping I)^-1 vec(dW) (as in Wu et al. 2017 / OpenAI Baselines).
 
 Usage per update (``acktr.ACKTR.train`` does this):
 1. forward; ``with kfac.record_stats(): fisher_loss.backward(retain_graph=True)`` where
@@ -22,6 +35,9 @@ then takes an SGD-with-momentum step of size ``lr``. ``lr`` is the param group's
 scaled by (lr / lr_ref)^2 too, so that the cyclic rate scales the whole step even when the trust
 region binds (without it, a binding trust region makes the step independent of lr). Parameters of
 other modules (e.g. a Gaussian log_std) get the plain gradient.
+
+Conv layers need ``groups=1`` and zero padding given as numbers (what SB3's Nature CNN uses);
+other conv layers are refused when the optimiser is built.
 """
 
 from __future__ import annotations
@@ -31,22 +47,53 @@ from contextlib import contextmanager
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
+
+KFACLayer = nn.Linear | nn.Conv2d
 
 
-def _with_bias_column(a: Tensor, layer: nn.Linear) -> Tensor:
+def _with_bias_column(a: Tensor, layer: KFACLayer) -> Tensor:
     if layer.bias is None:
         return a
     return torch.cat([a, a.new_ones(a.shape[0], 1)], dim=1)
 
 
-def input_covariance(a: Tensor, layer: nn.Linear) -> Tensor:
-    """A = (1/N) sum_n a_n a_n^T with the homogeneous coordinate: (in + 1, in + 1)."""
-    a = _with_bias_column(a.reshape(-1, a.shape[-1]), layer)
-    return a.T @ a / a.shape[0]
+def check_conv(layer: nn.Conv2d) -> None:
+    """Refuse a conv layer whose patches :func:`conv_patches` cannot expand."""
+    if layer.groups != 1 or layer.padding_mode != "zeros" or isinstance(layer.padding, str):
+        raise ValueError(
+            f"K-FAC handles Conv2d layers with groups=1 and numeric zero padding; got "
+            f"groups={layer.groups}, padding={layer.padding!r}, padding_mode={layer.padding_mode!r}"
+        )
 
 
-def output_grad_covariance(grad_output: Tensor) -> Tensor:
-    """G = (1/N) sum_n g_n g_n^T of per-sample gradients g_n = N dL/ds_n (L is a batch mean)."""
+def conv_patches(a: Tensor, layer: nn.Conv2d) -> Tensor:
+    """Conv input (N, C, H, W) -> expanded patches (N Oh Ow, C kh kw), one row per sample and
+    output location, columns in ``weight.view(out, -1)`` order (channel, then kernel row, col)."""
+    cols = F.unfold(
+        a, layer.kernel_size, dilation=layer.dilation, padding=layer.padding, stride=layer.stride
+    )  # (N, C kh kw, Oh Ow)
+    return cols.transpose(1, 2).reshape(-1, cols.shape[1])
+
+
+def input_covariance(a: Tensor, layer: KFACLayer) -> Tensor:
+    """A with the homogeneous coordinate. Linear: (1/N) sum_n a_n a_n^T, (in + 1, in + 1).
+    Conv: the mean over samples and output locations of a_t a_t^T, (C kh kw + 1, C kh kw + 1)."""
+    rows = conv_patches(a, layer) if isinstance(layer, nn.Conv2d) else a.reshape(-1, a.shape[-1])
+    rows = _with_bias_column(rows, layer)
+    return rows.T @ rows / rows.shape[0]
+
+
+def output_grad_covariance(grad_output: Tensor, conv: bool = False) -> Tensor:
+    """G = (1/N) sum_n g_n g_n^T of per-sample gradients g_n = N dL/ds_n (L is a batch mean).
+
+    Conv (``grad_output`` (N, out, Oh, Ow)): G = (1/N) sum_n sum_t g_nt g_nt^T, i.e. |T| times
+    the mean over samples and locations (see the module docstring), (out, out).
+    """
+    if conv:
+        n = grad_output.shape[0]
+        g = grad_output.permute(0, 2, 3, 1).reshape(-1, grad_output.shape[1]) * n
+        return g.T @ g / n
     g = grad_output.reshape(-1, grad_output.shape[-1])
     n = g.shape[0]
     g = g * n
@@ -75,7 +122,7 @@ def _eigh(factor: Tensor) -> tuple[Tensor, Tensor]:
 
 
 class KFACOptimizer(torch.optim.Optimizer):
-    """K-FAC with ACKTR's trust region over the ``nn.Linear`` layers of ``model``.
+    """K-FAC with ACKTR's trust region over the ``nn.Linear`` and ``nn.Conv2d`` layers of ``model``.
 
     Args: ``lr`` eta_max; ``momentum``; ``stat_decay`` of the running factors; ``damping`` added
     to the Kronecker eigenvalue products; ``kl_clip`` the trust region (2 delta); ``inverse_every``
@@ -93,7 +140,12 @@ class KFACOptimizer(torch.optim.Optimizer):
         inverse_every: int = 10,
         scale_trust_region: bool = True,
     ) -> None:
-        self.layers = [m for m in model.modules() if isinstance(m, nn.Linear)]
+        self.layers: list[KFACLayer] = [
+            m for m in model.modules() if isinstance(m, (nn.Linear, nn.Conv2d))
+        ]
+        for layer in self.layers:
+            if isinstance(layer, nn.Conv2d):
+                check_conv(layer)
         params = [p for p in model.parameters() if p.requires_grad]
         defaults = dict(
             lr=lr,
@@ -112,17 +164,18 @@ class KFACOptimizer(torch.optim.Optimizer):
         self.state["kfac"] = {"steps": 0}
 
     # --- factor statistics ------------------------------------------------------------------
-    def _on_forward(self, layer: nn.Linear, inputs: tuple[Tensor, ...], output: Tensor) -> None:
+    def _on_forward(self, layer: KFACLayer, inputs: tuple[Tensor, ...], output: Tensor) -> None:
         """Keep the layer input and hook the output's gradient (fires on every backward pass;
         only passes inside :meth:`record_stats` update the factors)."""
         if not (torch.is_grad_enabled() and output.requires_grad):
             return
         a = inputs[0].detach()
+        conv = isinstance(layer, nn.Conv2d)
 
         def on_grad(grad: Tensor) -> None:
             if self._recording:
                 self._update_factor(layer.weight, "A", input_covariance(a, layer))
-                self._update_factor(layer.weight, "G", output_grad_covariance(grad.detach()))
+                self._update_factor(layer.weight, "G", output_grad_covariance(grad.detach(), conv))
 
         output.register_hook(on_grad)
 
@@ -144,13 +197,14 @@ class KFACOptimizer(torch.optim.Optimizer):
             self._recording = False
 
     # --- the step -----------------------------------------------------------------------------
-    def _natural_gradient(self, layer: nn.Linear, refresh: bool, damping: float) -> Tensor:
-        """G^-1 [dW | db] A^-1 for one layer, (out, in + 1) (or (out, in) without bias)."""
+    def _natural_gradient(self, layer: KFACLayer, refresh: bool, damping: float) -> Tensor:
+        """G^-1 [dW | db] A^-1 for one layer, (out, in + 1) (or (out, in) without bias); a conv
+        layer's dW is its (out, C kh kw) matrix ``weight.grad.view(out, -1)``."""
         state = self.state[layer.weight]
         if refresh or "QA" not in state:
             state["dA"], state["QA"] = _eigh(state["A"])
             state["dG"], state["QG"] = _eigh(state["G"])
-        grad = layer.weight.grad
+        grad = layer.weight.grad.reshape(layer.weight.shape[0], -1)
         if layer.bias is not None:
             grad = torch.cat([grad, layer.bias.grad.unsqueeze(1)], dim=1)
         v = state["QG"].T @ grad @ state["QA"]
@@ -169,9 +223,8 @@ class KFACOptimizer(torch.optim.Optimizer):
                 continue
             nat = self._natural_gradient(layer, refresh, group["damping"])
             if layer.bias is not None:
-                updates[layer.weight], updates[layer.bias] = nat[:, :-1], nat[:, -1]
-            else:
-                updates[layer.weight] = nat
+                updates[layer.bias], nat = nat[:, -1], nat[:, :-1]
+            updates[layer.weight] = nat.reshape(layer.weight.shape)
         for p in group["params"]:
             if p.grad is not None and p not in updates:
                 updates[p] = p.grad.clone()

@@ -6,9 +6,10 @@ streams (Wang et al. 2016; ``dueling``), proportional prioritized replay (Schaul
 2017; ``atoms``, 1 = expected-value Q-learning with a Huber loss) and factorised Gaussian noisy
 nets (Fortunato et al. 2018; ``noisy``).
 
-The network (``trainer.algos.rainbow_net``) shares every hidden layer between the value and advantage streams and splits only in
-the final linear layer (rows ``[V; A]``), so ``V + A - mean_a A`` folds exactly into one linear
-layer for export (``trainer.algos.export``). Noise is drawn for acting and for every update;
+The network (``trainer.algos.rainbow_net``) has separate value and advantage streams after the
+features extractor, each with its own hidden layers (``net_arch``), as in Wang et al. 2016 and
+Hessel et al. 2018; it is exported as the ``dueling`` head of ``seerl.policies``
+(``trainer.algos.export``). Noise is drawn for acting and for every update;
 ``predict(deterministic=True)`` uses the noise-free mean weights (mu), which is what is exported.
 
 It honours SB3's interface: ``learning_rate`` is a schedule read by ``_update_learning_rate``
@@ -63,7 +64,7 @@ class RainbowPolicy(BasePolicy):
             optimizer_kwargs=optimizer_kwargs,
             normalize_images=normalize_images,
         )
-        if net_arch is None:
+        if net_arch is None:  # each stream's hidden widths (one stream without dueling)
             net_arch = [512] if features_extractor_class is NatureCNN else [128, 128]
         self.net_arch = list(net_arch)
         self.head_kwargs = dict(
@@ -122,6 +123,8 @@ class Rainbow(OffPolicyAlgorithm):
     Args beyond DQN's: ``multi_step`` n of the n-step return; ``atoms``/``v_min``/``v_max`` the C51
     support; ``noisy``/``sigma0`` noisy nets; ``dueling``; ``double``; ``alpha`` the priority
     exponent and ``beta0`` the initial IS exponent (annealed linearly to 1); ``adam_eps``.
+    ``policy_kwargs["net_arch"]``: the hidden widths of each stream (value and advantage with
+    ``dueling``, the one Q stream without).
     """
 
     policy_aliases: ClassVar[dict[str, type]] = {

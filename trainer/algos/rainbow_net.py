@@ -1,6 +1,6 @@
 """Rainbow's network pieces (Hessel et al. 2018): factorised noisy linear layers (Fortunato et al.
-2018), the dueling distributional network with streams that split only at the final layer
-(Wang et al. 2016; Bellemare et al. 2017), and the C51 projection of the target distribution.
+2018), the dueling distributional network with separate value and advantage streams (Wang et al.
+2016; Bellemare et al. 2017), and the C51 projection of the target distribution.
 """
 
 from __future__ import annotations
@@ -49,8 +49,20 @@ class NoisyLinear(nn.Module):
         return F.linear(x, weight, self.bias + self.bias_sigma * self.eps_out)
 
 
+def _stream(widths: list[int], out_dim: int, linear) -> nn.ModuleList:
+    """Linear layers ``widths[0] -> ... -> widths[-1] -> out_dim`` (ReLU between them)."""
+    return nn.ModuleList(linear(i, o) for i, o in itertools.pairwise([*widths, out_dim]))
+
+
 class RainbowNetwork(nn.Module):
-    """features -> shared hidden layers -> one final layer with rows [V (atoms); A (n x atoms)].
+    """The dueling distributional network of Rainbow (Hessel et al. 2018, Sec. 2 and 3).
+
+    Dueling: features -> value stream (hidden layers ``net_arch``) -> V (atoms) and features ->
+    advantage stream (its own hidden layers ``net_arch``) -> A (n x atoms); per atom
+    ``logit = V + A_a - mean_b A_b`` (Wang et al. 2016, Eq. 9) and the C51 softmax over atoms
+    per action (Bellemare et al. 2017). Without dueling one stream ``q`` gives the logits. With
+    ``noisy`` every stream layer is a :class:`NoisyLinear` (as in Hessel et al. 2018); the
+    features extractor stays deterministic.
 
     ``logits(obs)`` is (B, n_actions, atoms); ``q_values`` the mean of the distribution over the
     ``support`` (atoms > 1) or the logits themselves (atoms = 1).
@@ -77,13 +89,17 @@ class RainbowNetwork(nn.Module):
         # SB3's preprocessing before the extractor: float, and uint8 images scaled to [0, 1]
         self.observation_space, self.normalize_images = observation_space, normalize_images
         self.n_actions, self.atoms, self.dueling, self.noisy = n_actions, atoms, dueling, noisy
+        self.net_arch = list(net_arch)
 
         def linear(i: int, o: int) -> nn.Module:
             return NoisyLinear(i, o, sigma0) if noisy else nn.Linear(i, o)
 
         widths = [features_dim, *net_arch]
-        self.hidden = nn.ModuleList(linear(i, o) for i, o in itertools.pairwise(widths))
-        self.out = linear(widths[-1], (n_actions + int(dueling)) * atoms)
+        if dueling:
+            self.value = _stream(widths, atoms, linear)
+            self.advantage = _stream(widths, n_actions * atoms, linear)
+        else:
+            self.q = _stream(widths, n_actions * atoms, linear)
         self.register_buffer("support", torch.linspace(v_min, v_max, atoms))
 
     def reset_noise(self) -> None:
@@ -91,20 +107,23 @@ class RainbowNetwork(nn.Module):
             if isinstance(m, NoisyLinear):
                 m.reset_noise()
 
-    def _layer(self, layer: nn.Module, x: Tensor, noise: bool) -> Tensor:
+    @staticmethod
+    def _layer(layer: nn.Module, x: Tensor, noise: bool) -> Tensor:
         return layer(x, noise) if isinstance(layer, NoisyLinear) else layer(x)
+
+    def _run(self, stream: nn.ModuleList, x: Tensor, noise: bool) -> Tensor:
+        for layer in stream[:-1]:
+            x = F.relu(self._layer(layer, x, noise))
+        return self._layer(stream[-1], x, noise)
 
     def logits(self, obs: Tensor, noise: bool = True) -> Tensor:
         if self.observation_space is not None:
             obs = preprocess_obs(obs, self.observation_space, self.normalize_images)
         x = self.features_extractor(obs)
-        for layer in self.hidden:
-            x = F.relu(self._layer(layer, x, noise))
-        out = self._layer(self.out, x, noise)
         if not self.dueling:
-            return out.view(-1, self.n_actions, self.atoms)
-        value = out[:, : self.atoms].unsqueeze(1)  # (B, 1, atoms)
-        adv = out[:, self.atoms :].view(-1, self.n_actions, self.atoms)  # (B, n, atoms)
+            return self._run(self.q, x, noise).view(-1, self.n_actions, self.atoms)
+        value = self._run(self.value, x, noise).view(-1, 1, self.atoms)  # (B, 1, atoms)
+        adv = self._run(self.advantage, x, noise).view(-1, self.n_actions, self.atoms)
         return value + adv - adv.mean(dim=1, keepdim=True)  # Wang et al. 2016, Eq. 9
 
     def q_values(self, obs: Tensor, noise: bool = True) -> Tensor:
