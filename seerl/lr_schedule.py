@@ -28,7 +28,8 @@ SCHEDULE_TYPES = ("cyclic_cosine", "constant")
 # learner's constant rate; SEERL and B3 share the cyclic one.
 BASELINE_SCHEDULES = {
     "none": "cyclic_cosine",
-    "random-perturbation": "cyclic_cosine",
+    "random-perturbation": "constant",  # B3: a constant rate, perturbed parameters
+    "cyclic-gradient-noise": "cyclic_cosine",  # the cyclic-rate ablation of B3
     "independent": "constant",
 }
 
