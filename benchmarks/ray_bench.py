@@ -84,7 +84,7 @@ def batched_application(bundle: str, max_batch: int, wait_s: float):
             result = combine(
                 out,
                 kind=loaded.kind,
-                head=loaded.bundle.spec.head,
+                head=loaded.ensemble.heads,
                 action_shape=tuple(loaded.action_space.shape),
                 rows=np.arange(len(loaded.member_indices)),
                 strategy="average",

@@ -37,15 +37,23 @@ class LocalEnsemble:
     def info(self) -> dict:
         """What ``GET /info`` answers for this bundle."""
         man = self.bundle.manifest
+        specs = self.bundle.specs
         return {
             "bundle": self.bundle.id,
             "env": man["env"],
             "observation_space": man["observation_space"],
             "action_space": man["action_space"],
             "algorithm": man["algorithm"],
+            "policy": specs[0].to_json() if all(s == specs[0] for s in specs) else None,
             "members": [
-                {k: r.get(k) for k in ("index", "cycle", "step", "weight", "selected")}
-                for r in self.bundle.members
+                {
+                    **{k: r.get(k) for k in ("index", "cycle", "step", "weight", "selected")},
+                    "algorithm": algorithm,
+                    "policy": spec.to_json(),
+                }
+                for r, algorithm, spec in zip(
+                    self.bundle.members, self.bundle.algorithms, specs, strict=True
+                )
             ],
             "all_members": [
                 {k: r.get(k) for k in ("index", "cycle", "step", "weight", "selected")}
@@ -91,7 +99,7 @@ class LocalEnsemble:
         actions, agreement, member_actions = combine(
             member_outputs(self.ensemble, obs),
             kind=self.kind,
-            head=self.bundle.spec.head,
+            head=self.ensemble.heads,
             action_shape=tuple(space.shape),
             rows=np.asarray(positions),
             strategy=name,

@@ -8,6 +8,10 @@ A directory::
     normalization.safetensors         per-member observation statistics (when training used them)
     selection.json                    the full selection result
 
+Format 2 (written now) lets each member carry its own ``algorithm`` and ``policy`` spec, so one
+bundle can hold members of several learners (baseline B2); format 1 bundles still load, every
+member under the top-level spec. ``docs/bundle-format.md`` documents every field.
+
 No pickle anywhere: weights in safetensors, structure in JSON. :func:`write_bundle` builds the
 bundle in a temporary sibling directory and renames it into place, so a crash never leaves half a
 bundle; :func:`load_bundle` verifies the format version and every file's sha256 before it trusts
@@ -36,7 +40,8 @@ from seerl.ensemble import ObsNormalization, StackedEnsemble
 from seerl.policies import PolicySpec, build_member, check_compatible
 from seerl.spaces import Space, space_from_json
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # what write_bundle writes
+SUPPORTED_VERSIONS = (1, 2)  # what load_bundle reads
 MANIFEST = "manifest.json"
 SELECTION = "selection.json"
 NORMALIZATION = "normalization.safetensors"
@@ -50,6 +55,23 @@ class BundleError(ValueError):
 
 def member_file(index: int) -> str:
     return f"policies/member-{index}.safetensors"
+
+
+def member_policy_json(manifest: Mapping[str, Any], record: Mapping[str, Any]) -> Any:
+    """The policy spec (JSON) of one member: its own in format 2 when it has one, else the
+    top-level ``policy`` (format 1 has only that one)."""
+    own = record.get("policy") if manifest.get("format_version", 1) >= 2 else None
+    return own if own is not None else manifest.get("policy")
+
+
+def member_algorithm(manifest: Mapping[str, Any], record: Mapping[str, Any]) -> str | None:
+    """The learner of one member: its own ``algorithm`` in format 2, else the bundle's."""
+    own = record.get("algorithm") if manifest.get("format_version", 1) >= 2 else None
+    if own is not None:
+        return str(own)
+    algorithm = manifest.get("algorithm")
+    name = algorithm.get("name") if isinstance(algorithm, Mapping) else algorithm
+    return None if name is None else str(name)
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -76,13 +98,27 @@ class Bundle:
     selection: dict | None = None
     observation_space: Space = field(init=False)
     action_space: Space = field(init=False)
-    spec: PolicySpec = field(init=False)
+    specs: list[PolicySpec] = field(init=False)  # policy spec of each loaded member
+    algorithms: list[str | None] = field(init=False)  # learner of each loaded member
     _ensemble: StackedEnsemble | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.observation_space = space_from_json(self.manifest["observation_space"])
         self.action_space = space_from_json(self.manifest["action_space"])
-        self.spec = PolicySpec.from_json(self.manifest["policy"])
+        self.specs = [
+            PolicySpec.from_json(member_policy_json(self.manifest, r)) for r in self.members
+        ]
+        self.algorithms = [member_algorithm(self.manifest, r) for r in self.members]
+
+    @property
+    def spec(self) -> PolicySpec:
+        """The policy spec the loaded members share; a mixed selection has none (see ``specs``)."""
+        if any(s != self.specs[0] for s in self.specs[1:]):
+            raise BundleError(
+                "the loaded members have different policy specs (a mixed bundle); use "
+                "Bundle.specs or the ensemble's per-member heads"
+            )
+        return self.specs[0]
 
     @property
     def id(self) -> str:
@@ -100,7 +136,7 @@ class Bundle:
         """The loaded members stacked into one fused forward (built once, then reused)."""
         if self._ensemble is None:
             self._ensemble = StackedEnsemble(
-                self.spec,
+                self.specs,
                 self.observation_space,
                 self.action_space,
                 self.tensors,
@@ -135,8 +171,12 @@ def write_bundle(
     ``manifest`` holds everything but ``format_version``, ``bundle_id`` and ``files``, which are
     added here. ``member_tensors`` maps snapshot index -> its policy tensors (names of
     ``seerl.policies``); every member listed in ``manifest["members"]`` needs its weights.
-    ``normalization`` maps snapshot index -> (mean, var) of its observation statistics.
-    An existing bundle at ``out_dir`` is replaced only once the new one is complete.
+    A member record may carry its own ``algorithm`` (str) and ``policy`` (spec JSON); the
+    top-level ``policy`` is the spec of the members without one (None when every member has its
+    own). ``normalization`` maps snapshot index -> (mean, var) of its observation statistics; a
+    member left out of it was trained without normalisation (its record gets
+    ``"normalized": false``). An existing bundle at ``out_dir`` is replaced only once the new one
+    is complete.
     """
     out = Path(out_dir)
     man = dict(manifest)
@@ -149,13 +189,21 @@ def write_bundle(
     missing = [i for i in indices if i not in member_tensors]
     if missing:
         raise BundleError(f"no weights given for members {missing}")
-    # Validate the weights against the spec before anything touches the disk.
+    man.setdefault("policy", None)
+    without = [i for i, r in zip(indices, members, strict=True) if r.get("policy") is None]
+    if man["policy"] is None and without:
+        raise BundleError(f"members {without} have no policy spec and there is no top-level one")
+    # Validate the weights against each member's spec before anything touches the disk.
     obs_space = space_from_json(man["observation_space"])
     action_space = space_from_json(man["action_space"])
-    spec = PolicySpec.from_json(man["policy"])
-    check_compatible(spec, obs_space, action_space)
-    for i in indices:
-        build_member(spec, obs_space, action_space, dict(member_tensors[i]))
+    versioned = {**man, "format_version": FORMAT_VERSION}
+    for i, record in zip(indices, members, strict=True):
+        try:
+            spec = PolicySpec.from_json(member_policy_json(versioned, record))
+            check_compatible(spec, obs_space, action_space)
+            build_member(spec, obs_space, action_space, dict(member_tensors[i]))
+        except ValueError as exc:
+            raise BundleError(f"member {i}: {exc}") from exc
 
     blobs: dict[str, bytes] = {}
     for i in indices:
@@ -165,7 +213,13 @@ def write_bundle(
         blobs[member_file(i)] = safetensors_save(tensors, metadata={"member": str(i)})
     if normalization is not None:
         norm = {}
+        members = [
+            r if int(r["index"]) in normalization else {**r, "normalized": False} for r in members
+        ]
+        man["members"] = members
         for i in indices:
+            if i not in normalization:
+                continue
             mean, var = normalization[i]
             norm[f"member-{i}.mean"] = torch.as_tensor(mean, dtype=torch.float32).contiguous()
             norm[f"member-{i}.var"] = torch.as_tensor(var, dtype=torch.float32).contiguous()
@@ -258,9 +312,10 @@ def read_manifest(path: str | os.PathLike) -> dict:
     if not isinstance(manifest, dict):
         raise BundleError(f"{MANIFEST}: expected a JSON object")
     version = manifest.get("format_version")
-    if version != FORMAT_VERSION:
+    if isinstance(version, bool) or version not in SUPPORTED_VERSIONS:
         raise BundleError(
-            f"{MANIFEST}: unknown format_version {version!r}; this SEERL reads version {FORMAT_VERSION}"
+            f"{MANIFEST}: unknown format_version {version!r}; this SEERL reads versions "
+            f"{', '.join(map(str, SUPPORTED_VERSIONS))}"
         )
     required = (
         "bundle_id",
@@ -280,10 +335,38 @@ def read_manifest(path: str | os.PathLike) -> dict:
     try:
         space_from_json(manifest["observation_space"])
         space_from_json(manifest["action_space"])
-        PolicySpec.from_json(manifest["policy"])
+        if version == 1 or manifest["policy"] is not None:
+            PolicySpec.from_json(manifest["policy"])
     except (ValueError, KeyError, TypeError) as exc:
         raise BundleError(f"{MANIFEST}: {exc}") from exc
+    for record in manifest["members"]:
+        _check_member_record(manifest, record)
     return manifest
+
+
+def _check_member_record(manifest: dict, record: Any) -> None:
+    """A member record: an object with an integer index; in format 2 its own ``algorithm``
+    (a string) and ``policy`` (a spec), where present, must be valid."""
+    if not isinstance(record, dict) or isinstance(record.get("index"), bool):
+        raise BundleError(f"{MANIFEST}: every member must be an object with an integer 'index'")
+    try:
+        index = int(record["index"])
+    except (KeyError, TypeError, ValueError):
+        raise BundleError(f"{MANIFEST}: member {record!r} needs an integer 'index'") from None
+    label = f"{MANIFEST}: member {index}"
+    if manifest["format_version"] >= 2:
+        algorithm = record.get("algorithm")
+        if algorithm is not None and not isinstance(algorithm, str):
+            raise BundleError(f"{label}: 'algorithm' must be a string, got {algorithm!r}")
+        if "normalized" in record and not isinstance(record["normalized"], bool):
+            raise BundleError(f"{label}: 'normalized' must be true or false")
+    spec = member_policy_json(manifest, record)
+    if spec is None:
+        raise BundleError(f"{label}: no policy spec (neither its own 'policy' nor a top-level one)")
+    try:
+        PolicySpec.from_json(spec)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise BundleError(f"{label}: {exc}") from exc
 
 
 def verify_bundle(path: str | os.PathLike) -> dict:
@@ -382,15 +465,36 @@ def load_bundle(path: str | os.PathLike, members: str | Iterable[int] = "selecte
                 f"{NORMALIZATION}: the manifest asks for normalisation but lists no file"
             )
         stats = _load_safetensors(root, NORMALIZATION)
+        # Format 2: a member trained without normalisation says so ("normalized": false).
+        active = tuple(
+            manifest["format_version"] < 2 or r.get("normalized", True) is not False for r in chosen
+        )
         try:
-            mean = torch.stack([stats[f"member-{int(r['index'])}.mean"] for r in chosen])
-            var = torch.stack([stats[f"member-{int(r['index'])}.var"] for r in chosen])
+            rows = {
+                k: (stats[f"member-{int(r['index'])}.mean"], stats[f"member-{int(r['index'])}.var"])
+                for k, r in enumerate(chosen)
+                if active[k]
+            }
         except KeyError as exc:
             raise BundleError(f"{NORMALIZATION}: no statistics for {exc}") from exc
-        params = manifest["normalization"]
-        normalization = ObsNormalization(
-            mean, var, float(params.get("clip_obs", 10.0)), float(params.get("epsilon", 1e-8))
-        )
+        if rows:
+            mean0, var0 = next(iter(rows.values()))
+            # Members that do not normalise get unused placeholder rows (ObsNormalization.active).
+            placeholder = (torch.zeros_like(mean0), torch.ones_like(var0))
+            pairs = [rows.get(k, placeholder) for k in range(len(chosen))]
+            try:
+                mean = torch.stack([p[0] for p in pairs])
+                var = torch.stack([p[1] for p in pairs])
+            except RuntimeError as exc:
+                raise BundleError(f"{NORMALIZATION}: statistics of unequal shapes ({exc})") from exc
+            params = manifest["normalization"]
+            normalization = ObsNormalization(
+                mean,
+                var,
+                float(params.get("clip_obs", 10.0)),
+                float(params.get("epsilon", 1e-8)),
+                None if all(active) else active,
+            )
     selection = _read_json(root / SELECTION, SELECTION) if SELECTION in manifest["files"] else None
     bundle = Bundle(root, manifest, chosen, tensors, normalization, selection)
     try:
@@ -398,9 +502,9 @@ def load_bundle(path: str | os.PathLike, members: str | Iterable[int] = "selecte
     except ValueError as exc:
         # Name the member whose weights do not fit, not always the first one.
         culprit = chosen[0]
-        for record, weights in zip(chosen, tensors, strict=True):
+        for record, spec, weights in zip(chosen, bundle.specs, tensors, strict=True):
             try:
-                build_member(bundle.spec, bundle.observation_space, bundle.action_space, weights)
+                build_member(spec, bundle.observation_space, bundle.action_space, weights)
             except ValueError:
                 culprit = record
                 break

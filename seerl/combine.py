@@ -9,6 +9,7 @@ SAMPLING_STREAM])`` (fresh randomness without a seed).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -16,6 +17,7 @@ import torch
 
 from seerl.agreement import agreement_checked
 from seerl.ensemble import StackedEnsemble
+from seerl.policies import DISCRETE_HEADS
 from seerl.strategies import STRATEGIES, aggregate_checked
 from seerl.strategy_checks import check_bounds, check_weights, resolve_params
 
@@ -60,10 +62,19 @@ def softmax(logits: np.ndarray) -> np.ndarray:
     return z / z.sum(axis=-1, keepdims=True)
 
 
+def _finish_sample(u: np.ndarray, head: str, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """A Gaussian draw (..., d) of one head's parameters -> env units (see sample_members)."""
+    if head == "squashed_gaussian":
+        return lo + 0.5 * (np.tanh(u) + 1.0) * (hi - lo)
+    if head == "deterministic":
+        return lo + 0.5 * (np.clip(u, -1.0, 1.0) + 1.0) * (hi - lo)
+    return np.clip(u, lo, hi)
+
+
 def sample_members(
     out: MemberOutputs,
     *,
-    head: str,
+    head: str | Sequence[str],
     low: np.ndarray | None,
     high: np.ndarray | None,
     action_shape: tuple[int, ...],
@@ -71,11 +82,18 @@ def sample_members(
 ) -> np.ndarray:
     """Each member's action sampled from its distribution: (m, N) or (m, N, *action_shape).
 
-    Categorical (softmax of logits, or of Q for Q-learners); a Gaussian of the head's mean and
-    std, tanh-squashed and rescaled for SAC, clipped to the bounds otherwise (deterministic
-    actors use their exploration sigma in the tanh space, clipped to [-1, 1], then rescaled).
+    ``head``: the members' head type, or one per member (a mixed bundle; the ensemble's
+    ``heads``). Categorical (softmax of logits, or of Q for Q-learners); a Gaussian of the head's
+    mean and std, tanh-squashed and rescaled for SAC, clipped to the bounds otherwise
+    (deterministic actors use their exploration sigma in the tanh space, clipped to [-1, 1],
+    then rescaled). One draw covers every member, so the per-member heads only change how
+    each member's draw becomes an action.
     """
-    if out.logits is not None and head in ("categorical", "qvalues"):
+    m = out.action.shape[0]
+    heads = (head,) * m if isinstance(head, str) else tuple(head)
+    if len(heads) != m:
+        raise ValueError(f"{len(heads)} head types for {m} members; give one each")
+    if out.logits is not None and all(h in DISCRETE_HEADS for h in heads):
         cdf = np.cumsum(softmax(out.logits), axis=-1)  # (m, N, n)
         u = rng.random((*cdf.shape[:-1], 1)) * cdf[..., -1:]
         return np.minimum((cdf < u).sum(axis=-1), cdf.shape[-1] - 1).astype(np.int64)
@@ -83,13 +101,15 @@ def sample_members(
     mean, std = out.mean.astype(np.float64), np.exp(out.log_std.astype(np.float64))
     u = mean + std * rng.standard_normal(mean.shape)  # (m, N, d)
     lo, hi = low.reshape(-1), high.reshape(-1)
-    if head == "squashed_gaussian":
-        action = lo + 0.5 * (np.tanh(u) + 1.0) * (hi - lo)
-    elif head == "deterministic":
-        action = lo + 0.5 * (np.clip(u, -1.0, 1.0) + 1.0) * (hi - lo)
+    kinds = set(heads)
+    if len(kinds) == 1:
+        action = _finish_sample(u, heads[0], lo, hi)
     else:
-        action = np.clip(u, lo, hi)
-    m, n = mean.shape[:2]
+        action = np.empty_like(u)
+        for kind in kinds:
+            rows = [k for k, h in enumerate(heads) if h == kind]
+            action[rows] = _finish_sample(u[rows], kind, lo, hi)
+    n = mean.shape[1]
     return action.astype(np.float32).reshape(m, n, *action_shape)
 
 
@@ -97,7 +117,7 @@ def combine(
     out: MemberOutputs,
     *,
     kind: str,
-    head: str,
+    head: str | Sequence[str],
     action_shape: tuple[int, ...],
     rows: np.ndarray,
     strategy: str,
@@ -111,9 +131,11 @@ def combine(
 ) -> Combined:
     """Aggregate the members ``rows`` of one forward with ``strategy``.
 
-    ``weights`` are the selection weights of those rows. Raises ``ValueError`` (from the core's
-    checks) for strategy parameters it does not accept. ``checked_bounds``: ``check_bounds(low,
-    high, action_shape)`` computed once by a caller that combines often (the server, per bundle).
+    ``head``: the head type of every member of the forward, or one per member (the ensemble's
+    ``heads``; only sampled actions need it). ``weights`` are the selection weights of those
+    rows. Raises ``ValueError`` (from the core's checks) for strategy parameters it does not
+    accept. ``checked_bounds``: ``check_bounds(low, high, action_shape)`` computed once by a
+    caller that combines often (the server, per bundle).
 
     The member outputs come from this package's own forward, so their shapes and dtypes are known;
     only what can vary is checked (params, weights, bounds, finite actions), once, and the

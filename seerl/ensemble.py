@@ -6,10 +6,15 @@ about one member's price (DESIGN §7; ``benchmarks/serve_bench.py`` keeps measur
 Conv layers stack the same way: the first conv sees the same image for every member, so its
 filters are concatenated into one conv with m times the channels; later convs are grouped
 (``groups=m``) so member k only sees its own channels.
+
+A mixed ensemble (bundle format 2: members of several learners, B2) stacks each architecture
+separately: the members sharing one policy spec form one fused group, each group runs its own
+fused forward, and the groups' outputs are gathered back into member order.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -38,12 +43,16 @@ class ObsNormalization:
     """Running mean/var normalisation (SB3 ``VecNormalize``), one set of statistics per member.
 
     Each snapshot keeps the statistics it was trained with, so ``mean``/``var`` are (m, D).
+    ``active`` marks the members trained with normalisation (None: all of them); in a mixed
+    ensemble a member without it sees raw observations, and its rows of ``mean``/``var`` are
+    unused placeholders.
     """
 
     mean: Tensor  # (m, D)
     var: Tensor  # (m, D)
     clip: float = 10.0
     epsilon: float = 1e-8
+    active: tuple[bool, ...] | None = None  # (m,) members that normalise; None: all
 
     def __call__(self, x: Tensor) -> Tensor:
         """(N, D) -> (m, N, D): each member's view of the batch."""
@@ -52,55 +61,60 @@ class ObsNormalization:
         )
         return z.clamp(-self.clip, self.clip)
 
+    def applies_to(self, k: int) -> bool:
+        return self.active is None or bool(self.active[k])
+
     def member(self, k: int) -> ObsNormalization:
-        return ObsNormalization(self.mean[k : k + 1], self.var[k : k + 1], self.clip, self.epsilon)
+        return self.select(torch.tensor([k]))
+
+    def select(self, index: Tensor) -> ObsNormalization:
+        """The statistics of the members ``index`` (1-D positions), in that order."""
+        active = None if self.active is None else tuple(self.active[int(i)] for i in index)
+        return ObsNormalization(
+            self.mean.index_select(0, index),
+            self.var.index_select(0, index),
+            self.clip,
+            self.epsilon,
+            active,
+        )
 
 
-class StackedEnsemble(torch.nn.Module):
-    """All members in one forward; outputs carry a leading member axis (m, N, ...)."""
+class _StackedGroup:
+    """Members of ONE architecture stacked: each layer is one ``baddbmm`` over (g, in, out)."""
 
     def __init__(
         self,
-        spec: PolicySpec | dict,
+        spec: PolicySpec,
         obs_space: Space,
         action_space: Space,
-        members: Sequence[dict[str, Tensor]],
-        normalization: ObsNormalization | None = None,
+        references: Sequence[MemberPolicy],
+        normalization: ObsNormalization | None,
     ) -> None:
-        super().__init__()
-        if not members:
-            raise ValueError("an ensemble needs at least one member")
-        self.spec = spec if isinstance(spec, PolicySpec) else PolicySpec.from_json(spec)
+        self.spec = spec
         self.obs_space, self.action_space = obs_space, action_space
-        self.m = len(members)
-        # Build (and so validate) each member first: names and shapes must fit the spec.
-        self._reference = [build_member(self.spec, obs_space, action_space, t) for t in members]
-        states = [p.state_dict() for p in self._reference]
+        self.m = len(references)
         self.normalization = normalization
-        if normalization is not None and normalization.mean.shape[0] != self.m:
-            raise ValueError(
-                f"normalization has {normalization.mean.shape[0]} members, expected {self.m}"
-            )
+        states = [p.state_dict() for p in references]
 
         def stack(name: str) -> Tensor:
             return torch.stack([s[name] for s in states])
 
         def linear(prefix: str) -> tuple[Tensor, Tensor]:
-            # (m, out, in) -> (m, in, out) so that x (m, N, in) @ W gives (m, N, out).
+            # (g, out, in) -> (g, in, out) so that x (g, N, in) @ W gives (g, N, out).
             w = stack(f"{prefix}.weight").transpose(1, 2).contiguous()
-            b = stack(f"{prefix}.bias").unsqueeze(1)  # (m, 1, out)
+            b = stack(f"{prefix}.bias").unsqueeze(1)  # (g, 1, out)
             return w, b
 
         self.convs: list[tuple[Tensor, Tensor, int, int]] = []
-        if self.spec.features == "nature_cnn":
+        if spec.features == "nature_cnn":
             for i, (_, _, stride) in enumerate(NATURE_CONVS):
-                w = torch.cat([s[f"features.conv{i}.weight"] for s in states])  # (m*out, in, k, k)
+                w = torch.cat([s[f"features.conv{i}.weight"] for s in states])  # (g*out, in, k, k)
                 b = torch.cat([s[f"features.conv{i}.bias"] for s in states])
                 self.convs.append((w, b, stride, 1 if i == 0 else self.m))
             self.cnn_linear = linear("features.linear")
-        self.trunk = [linear(f"trunk.{i}") for i in range(len(self.spec.hidden))]
-        self.act = ACTIVATIONS[self.spec.activation]()
-        head = self.spec.head
+        self.trunk = [linear(f"trunk.{i}") for i in range(len(spec.hidden))]
+        self.act = ACTIVATIONS[spec.activation]()
+        head = spec.head
         self.heads: dict[str, tuple[Tensor, Tensor]] = {}
         for name in {
             "categorical": ["logits"],
@@ -111,28 +125,24 @@ class StackedEnsemble(torch.nn.Module):
             "c51": ["logits"],
         }[head]:
             self.heads[name] = linear(f"head.{name}")
-        self.log_std_param = stack("head.log_std") if head == "gaussian" else None  # (m, d)
-        self.support = c51_support(self.spec) if head == "c51" else None  # (atoms,)
+        self.log_std_param = stack("head.log_std") if head == "gaussian" else None  # (g, d)
+        self.support = c51_support(spec) if head == "c51" else None  # (atoms,)
         self.bounds = box_bounds(action_space)
 
-    def member_policy(self, k: int) -> MemberPolicy:
-        """Member k as a plain network (the reference the fused forward is tested against)."""
-        return self._reference[k]
-
-    def forward(self, obs: Tensor) -> PolicyOutput:
-        """obs (N, *obs_shape), raw (unnormalised) -> PolicyOutput with (m, N, ...) fields."""
+    def __call__(self, obs: Tensor) -> PolicyOutput:
+        """obs (N, *obs_shape), raw (unnormalised) -> PolicyOutput with (g, N, ...) fields."""
         n = obs.shape[0]
         x = preprocess(obs, self.spec, self.obs_space)
         if self.spec.features == "nature_cnn":
             for w, b, stride, groups in self.convs:
                 x = torch.relu(torch.nn.functional.conv2d(x, w, b, stride=stride, groups=groups))
-            x = x.reshape(n, self.m, -1).transpose(0, 1)  # (m, N, flat)
+            x = x.reshape(n, self.m, -1).transpose(0, 1)  # (g, N, flat)
             w, b = self.cnn_linear
             x = torch.relu(torch.baddbmm(b, x, w))
         else:
             x = x.reshape(n, -1)
             if self.normalization is not None:
-                x = self.normalization(x)  # (m, N, D)
+                x = self.normalization(x)  # (g, N, D)
             else:
                 x = x.unsqueeze(0).expand(self.m, n, x.shape[-1])
         for w, b in self.trunk:
@@ -154,7 +164,7 @@ class StackedEnsemble(torch.nn.Module):
             q = out("q").view(m, n, -1, spec.quantiles).mean(-1)
             return PolicyOutput(action=q.argmax(-1), logits=q)
         if spec.head == "c51":
-            q = c51_q(out("logits"), self.support)  # (m, N, n)
+            q = c51_q(out("logits"), self.support)  # (g, N, n)
             return PolicyOutput(action=q.argmax(-1), logits=q)
         if spec.head == "deterministic":
             raw = torch.tanh(out("action"))
@@ -173,6 +183,97 @@ class StackedEnsemble(torch.nn.Module):
             raw = mean
         action = finish_action(raw, spec, self.bounds).reshape(m, n, *shape)
         return PolicyOutput(action=action, mean=mean, log_std=log_std)
+
+
+def _spec_key(spec: PolicySpec) -> str:
+    return json.dumps(spec.to_json(), sort_keys=True)
+
+
+class StackedEnsemble(torch.nn.Module):
+    """All members in one forward; outputs carry a leading member axis (m, N, ...).
+
+    ``spec`` is one policy spec for every member, or one per member (a format-2 bundle of mixed
+    learners). Members of one architecture (equal specs; with normalisation, also the same on/off)
+    are stacked into one group that runs as one fused forward; the groups' outputs are then put
+    back in member order, so row k of every output field is member k whatever the grouping.
+    Every member produces the same output fields: ``check_compatible`` lets only discrete heads
+    act in a discrete space and only continuous heads in a box.
+    """
+
+    def __init__(
+        self,
+        spec: PolicySpec | dict | Sequence[PolicySpec | dict],
+        obs_space: Space,
+        action_space: Space,
+        members: Sequence[dict[str, Tensor]],
+        normalization: ObsNormalization | None = None,
+    ) -> None:
+        super().__init__()
+        if not members:
+            raise ValueError("an ensemble needs at least one member")
+        self.m = len(members)
+        if isinstance(spec, (PolicySpec, dict)):
+            specs = [spec] * self.m
+        else:
+            specs = list(spec)
+            if len(specs) != self.m:
+                raise ValueError(f"{len(specs)} policy specs for {self.m} members; give one each")
+        self.specs = tuple(
+            s if isinstance(s, PolicySpec) else PolicySpec.from_json(s) for s in specs
+        )
+        self.heads = tuple(s.head for s in self.specs)  # per member, for sampling and checks
+        self.flat_features = all(s.features == "flatten" for s in self.specs)
+        self.obs_space, self.action_space = obs_space, action_space
+        if normalization is not None and normalization.mean.shape[0] != self.m:
+            raise ValueError(
+                f"normalization has {normalization.mean.shape[0]} members, expected {self.m}"
+            )
+        self.normalization = normalization
+        # Build (and so validate) each member first: names and shapes must fit its spec.
+        self._reference = [
+            build_member(s, obs_space, action_space, t)
+            for s, t in zip(self.specs, members, strict=True)
+        ]
+        groups: dict[tuple[str, bool], list[int]] = {}
+        for k, s in enumerate(self.specs):
+            normalized = normalization is not None and normalization.applies_to(k)
+            groups.setdefault((_spec_key(s), normalized), []).append(k)
+        self.groups: list[tuple[tuple[int, ...], _StackedGroup]] = []
+        for (_, normalized), positions in groups.items():
+            index = torch.as_tensor(positions)
+            norm = normalization.select(index) if normalized else None  # type: ignore[union-attr]
+            refs = [self._reference[k] for k in positions]
+            group = _StackedGroup(self.specs[positions[0]], obs_space, action_space, refs, norm)
+            self.groups.append((tuple(positions), group))
+        order = [k for positions, _ in self.groups for k in positions]
+        # Row j of the concatenated group outputs is member order[j]; gather them back in order.
+        self._inverse = (
+            None if order == list(range(self.m)) else torch.argsort(torch.as_tensor(order))
+        )
+
+    @property
+    def group_members(self) -> tuple[tuple[int, ...], ...]:
+        """The members (positions in the stack) of each fused group, in group order."""
+        return tuple(positions for positions, _ in self.groups)
+
+    def member_policy(self, k: int) -> MemberPolicy:
+        """Member k as a plain network (the reference the fused forward is tested against)."""
+        return self._reference[k]
+
+    def forward(self, obs: Tensor) -> PolicyOutput:
+        """obs (N, *obs_shape), raw (unnormalised) -> PolicyOutput with (m, N, ...) fields."""
+        if len(self.groups) == 1:
+            return self.groups[0][1](obs)
+        outs = [group(obs) for _, group in self.groups]
+
+        def merge(field: int) -> Tensor | None:
+            parts = [o[field] for o in outs]
+            if parts[0] is None:
+                return None
+            stacked = torch.cat(parts)  # (m, N, ...) in group order
+            return stacked if self._inverse is None else stacked.index_select(0, self._inverse)
+
+        return PolicyOutput(*(merge(i) for i in range(len(PolicyOutput._fields))))
 
 
 def action_kind(action_space: Space) -> str:

@@ -39,7 +39,7 @@ def _timed_forward(
 def runs_inline(loaded: LoadedBundle, obs: np.ndarray, max_elements: int) -> bool:
     """Small MLP forwards run on the event loop: the thread hop would cost more than the forward
     (~50 µs for five 256x256 MLPs at batch 1), and the GIL gives a tiny forward no parallelism."""
-    return loaded.bundle.spec.features == "flatten" and obs.size <= max_elements
+    return loaded.ensemble.flat_features and obs.size <= max_elements
 
 
 class DirectForwarder:

@@ -184,7 +184,7 @@ def answer(loaded: LoadedBundle, query: ActQuery, out: MemberOutputs) -> dict[st
         combined = combine(
             out,
             kind=loaded.kind,
-            head=loaded.bundle.spec.head,
+            head=loaded.ensemble.heads,
             action_shape=tuple(loaded.action_space.shape),
             rows=query.rows,
             strategy=query.strategy,

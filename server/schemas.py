@@ -87,6 +87,13 @@ class MemberInfo(BaseModel):
     weight: float
     train_return: float | None = None
     selected: bool
+    algorithm: str | None = Field(
+        default=None,
+        description="the member's own learner (bundle format 2); else the bundle's algorithm name",
+    )
+    policy: dict[str, Any] = Field(
+        description="the member's policy architecture spec (its own in a mixed bundle)"
+    )
 
 
 class InfoResponse(BaseModel):
@@ -97,8 +104,15 @@ class InfoResponse(BaseModel):
     env: dict[str, Any]
     observation_space: dict[str, Any]
     action_space: dict[str, Any]
-    algorithm: dict[str, Any]
-    policy: dict[str, Any]
+    algorithm: dict[str, Any] = Field(
+        description="the training algorithm and its settings; `name` is the learner, or "
+        "'mixed' for a bundle of several learners (B2), whose `algos` gives the mix, e.g. "
+        "'a2c:2,acer:2,acktr:1'; each member's own learner is in members[].algorithm"
+    )
+    policy: dict[str, Any] | None = Field(
+        description="the policy spec every member shares; null when the members' specs differ "
+        "(a mixed bundle: see members[].policy)"
+    )
     members: list[MemberInfo]
     strategies: list[StrategyInfo]
     default_strategy: str

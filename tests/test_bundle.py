@@ -3,10 +3,14 @@
 import json
 import os
 
+import numpy as np
 import pytest
 import torch
 
-from seerl.bundle import BundleError, load_bundle, verify_bundle
+from seerl.bundle import BundleError, load_bundle, verify_bundle, write_bundle
+from seerl.embedded import embedded_bundle
+from seerl.policies import MemberPolicy, PolicySpec, build_member
+from seerl.spaces import BoxSpace, DiscreteSpace, space_to_json
 from tests.factories import make_bundle, random_observations
 
 
@@ -26,7 +30,7 @@ def test_round_trip_selected_and_all(tmp_path):
     torch.testing.assert_close(a, b[[1, 3, 4]])
     assert load_bundle(path, members=[4, 0]).member_indices == [4, 0]
     manifest = json.loads((path / "manifest.json").read_text())
-    assert manifest["format_version"] == 1
+    assert manifest["format_version"] == 2
     assert set(manifest["files"]) == {
         *(f"policies/member-{k}.safetensors" for k in range(5)),
         "normalization.safetensors",
@@ -100,3 +104,115 @@ def test_unknown_member_subset(tmp_path):
     path = make_bundle(tmp_path / "b")
     with pytest.raises(BundleError, match=r"unknown members \[9\]"):
         load_bundle(path, members=[9])
+
+
+# --- format 2: members with their own algorithm and policy; format 1 still loads ---------------
+
+MIX_OBS = BoxSpace((4,), "float32", np.full(4, -np.inf), np.full(4, np.inf))
+MIX_ACTIONS = DiscreteSpace(2)
+MIX_SPECS = {
+    "a2c": {"trunk": {"hidden": [8, 8], "activation": "tanh"}, "head": {"type": "categorical"}},
+    "acer": {"trunk": {"hidden": [8, 8], "activation": "relu"}, "head": {"type": "categorical"}},
+    "dqn": {"trunk": {"hidden": [8], "activation": "relu"}, "head": {"type": "qvalues"}},
+}
+
+
+def make_mixed_bundle(out, algos=("a2c", "acer", "a2c", "dqn"), normalized=(0, 2, 3)):
+    tensors, records = {}, []
+    for k, algo in enumerate(algos):
+        torch.manual_seed(k)
+        policy = MemberPolicy(PolicySpec.from_json(MIX_SPECS[algo]), MIX_OBS, MIX_ACTIONS)
+        tensors[k] = {n: t.clone() for n, t in policy.state_dict().items()}
+        records.append(
+            {"index": k, "cycle": k + 1, "step": 100 * (k + 1), "weight": 0.25, "selected": True,
+             "algorithm": algo, "policy": MIX_SPECS[algo]}
+        )  # fmt: skip
+    manifest = {
+        "env": {"id": "CartPole-v1", "kwargs": {}, "wrappers": []},
+        "observation_space": space_to_json(MIX_OBS),
+        "action_space": space_to_json(MIX_ACTIONS),
+        "algorithm": {"name": "mixed", "algos": "a2c:2,acer:1,dqn:1"},
+        "policy": None,
+        "members": records,
+        "default_strategy": "majority_vote",
+    }
+    norm = {k: (torch.full((4,), 0.5 * k), torch.full((4,), 1.0 + k)) for k in normalized}
+    return write_bundle(out, manifest, tensors, normalization=norm or None)
+
+
+def test_format_2_members_carry_their_own_algorithm_and_policy(tmp_path):
+    path = make_mixed_bundle(tmp_path / "b")
+    manifest = json.loads((path / "manifest.json").read_text())
+    assert manifest["format_version"] == 2 and manifest["policy"] is None
+    assert [m.get("normalized", True) for m in manifest["members"]] == [True, False, True, True]
+    bundle = load_bundle(path)
+    assert bundle.algorithms == ["a2c", "acer", "a2c", "dqn"]
+    assert [s.head for s in bundle.specs] == [
+        "categorical",
+        "categorical",
+        "categorical",
+        "qvalues",
+    ]
+    with pytest.raises(BundleError, match="different policy specs"):
+        bundle.spec  # noqa: B018
+    ensemble = bundle.ensemble()
+    assert ensemble.group_members == ((0, 2), (1,), (3,))
+    obs = torch.randn(6, 4) * 2
+    out = ensemble(obs)
+    for k, (spec, weights) in enumerate(zip(bundle.specs, bundle.tensors, strict=True)):
+        x = obs  # member 1 was trained without normalisation: raw observations
+        if k != 1:  # VecNormalize with member k's statistics (mean 0.5 k, var 1 + k)
+            x = ((obs - 0.5 * k) / torch.sqrt(torch.tensor(1.0 + k + 1e-8))).clamp(-10, 10)
+        ref = build_member(spec, MIX_OBS, MIX_ACTIONS, weights)(x)
+        torch.testing.assert_close(out.logits[k], ref.logits)
+        assert torch.equal(out.action[k], ref.action)
+    # A subset of one architecture has one spec again.
+    assert load_bundle(path, members=[2, 0]).spec.activation == "tanh"
+
+
+def test_format_2_refuses_members_it_cannot_read(tmp_path):
+    path = make_mixed_bundle(tmp_path / "b", normalized=())
+    manifest = json.loads((path / "manifest.json").read_text())
+    del manifest["members"][1]["policy"]  # and no top-level spec to fall back on
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(BundleError, match="member 1: no policy spec"):
+        load_bundle(path)
+    manifest["members"][1]["policy"] = MIX_SPECS["acer"]
+    manifest["members"][2]["algorithm"] = 7
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(BundleError, match="member 2: 'algorithm' must be a string"):
+        load_bundle(path)
+    manifest["members"][2]["algorithm"] = "a2c"
+    manifest["format_version"] = 3
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(
+        BundleError, match="unknown format_version 3; this SEERL reads versions 1, 2"
+    ):
+        load_bundle(path)
+    with pytest.raises(BundleError, match="members \\[1\\] have no policy spec"):
+        write_bundle(
+            tmp_path / "c",
+            {**manifest, "members": [{**manifest["members"][1], "policy": None}]},
+            {1: load_bundle(make_mixed_bundle(tmp_path / "d"), members=[1]).tensors[0]},
+        )
+    assert not (tmp_path / "c").exists()
+
+
+def test_format_1_bundles_load_unchanged(tmp_path):
+    for name in ("cartpole-a2c", "pendulum-sac"):
+        path = embedded_bundle(name)
+        assert json.loads((path / "manifest.json").read_text())["format_version"] == 1
+        bundle = load_bundle(path)
+        assert len(set(bundle.algorithms)) == 1 and bundle.algorithms[0] in name
+        assert len(bundle.ensemble().group_members) == 1
+        assert bundle.spec == PolicySpec.from_json(bundle.manifest["policy"])
+    # Format 1 has no per-member fields: a stray one is not read.
+    path = make_bundle(tmp_path / "b", "categorical")
+    manifest = json.loads((path / "manifest.json").read_text())
+    manifest["format_version"] = 1
+    manifest["members"][2]["policy"] = {"head": {"type": "gaussian"}}
+    manifest["members"][2]["algorithm"] = "other"
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    bundle = load_bundle(path)
+    assert {s.head for s in bundle.specs} == {"categorical"}
+    assert bundle.algorithms == ["test"] * len(bundle.members)

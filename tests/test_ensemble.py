@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from seerl.ensemble import ObsNormalization, StackedEnsemble
-from seerl.policies import PolicySpec, build_member
+from seerl.policies import MemberPolicy, PolicySpec, build_member
 from tests.factories import HEAD_CASES, random_members, random_observations
 
 
@@ -85,3 +85,86 @@ def test_head_must_fit_action_space():
         StackedEnsemble(
             PolicySpec.from_json(spec), obs_space, box, random_members("categorical", 1)
         )
+
+
+# --- mixed ensembles (bundle format 2): one fused group per architecture ----------------------
+
+OBS4 = HEAD_CASES["categorical"][1]
+MIXED_SPECS = {
+    "tanh16": {
+        "trunk": {"hidden": [16, 16], "activation": "tanh"},
+        "head": {"type": "categorical"},
+    },
+    "relu8": {"trunk": {"hidden": [8], "activation": "relu"}, "head": {"type": "categorical"}},
+    "q2": {
+        "trunk": {"hidden": [8], "activation": "relu"},
+        "head": {"type": "qvalues", "quantiles": 2},
+    },
+}
+
+
+def _mixed_members(names, action_space, seed=0):
+    """Random weights of one member per name of MIXED_SPECS."""
+    members = []
+    for k, name in enumerate(names):
+        torch.manual_seed(seed * 100 + k)
+        policy = MemberPolicy(PolicySpec.from_json(MIXED_SPECS[name]), OBS4, action_space)
+        members.append({n: t.clone() for n, t in policy.state_dict().items()})
+    return members
+
+
+def test_mixed_members_run_in_one_group_per_architecture():
+    action_space = HEAD_CASES["categorical"][2]
+    names = ["tanh16", "relu8", "tanh16", "q2", "relu8"]
+    members = _mixed_members(names, action_space)
+    specs = [MIXED_SPECS[n] for n in names]
+    ensemble = StackedEnsemble(specs, OBS4, action_space, members)
+    assert ensemble.group_members == ((0, 2), (1, 4), (3,))
+    assert ensemble.heads == ("categorical", "categorical", "categorical", "qvalues", "categorical")
+    # Each group is one stack: its layers hold the weights of exactly its members.
+    assert [g.trunk[0][0].shape[0] for _, g in ensemble.groups] == [2, 2, 1]
+    obs = random_observations("categorical", 9, seed=4)
+    with torch.inference_mode():
+        fused = ensemble(obs)
+        for k, (spec, tensors) in enumerate(zip(specs, members, strict=True)):
+            single = build_member(spec, OBS4, action_space, tensors)(obs)
+            assert torch.equal(fused.action[k], single.action), f"member {k}"
+            torch.testing.assert_close(fused.logits[k], single.logits, atol=1e-5, rtol=1e-5)
+    assert fused.mean is None and fused.action.shape == (5, 9)
+
+
+def test_one_spec_for_all_is_one_group():
+    spec, obs_space, action_space = HEAD_CASES["squashed_gaussian"]
+    ensemble = StackedEnsemble(
+        [spec] * 3, obs_space, action_space, random_members("squashed_gaussian", 3)
+    )
+    assert ensemble.group_members == ((0, 1, 2),)
+
+
+def test_mixed_normalization_applies_to_the_members_that_use_it():
+    action_space = HEAD_CASES["categorical"][2]
+    names = ["tanh16", "tanh16", "relu8"]
+    members = _mixed_members(names, action_space, seed=1)
+    specs = [MIXED_SPECS[n] for n in names]
+    mean = torch.stack([torch.ones(4), torch.zeros(4), torch.full((4,), -1.0)])
+    var = torch.stack([torch.full((4,), 4.0), torch.ones(4), torch.full((4,), 9.0)])
+    norm = ObsNormalization(mean, var, clip=10.0, epsilon=0.0, active=(True, False, True))
+    ensemble = StackedEnsemble(specs, OBS4, action_space, members, norm)
+    # Same spec, one normalised and one not: two groups.
+    assert ensemble.group_members == ((0,), (1,), (2,))
+    obs = random_observations("categorical", 6, seed=2) * 3
+    out = ensemble(obs)
+    for k in range(3):
+        z = ((obs - mean[k]) / var[k].sqrt()).clamp(-10, 10) if norm.applies_to(k) else obs
+        ref = build_member(specs[k], OBS4, action_space, members[k])(z)
+        torch.testing.assert_close(out.logits[k], ref.logits)
+
+
+def test_a_head_that_misfits_the_space_is_refused_in_a_mix():
+    action_space = HEAD_CASES["categorical"][2]
+    spec = HEAD_CASES["gaussian"][0]
+    good = _mixed_members(["tanh16"], action_space)
+    with pytest.raises(ValueError, match="does not fit a discrete action space"):
+        StackedEnsemble([MIXED_SPECS["tanh16"], {**spec}], OBS4, action_space, good * 2)
+    with pytest.raises(ValueError, match="2 policy specs for 1 members"):
+        StackedEnsemble([MIXED_SPECS["tanh16"]] * 2, OBS4, action_space, good)

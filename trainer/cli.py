@@ -52,8 +52,21 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         help="gymnasium env id: CartPole-v1, HalfCheetah-v5, ALE/Pong-v5, ...",
     )
     parser.add_argument("--algo", choices=sorted(ALGOS), help="base learner")
+    parser.add_argument(
+        "--algos",
+        default=None,
+        metavar="ALGO:COUNT,...",
+        help="--baseline mixed (B2) only: the learners and how many members of each, e.g. "
+        "a2c:2,acer:2,acktr:1 (T is split evenly over the members; settings of one learner: "
+        "--set ALGO.KEY=VALUE)",
+    )
     parser.add_argument("--timesteps", type=int, help="T, env steps of the whole run")
-    parser.add_argument("--cycles", type=int, default=5, help="M, cycles = snapshots")
+    parser.add_argument(
+        "--cycles",
+        type=int,
+        default=None,
+        help="M, cycles = snapshots; with --baseline mixed, the members of --algos (default: 5)",
+    )
     parser.add_argument(
         "--lr-max", type=float, default=None, help="alpha_0 of Eq. 1 (default: the preset's rate)"
     )
@@ -71,7 +84,8 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         "--baseline",
         choices=BASELINES,
         default="none",
-        help="B1 = independent runs, B3 = random gradient perturbation",
+        help="B1 = independent runs, B2 = mixed (several learners, --algos), "
+        "B3 = random gradient perturbation",
     )
     parser.add_argument(
         "--selector", choices=SELECTORS, default="qp", help="policy selection at the end"
@@ -165,11 +179,12 @@ def run(command: str, args: argparse.Namespace) -> int:
         config.progress_bar = not args.no_progress
         members = config.members
     else:
+        mixed = args.baseline == "mixed" or args.algos is not None
         missing = [
             f
             for f, v in (
                 ("ENV_ID", args.env_id),
-                ("--algo", args.algo),
+                ("--algos" if mixed else "--algo", args.algos if mixed else args.algo),
                 ("--timesteps", args.timesteps),
                 ("--out", args.out),
             )
@@ -185,7 +200,7 @@ def run(command: str, args: argparse.Namespace) -> int:
             args.timesteps,
             cycles=args.cycles,
             lr_max=args.lr_max,
-            members=args.members if args.members is not None else min(3, args.cycles),
+            members=args.members,
             seed=args.seed,
             n_envs=args.n_envs,
             baseline=args.baseline,
@@ -193,6 +208,7 @@ def run(command: str, args: argparse.Namespace) -> int:
             settings=parse_settings(args.config, args.set),
             tensorboard=args.tensorboard,
             progress_bar=not args.no_progress,
+            algos=args.algos,
         )
         members = config.members
         if run_dir.exists() and args.force:

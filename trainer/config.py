@@ -10,7 +10,7 @@ from typing import Any
 
 from seerl import __version__
 
-BASELINES = ("none", "independent", "random-perturbation")
+BASELINES = ("none", "independent", "mixed", "random-perturbation")
 CONFIG_FILE = "config.json"
 
 
@@ -19,14 +19,14 @@ class TrainConfig:
     """Everything a run needs to be rebuilt or resumed; the resolved preset included."""
 
     env_id: str  # gymnasium id, e.g. CartPole-v1, HalfCheetah-v5, ALE/Pong-v5
-    algo: str  # key of trainer.learners.ALGOS
+    algo: str  # key of trainer.learners.ALGOS; "mixed" for B2 (the members' are in member_configs)
     timesteps: int  # T, env steps of the whole run (all cycles)
     cycles: int = 5  # M, cycles = snapshots
     lr_max: float | None = None  # alpha_0 of Eq. 1; None: the preset's rate
     members: int = 3  # m, members the selection keeps
     seed: int = 0  # seeds the learner, the envs and the transition reservoir
     n_envs: int | None = None  # parallel envs (DummyVecEnv); None: the preset's
-    baseline: str = "none"  # none | independent (B1) | random-perturbation (B3)
+    baseline: str = "none"  # none | independent (B1) | mixed (B2) | random-perturbation (B3)
     selector: str = "qp"  # selection run at the end (trainer.selection)
     env: dict = field(default_factory=dict)  # env spec (seerl.envspec) the manifest records
     family: str = "classic"  # preset family: classic | mujoco | atari
@@ -44,6 +44,8 @@ class TrainConfig:
     tensorboard: bool = False  # also write TensorBoard logs to RUN_DIR/tb
     progress_bar: bool = True  # tqdm bar with cycle, lr and recent return
     seerl_version: str = __version__  # the SEERL that wrote the run
+    algos: str | None = None  # B2: the member mix, e.g. "a2c:2,acer:2,acktr:1"
+    member_configs: list[dict] = field(default_factory=list)  # B2: each member's config, in order
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)

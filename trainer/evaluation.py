@@ -67,7 +67,7 @@ def evaluate_bundle(
                 combined = combine(
                     member_outputs(ensemble, batch),
                     kind=kind,
-                    head=bundle.spec.head,
+                    head=ensemble.heads,
                     action_shape=tuple(space.shape),
                     rows=rows,
                     strategy=name,

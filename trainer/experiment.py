@@ -1,7 +1,7 @@
 """``seerl experiment GRID.toml``: a grid of trainings and evaluations, locally or as Ray tasks.
 
 A grid is envs x algorithms x seeds x methods (:data:`METHODS`: SEERL, the plain learner, B1,
-B3). Every run trains into its own directory under ``--out``, writes its bundle, evaluates it
+B2, B3). Every run trains into its own directory under ``--out``, writes its bundle, evaluates it
 in-process (:func:`trainer.evaluation.evaluate_bundle`) and, last, writes ``done.json``
 atomically; a run with that marker is skipped, so an interrupted grid resumes where it stopped (an
 unfinished run continues from its last snapshot). With ``--ray`` each run is a Ray task with one
@@ -22,6 +22,13 @@ Grid file (see ``experiments/grids/tiny.toml``)::
     [settings]       # preset overrides for every algorithm (keys as seerl train --set)
     [algo_settings.ppo]  # ... for one algorithm (wins over [settings])
     n_steps = 256
+
+Method ``b2`` (B2, ``seerl train --baseline mixed``) trains several learners into one run; its mix
+is the grid key ``[train] algos = "a2c:2,acer:2,acktr:1"`` (required with ``b2``, refused
+without it). A b2 run is one cell per env and seed (named ``ENV__mixed__b2__seedS``), whatever
+the grid's ``algos`` list (which may be left out when b2 is the only method); its M is the sum
+of the counts (``cycles`` and ``lr_max`` apply to the other methods: each member keeps its
+preset's rate), and ``[algo_settings.X]`` applies to its X members.
 """
 
 from __future__ import annotations
@@ -58,10 +65,14 @@ METHODS: dict[str, Method] = {
         "independent", True, "the base learner alone for T steps at its usual constant rate"
     ),
     "b1": Method("independent", False, "B1: M independent learners of T/M steps, selection of m"),
+    "b2": Method(
+        "mixed", False, "B2: independent runs of several learners ([train] algos), selection of m"
+    ),
     "b3": Method("random-perturbation", False, "B3: cyclic LR with randomised gradients"),
 }
 
-TRAIN_KEYS = {"timesteps", "cycles", "members", "n_envs", "lr_max", "selector"}
+TRAIN_KEYS = {"timesteps", "cycles", "members", "n_envs", "lr_max", "selector", "algos"}
+MIXED_ALGO = "mixed"  # the algo of a b2 cell
 EVAL_KEYS = {"episodes", "seed", "strategy", "max_episode_steps"}
 GRID_KEYS = {"envs", "algos", "seeds", "methods", "train", "eval", "settings", "algo_settings"}
 
@@ -85,6 +96,7 @@ class RunSpec:
     eval_seed: int = 10_000  # first evaluation reset seed (disjoint from training seeds)
     strategy: str | None = None  # evaluation strategy; None: the bundle's default
     max_episode_steps: int | None = None
+    algos: str | None = None  # b2: the member mix, e.g. "a2c:2,acer:2,acktr:1"
 
     @property
     def name(self) -> str:
@@ -96,6 +108,19 @@ class RunSpec:
         """Keyword arguments of :func:`trainer.train.resolve_config` (besides env, algo, T)."""
         method = METHODS[self.method]
         single = method.single
+        if method.baseline == "mixed":  # B2: M and the rates come from the mix
+            return {
+                "cycles": None,
+                "members": self.members,
+                "lr_max": None,
+                "seed": self.seed,
+                "n_envs": self.n_envs,
+                "baseline": method.baseline,
+                "selector": self.selector,
+                "settings": self.settings,
+                "progress_bar": False,
+                "algos": self.algos,
+            }
         return {
             "cycles": 1 if single else self.cycles,
             "members": 1 if single else self.members or min(3, self.cycles),
@@ -127,6 +152,7 @@ def _list(table: dict, key: str, kind: type) -> list:
 def load_grid(path: str | os.PathLike) -> Grid:
     """Read and validate a grid file; nothing is trained or written here."""
     from trainer.learners import ALGOS
+    from trainer.mixed import member_algos, parse_algos
 
     path = Path(path)
     if not path.is_file():
@@ -138,8 +164,10 @@ def load_grid(path: str | os.PathLike) -> Grid:
     unknown = sorted(set(table) - GRID_KEYS)
     if unknown:
         raise ValueError(f"grid: unknown keys {unknown}; known: {sorted(GRID_KEYS)}")
-    envs, algos = _list(table, "envs", str), _list(table, "algos", str)
     seeds, methods = _list(table, "seeds", int), _list(table, "methods", str)
+    envs = _list(table, "envs", str)
+    only_b2 = set(methods) == {"b2"}
+    algos = [] if only_b2 and "algos" not in table else _list(table, "algos", str)
     for algo in algos:
         if algo not in ALGOS:
             raise ValueError(f"grid: unknown algorithm {algo!r}; choose from {sorted(ALGOS)}")
@@ -153,27 +181,57 @@ def load_grid(path: str | os.PathLike) -> Grid:
             raise ValueError(f"grid: unknown [{label}] keys {extra}; known: {sorted(known)}")
     if "timesteps" not in train:
         raise ValueError("grid: [train] needs timesteps")
+    mix: list[str] = []
+    if "b2" in methods:
+        if "algos" not in train:
+            raise ValueError(
+                'grid: method b2 needs its mix in [train], e.g. algos = "a2c:2,acer:2,acktr:1"'
+            )
+        try:
+            mix = member_algos(parse_algos(train["algos"]))
+        except ValueError as exc:
+            raise ValueError(f"grid: [train] algos: {exc}") from None
+    elif "algos" in train:
+        raise ValueError("grid: [train] algos is the mix of method b2, which the grid does not run")
     per_algo = table.get("algo_settings", {})
-    stray = sorted(set(per_algo) - set(algos))
+    stray = sorted(set(per_algo) - set(algos) - set(mix))
     if stray:
         raise ValueError(f"grid: [algo_settings] names algorithms not in the grid: {stray}")
     eval_args = {("eval_seed" if k == "seed" else k): v for k, v in evaluation.items()}
-    runs = tuple(
-        RunSpec(
-            env_id=env,
-            algo=algo,
-            method=method,
-            seed=seed,
-            settings={**table.get("settings", {}), **per_algo.get(algo, {})},
-            **train,
-            **eval_args,
-        )
-        for env in envs
-        for algo in algos
-        for method in methods
-        for seed in seeds
-    )
-    return Grid(runs, str(path))
+    shared = table.get("settings", {})
+    mixed_settings = {**shared, **{a: per_algo[a] for a in dict.fromkeys(mix) if a in per_algo}}
+    runs = []
+    for env in envs:
+        for algo in algos:
+            for method in methods:
+                if method == "b2":
+                    continue
+                for seed in seeds:
+                    runs.append(
+                        RunSpec(
+                            env_id=env,
+                            algo=algo,
+                            method=method,
+                            seed=seed,
+                            settings={**shared, **per_algo.get(algo, {})},
+                            **train,
+                            **eval_args,
+                        )
+                    )
+        if "b2" in methods:
+            for seed in seeds:
+                runs.append(
+                    RunSpec(
+                        env_id=env,
+                        algo=MIXED_ALGO,
+                        method="b2",
+                        seed=seed,
+                        settings=mixed_settings,
+                        **train,
+                        **eval_args,
+                    )
+                )
+    return Grid(tuple(runs), str(path))
 
 
 def check_grid(grid: Grid) -> None:

@@ -26,7 +26,7 @@ from torch import Tensor, nn
 from seerl.bundle import write_bundle
 from seerl.spaces import space_to_json
 from trainer.learners import action_space_kind, get_algo
-from trainer.run import list_snapshots, load_config, load_snapshot_model
+from trainer.run import list_snapshots, load_config, load_snapshot_model, snapshot_algo
 
 ACTIVATION_NAMES = {nn.Tanh: "tanh", nn.ReLU: "relu"}
 
@@ -159,6 +159,26 @@ def default_strategy_for(action_space) -> str:
     return "majority_vote" if action_space_kind(action_space) == "discrete" else "average"
 
 
+def _algorithm_manifest(config) -> dict:
+    """The manifest's ``algorithm``: the learner and its settings (a mixed run: the mix)."""
+    if config.baseline == "mixed":
+        from trainer.mixed import algorithm_manifest
+
+        return algorithm_manifest(config)
+    return {
+        "name": config.algo,
+        "policy": config.policy,
+        "hyperparameters": config.hyperparameters,
+        "lr_max": config.lr_max,
+        "timesteps": config.timesteps,
+        "cycles": config.cycles,
+        "baseline": config.baseline,
+        "seed": config.seed,
+        "n_envs": config.n_envs,
+        "seerl_version": config.seerl_version,
+    }
+
+
 def write_run_bundle(
     run_dir: str | os.PathLike,
     *,
@@ -175,6 +195,10 @@ def write_run_bundle(
     QP's w), or one per chosen member. ``members``: "all" exports every snapshot, "selected" only
     the chosen ones. ``selection`` is written as selection.json; its scalar entries (and chosen,
     weights) form the manifest's selection summary.
+
+    Every member record names its learner (``algorithm``); a mixed run's (B2) also carries its
+    own ``policy`` spec (bundle format 2), and the top-level ``policy`` is the spec they share,
+    or None when they differ.
     """
     config = load_config(run_dir)
     records = list_snapshots(run_dir)
@@ -199,19 +223,30 @@ def write_run_bundle(
         raise ValueError(f"members must be 'all' or 'selected', got {members!r}")
     exported = records if members == "all" else [r for r in records if r["index"] in chosen]
 
-    spec = None
+    mixed = config.baseline == "mixed"
+    specs: dict[int, dict] = {}
+    algos: dict[int, str] = {}
     tensors: dict[int, dict[str, Tensor]] = {}
     norm: dict[int, tuple[Tensor, Tensor]] = {}
     norm_params: dict[str, float] = {}
     for record in exported:
+        index = int(record["index"])
+        algos[index] = snapshot_algo(config, record)
         model, stats = load_snapshot_model(run_dir, int(record["cycle"]))
-        spec_k, tensors[int(record["index"])] = export_policy(model, config.algo)
-        if spec is not None and spec_k != spec:
+        specs[index], tensors[index] = export_policy(model, algos[index])
+        if not mixed and specs[index] != next(iter(specs.values())):
             raise ValueError(f"snapshot {record['cycle']} has another architecture than the rest")
-        spec = spec_k
         if stats is not None:
-            norm[int(record["index"])] = (torch.tensor(stats["mean"]), torch.tensor(stats["var"]))
-            norm_params = {"clip_obs": stats["clip_obs"], "epsilon": stats["epsilon"]}
+            norm[index] = (torch.tensor(stats["mean"]), torch.tensor(stats["var"]))
+            params = {"clip_obs": stats["clip_obs"], "epsilon": stats["epsilon"]}
+            if norm_params and params != norm_params:
+                raise ValueError(
+                    f"snapshot {record['cycle']} normalises observations with {params}, another "
+                    f"snapshot with {norm_params}; a bundle holds one clip_obs and epsilon"
+                )
+            norm_params = params
+    first_spec = next(iter(specs.values()))
+    shared_spec = first_spec if all(s == first_spec for s in specs.values()) else None
     obs_space, action_space = model.observation_space, model.action_space
     summary = {
         k: v for k, v in selection.items() if isinstance(v, (str, int, float, bool)) or v is None
@@ -221,19 +256,8 @@ def write_run_bundle(
         "env": config.env,
         "observation_space": space_to_json(obs_space),
         "action_space": space_to_json(action_space),
-        "algorithm": {
-            "name": config.algo,
-            "policy": config.policy,
-            "hyperparameters": config.hyperparameters,
-            "lr_max": config.lr_max,
-            "timesteps": config.timesteps,
-            "cycles": config.cycles,
-            "baseline": config.baseline,
-            "seed": config.seed,
-            "n_envs": config.n_envs,
-            "seerl_version": config.seerl_version,
-        },
-        "policy": spec,
+        "algorithm": _algorithm_manifest(config),
+        "policy": shared_spec,
         "members": [
             {
                 "index": int(r["index"]),
@@ -242,6 +266,8 @@ def write_run_bundle(
                 "train_return": r.get("train_return"),
                 "weight": weight_of[int(r["index"])],
                 "selected": int(r["index"]) in chosen,
+                "algorithm": algos[int(r["index"])],
+                **({"policy": specs[int(r["index"])]} if mixed else {}),
             }
             for r in exported
         ],

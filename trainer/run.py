@@ -60,13 +60,22 @@ def list_snapshots(run_dir: str | os.PathLike) -> list[dict]:
     return sorted(records, key=lambda r: int(r["cycle"]))
 
 
+def snapshot_algo(config: TrainConfig, record: dict) -> str:
+    """The learner of one snapshot: its own ``algo`` (a mixed run, B2) or the run's."""
+    return str(record.get("algo") or config.algo)
+
+
 def load_snapshot_model(run_dir: str | os.PathLike, cycle: int, *, env: Any = None):
-    """(SB3 model, normalisation {"mean", "var", "clip_obs", "epsilon"} or None) of a snapshot."""
+    """(SB3 model, normalisation {"mean", "var", "clip_obs", "epsilon"} or None) of a snapshot.
+
+    The model is loaded with the snapshot's own learner class (``snapshot_algo``).
+    """
     config = load_config(run_dir)
     path = snapshot_dir(run_dir, cycle)
     if not (path / MODEL).is_file():
         raise FileNotFoundError(f"{path}: no snapshot of cycle {cycle}")
-    model = get_algo(config.algo).cls.load(path / MODEL, env=env, device="cpu")
+    record = json.loads((path / RECORD).read_text()) if (path / RECORD).is_file() else {}
+    model = get_algo(snapshot_algo(config, record)).cls.load(path / MODEL, env=env, device="cpu")
     norm = None
     if (path / NORMALIZATION).is_file():
         norm = json.loads((path / NORMALIZATION).read_text())

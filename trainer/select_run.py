@@ -1,9 +1,10 @@
 """``seerl select``: policy selection on a finished run, written as a new bundle (DESIGN §4, §8).
 
 Reads RUN_DIR's config, snapshots and sampled transitions (never writes them), evaluates every
-snapshot with its own networks (``trainer.errors``), selects m members (``trainer.selection``) and
-writes the bundle with ``trainer.export.write_run_bundle``, which builds it in a temporary
-directory and renames it into place. Every check runs before anything is written.
+snapshot with its own networks and its own learner's formulas (``trainer.errors``; in a mixed
+run, B2, each snapshot loads with its own learner class, ``trainer.run.snapshot_algo``), selects
+m members (``trainer.selection``) and writes the bundle with ``trainer.export.write_run_bundle``,
+which builds it in a temporary directory and renames it into place. Every check runs before anything is written.
 """
 
 from __future__ import annotations
@@ -71,6 +72,7 @@ def run_selection(
         load_config,
         load_snapshot_model,
         load_transitions,
+        snapshot_algo,
     )
 
     run_dir = Path(run_dir)
@@ -95,7 +97,9 @@ def run_selection(
             low, high, discrete = _box_bounds(model.action_space)
             _check_strategy(strategy, discrete)
         evaluations.append(
-            evaluate_snapshot(model, config.algo, transitions, normalization, seed=seed)
+            evaluate_snapshot(
+                model, snapshot_algo(config, record), transitions, normalization, seed=seed
+            )
         )
     result = select(
         evaluations,
@@ -164,8 +168,11 @@ def select_and_export(
     selection = result.to_json()
     # Positions in `records` are snapshot order; member index = cycle - 1 (snapshot.json "index").
     indices = [int(r["index"]) for r in records]
+    from trainer.run import snapshot_algo
+
     selection.update(
         algo=config.algo,
+        member_algorithms=[snapshot_algo(config, r) for r in records],
         env_id=config.env_id,
         snapshots=indices,
         chosen=[indices[p] for p in result.chosen],

@@ -5,7 +5,8 @@
 :func:`train` runs it (or resumes it) into a run directory. Baselines: ``independent`` (B1) trains M
 independent learners with their usual constant rate, ``sum = T`` env steps (each run one cycle's
 budget, so the sample cost matches SEERL's), the final model of run i becomes snapshot i;
-``random-perturbation`` (B3) is the cyclic run with :class:`~trainer.perturbation.GradientPerturbation`.
+``random-perturbation`` (B3) is the cyclic run with :class:`~trainer.perturbation.GradientPerturbation`;
+``mixed`` (B2, several learners in one run) lives in :mod:`trainer.mixed`.
 """
 
 from __future__ import annotations
@@ -61,9 +62,9 @@ def resolve_config(
     algo: str,
     timesteps: int,
     *,
-    cycles: int = 5,
+    cycles: int | None = None,
     lr_max: float | None = None,
-    members: int = 3,
+    members: int | None = None,
     seed: int = 0,
     n_envs: int | None = None,
     baseline: str = "none",
@@ -71,8 +72,23 @@ def resolve_config(
     settings: dict | None = None,
     tensorboard: bool = False,
     progress_bar: bool = True,
+    algos: str | None = None,
 ) -> TrainConfig:
-    """Preset of (algo, env family) <- ``settings`` (--config, --set) <- explicit arguments."""
+    """Preset of (algo, env family) <- ``settings`` (--config, --set) <- explicit arguments.
+
+    ``cycles`` None: 5; ``members`` None: min(3, cycles). ``baseline="mixed"`` (B2) takes its
+    learners from ``algos`` (``trainer.mixed``), and its cycles are the members of ``algos``.
+    """
+    if baseline == "mixed" or algos is not None:
+        from trainer.mixed import resolve_mixed_config
+
+        return resolve_mixed_config(
+            env_id, algos, timesteps, algo=algo, baseline=baseline, cycles=cycles,
+            lr_max=lr_max, members=members, seed=seed, n_envs=n_envs, selector=selector,
+            settings=settings, tensorboard=tensorboard, progress_bar=progress_bar,
+        )  # fmt: skip
+    cycles = 5 if cycles is None else cycles
+    members = min(3, cycles) if members is None else members
     spec = get_algo(algo)
     if timesteps < 1:
         raise ValueError(f"--timesteps must be >= 1, got {timesteps}")
@@ -249,6 +265,10 @@ def train(
     )
     if config.baseline == "independent":
         _train_independent(config, run_dir, reservoir, len(done) + 1, on_snapshot)
+    elif config.baseline == "mixed":
+        from trainer.mixed import train_mixed
+
+        train_mixed(config, run_dir, reservoir, len(done) + 1, on_snapshot)
     else:
         _train_cyclic(config, run_dir, reservoir, last, on_snapshot)
     return run_dir

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from seerl.bundle import FORMAT_VERSION
+from seerl.bundle import FORMAT_VERSION, member_algorithm
+from seerl.policies import PolicySpec
 from seerl.strategies import STRATEGIES
 from server.schemas import ErrorResponse, InfoResponse, MemberInfo, StrategyInfo
 from server.state import ApiKey, State, current_bundle
@@ -23,6 +24,11 @@ def _compact_space(space: dict) -> dict:
         if isinstance(values, list) and len(values) > 64 and all(v == values[0] for v in values):
             out[key] = values[0]
     return out
+
+
+def _shared_policy(specs: list[PolicySpec]) -> dict | None:
+    """The spec the loaded members share, or None when they differ (a mixed bundle)."""
+    return specs[0].to_json() if all(s == specs[0] for s in specs) else None
 
 
 @router.get(
@@ -46,7 +52,7 @@ async def info(state: State, _: ApiKey) -> InfoResponse:
         observation_space=_compact_space(manifest["observation_space"]),
         action_space=_compact_space(manifest["action_space"]),
         algorithm=manifest.get("algorithm", {}),
-        policy=manifest.get("policy", {}),
+        policy=_shared_policy(loaded.bundle.specs),
         members=[
             MemberInfo(
                 index=int(r["index"]),
@@ -55,8 +61,10 @@ async def info(state: State, _: ApiKey) -> InfoResponse:
                 weight=float(r.get("weight", 0.0)),
                 train_return=r.get("train_return"),
                 selected=bool(r.get("selected", False)),
+                algorithm=member_algorithm(manifest, r),
+                policy=spec.to_json(),
             )
-            for r in loaded.bundle.members
+            for r, spec in zip(loaded.bundle.members, loaded.bundle.specs, strict=True)
         ],
         strategies=[
             StrategyInfo(

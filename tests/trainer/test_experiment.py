@@ -23,16 +23,64 @@ def test_the_shipped_grid_expands_to_every_cell():
 
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_methods_map_onto_train_arguments(method):
-    args = RunSpec("CartPole-v1", "ppo", method, 0, 1000, cycles=4, members=2).train_arguments()
+    spec = RunSpec("CartPole-v1", "ppo", method, 0, 1000, cycles=4, members=2, algos="a2c:3")
+    args = spec.train_arguments()
     assert args["baseline"] == METHODS[method].baseline
-    assert (args["cycles"], args["members"]) == ((1, 1) if method == "plain" else (4, 2))
+    expected = {"plain": (1, 1), "b2": (None, 2)}.get(method, (4, 2))  # b2: M from its mix
+    assert (args["cycles"], args["members"]) == expected
+    assert args.get("algos") == ("a2c:3" if method == "b2" else None)
+
+
+B2 = BASE.replace('"seerl"', '"seerl", "b2"')
+
+
+def test_b2_is_one_cell_per_env_and_seed_with_its_mix(tmp_path):
+    path = tmp_path / "grid.toml"
+    path.write_text(
+        B2 + '[train]\ntimesteps = 900\nalgos = "a2c:2,acer:1"\n'
+        "[settings]\nreservoir_size = 64\n[algo_settings.acer]\nreplay_start = 100\n"
+    )
+    runs = load_grid(path).runs
+    b2 = [r for r in runs if r.method == "b2"]
+    assert [r.name for r in b2] == [
+        "CartPole-v1__mixed__b2__seed0",
+        "CartPole-v1__mixed__b2__seed1",
+    ]
+    assert b2[0].algos == "a2c:2,acer:1"
+    assert b2[0].settings == {"reservoir_size": 64, "acer": {"replay_start": 100}}
+    assert len(runs) == 4  # 2 seerl (ppo) + 2 b2
+    only = tmp_path / "only.toml"
+    only.write_text(
+        'envs = ["CartPole-v1"]\nseeds = [0]\nmethods = ["b2"]\n'
+        '[train]\ntimesteps = 900\nalgos = "a2c:1,acktr:1"\n'
+    )
+    assert [r.algo for r in load_grid(only).runs] == ["mixed"]
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (B2 + "[train]\ntimesteps = 10\n", "method b2 needs its mix"),
+        (BASE + '[train]\ntimesteps = 10\nalgos = "a2c:1"\n', "does not run"),
+        (B2 + '[train]\ntimesteps = 10\nalgos = "a2c:0"\n', "must be >= 1"),
+        (
+            B2 + '[train]\ntimesteps = 10\nalgos = "a2c:1"\n[algo_settings.sac]\ntau = 1\n',
+            "not in the grid",
+        ),
+    ],
+)
+def test_bad_b2_grids_fail_with_a_message(tmp_path, text, message):
+    path = tmp_path / "grid.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        load_grid(path)
 
 
 @pytest.mark.parametrize(
     ("text", "message"),
     [
         (BASE.replace('"ppo"', '"nope"') + "[train]\ntimesteps = 10\n", "unknown algorithm"),
-        (BASE.replace('"seerl"', '"b2"') + "[train]\ntimesteps = 10\n", "unknown method"),
+        (BASE.replace('"seerl"', '"b9"') + "[train]\ntimesteps = 10\n", "unknown method"),
         (BASE, "needs timesteps"),
         (BASE + "[train]\ntimesteps = 10\nepochs = 3\n", "unknown [train] keys"),
         (BASE + "colour = 1\n[train]\ntimesteps = 10\n", "unknown keys"),

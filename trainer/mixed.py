@@ -1,0 +1,348 @@
+"""Baseline B2 (``--baseline mixed --algos a2c:2,acer:2,acktr:1``): independent runs of several
+base learners, one run directory, one bundle (DESIGN §3, paper Sec. 5 baselines).
+
+The mix ``ALGO:COUNT[,ALGO:COUNT...]`` expands, in the order written, into M = sum of the counts
+members (``a2c:2,acer:1`` -> a2c, a2c, acer). The total budget T is split as for B1: member k
+(k = 1..M) trains the env steps of cycle k, ``ends[k-1] - ends[k-2]`` with ``ends[k] = k * c``,
+c = ceil(T/M) (the last one ends at T), at its own preset's usual constant rate, from its own
+seed: ``SeedSequence(seed).spawn(M)[k-1]``, so two run seeds never share a member. Member k
+becomes snapshot k (``snapshots/cycle-k``, its ``snapshot.json`` naming its ``algo``), so
+selection and export see one run whose snapshots each load with their own learner class.
+
+Settings (``--config`` / ``--set``): a top-level key applies to every member (``reservoir_size``,
+``policy_kwargs.net_arch``, ...); a table named after a learner of the mix applies to that learner
+alone and wins (``--set acer.replay_start=100``, or ``[acer]`` in the TOML file). The per-member
+rate comes from the presets (``--set a2c.lr_max=...``), never from one ``--lr-max``: the learners'
+rates differ by orders of magnitude (ACKTR's K-FAC step 0.25, A2C's 7e-4).
+
+Transitions for selection: ONE reservoir (K transitions, seeded with the run seed) is offered every
+env step of every member's training, in member order, so the sample is uniform over the whole
+run's T steps, as for the other baselines (not a concatenation of per-member samples). It is saved
+with every snapshot, so a resumed run samples exactly as an uninterrupted one.
+
+Resume: a member's model is saved only when it finishes, so an interrupted run keeps the finished
+members and trains the member it was on again from its start (at most one member's work is lost).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from seerl.envspec import make_env
+from trainer.callbacks import SeerlCallback, recent_return
+from trainer.config import TrainConfig
+from trainer.envs import default_env_spec, env_family, find_vec_normalize, normalization_state
+from trainer.learners import ALGOS, check_algo_fits, get_algo
+from trainer.presets import merge
+from trainer.reservoir import Reservoir
+from trainer.run import save_snapshot
+from trainer.schedule import ConstantRate
+from trainer.train import (
+    SnapshotHook,
+    _build_env,
+    _logger,
+    _new_model,
+    cycle_ends,
+    resolve_config,
+)
+
+ALGOS_EXAMPLE = "a2c:2,acer:2,acktr:1"
+RUN_KEYS = ("reservoir_size",)  # settings of the whole run, not of one member
+
+
+@dataclass(frozen=True)
+class MixEntry:
+    """One ``ALGO:COUNT`` of ``--algos``."""
+
+    algo: str  # key of trainer.learners.ALGOS
+    count: int  # members of this learner, >= 1
+
+
+def parse_algos(text: str) -> list[MixEntry]:
+    """``"a2c:2,acer:2,acktr:1"`` -> entries, validated (known learner, count >= 1, no repeats).
+
+    A count may be left out (``a2c,acer`` = one of each).
+    """
+    if not isinstance(text, str) or not text.strip():
+        raise ValueError(f"--algos expects ALGO:COUNT[,ALGO:COUNT...], e.g. {ALGOS_EXAMPLE}")
+    entries: list[MixEntry] = []
+    for part in text.split(","):
+        name, sep, count_text = part.strip().partition(":")
+        name = name.strip().lower()
+        if not name:
+            raise ValueError(
+                f"--algos {text!r}: empty entry; expected ALGO:COUNT[,ALGO:COUNT...], "
+                f"e.g. {ALGOS_EXAMPLE}"
+            )
+        if name not in ALGOS:
+            raise ValueError(f"--algos: unknown algorithm {name!r}; choose from {sorted(ALGOS)}")
+        try:
+            count = int(count_text) if sep else 1
+        except ValueError:
+            raise ValueError(
+                f"--algos: the count of {name!r} must be an integer >= 1, got {count_text!r}"
+            ) from None
+        if count < 1:
+            raise ValueError(f"--algos: the count of {name!r} must be >= 1, got {count}")
+        if any(e.algo == name for e in entries):
+            raise ValueError(
+                f"--algos: {name!r} appears twice; give each learner once with its count"
+            )
+        entries.append(MixEntry(name, count))
+    return entries
+
+
+def format_algos(entries: list[MixEntry]) -> str:
+    """The canonical spelling of a mix: ``a2c:2,acer:2,acktr:1``."""
+    return ",".join(f"{e.algo}:{e.count}" for e in entries)
+
+
+def member_algos(entries: list[MixEntry]) -> list[str]:
+    """The learner of each member, in member order."""
+    return [e.algo for e in entries for _ in range(e.count)]
+
+
+def member_seeds(seed: int, n_members: int) -> list[int]:
+    """Seed of each member: ``SeedSequence(seed).spawn(M)``, one 32-bit word each."""
+    children = np.random.SeedSequence(int(seed)).spawn(n_members)
+    return [int(child.generate_state(1)[0]) for child in children]
+
+
+def split_mixed_settings(settings: dict, algos: list[str]) -> tuple[dict, dict[str, dict]]:
+    """(settings for every member, {learner: its own table}) from --config / --set."""
+    shared, own = {}, {}
+    for key, value in settings.items():
+        if key in ALGOS:
+            if key not in algos:
+                raise ValueError(
+                    f"settings for {key!r}, which is not in --algos ({', '.join(dict.fromkeys(algos))})"
+                )
+            if not isinstance(value, dict):
+                raise ValueError(
+                    f"settings {key!r} must be a table of {key}'s settings (--set {key}.KEY=VALUE)"
+                )
+            stray = sorted(set(value) & set(RUN_KEYS))
+            if stray:
+                raise ValueError(
+                    f"{stray} belong to the whole run (its one reservoir), not to {key!r}: "
+                    "set them at the top level"
+                )
+            own[key] = value
+        else:
+            shared[key] = value
+    return shared, own
+
+
+def resolve_mixed_config(
+    env_id: str,
+    algos: str | None,
+    timesteps: int,
+    *,
+    algo: str | None = None,
+    baseline: str = "mixed",
+    cycles: int | None = None,
+    lr_max: float | None = None,
+    members: int | None = None,
+    seed: int = 0,
+    n_envs: int | None = None,
+    selector: str = "qp",
+    settings: dict | None = None,
+    tensorboard: bool = False,
+    progress_bar: bool = True,
+) -> TrainConfig:
+    """The TrainConfig of a B2 run; every bad argument fails here, before anything is written.
+
+    Each member's own config (its preset, budget and seed) is resolved with
+    :func:`trainer.train.resolve_config` and kept in ``member_configs``.
+    """
+    if baseline != "mixed":
+        raise ValueError(
+            f"--algos only applies with --baseline mixed (B2); got --baseline {baseline}"
+        )
+    if algos is None:
+        raise ValueError(f"--baseline mixed needs --algos, e.g. --algos {ALGOS_EXAMPLE}")
+    if algo not in (None, "mixed"):
+        raise ValueError(f"--baseline mixed takes its learners from --algos; drop --algo {algo}")
+    if lr_max is not None:
+        raise ValueError(
+            "--lr-max does not apply to --baseline mixed: each member keeps its preset's rate "
+            "(set one learner's with --set ALGO.lr_max=...)"
+        )
+    entries = parse_algos(algos)
+    names = member_algos(entries)
+    m_total = len(names)
+    if cycles is not None and cycles != m_total:
+        raise ValueError(
+            f"--cycles {cycles} does not match --algos {format_algos(entries)}, which makes "
+            f"{m_total} members (one snapshot each); leave --cycles out"
+        )
+    if timesteps < m_total:
+        raise ValueError(
+            f"--timesteps {timesteps} cannot be split over the {m_total} members of --algos"
+        )
+    members = min(3, m_total) if members is None else int(members)
+    if members < 1 or members > m_total:
+        raise ValueError(
+            f"--members must be in [1, {m_total}] (the members of --algos), got {members}"
+        )
+    shared, own = split_mixed_settings(dict(settings or {}), names)
+    env = make_env(default_env_spec(env_id, env_family(env_id)))
+    try:
+        for entry in entries:
+            try:
+                check_algo_fits(entry.algo, env.action_space)
+            except ValueError as exc:
+                raise ValueError(f"--algos: {exc}") from None
+    finally:
+        env.close()
+    probe = TrainConfig(env_id=env_id, algo=names[0], timesteps=timesteps, cycles=m_total)
+    ends = cycle_ends(probe)
+    seeds = member_seeds(seed, m_total)
+    configs: list[TrainConfig] = []
+    for k, name in enumerate(names):
+        budget = ends[k] - (ends[k - 1] if k else 0)
+        try:
+            configs.append(
+                resolve_config(
+                    env_id,
+                    name,
+                    budget,
+                    cycles=1,
+                    members=1,
+                    seed=seeds[k],
+                    n_envs=n_envs,
+                    baseline="independent",
+                    selector="last-m",
+                    settings=merge(shared, own.get(name, {})),
+                    tensorboard=tensorboard,
+                    progress_bar=progress_bar,
+                )
+            )
+        except ValueError as exc:
+            raise ValueError(f"--algos member {k + 1} ({name}, {budget} env steps): {exc}") from exc
+    first = configs[0]
+    reservoir_size = int(shared.get("reservoir_size", TrainConfig.reservoir_size))
+    return TrainConfig(
+        env_id=env_id,
+        algo="mixed",
+        timesteps=int(timesteps),
+        cycles=m_total,
+        lr_max=None,
+        members=members,
+        seed=int(seed),
+        n_envs=n_envs,
+        baseline="mixed",
+        selector=selector,
+        env=first.env,
+        family=first.family,
+        reservoir_size=reservoir_size,
+        logs_per_cycle=first.logs_per_cycle,
+        tensorboard=tensorboard,
+        progress_bar=progress_bar,
+        algos=format_algos(entries),
+        member_configs=[c.to_json() for c in configs],
+    )
+
+
+def member_config(config: TrainConfig, k: int) -> TrainConfig:
+    """The config of member k (1-based) of a B2 run, with the run's display settings."""
+    if not 1 <= k <= len(config.member_configs):
+        raise ValueError(f"a mixed run has members 1..{len(config.member_configs)}, not {k}")
+    member = TrainConfig.from_json(dict(config.member_configs[k - 1]))
+    get_algo(member.algo)  # a config read back from disk still names a registered learner
+    member.progress_bar = config.progress_bar
+    member.tensorboard = config.tensorboard
+    return member
+
+
+def algorithm_manifest(config: TrainConfig) -> dict:
+    """The bundle's top-level ``algorithm`` of a B2 run: ``name`` "mixed", the mix, and each
+    member's learner, preset and budget (members carry their own ``algorithm`` too)."""
+    members = [TrainConfig.from_json(dict(c)) for c in config.member_configs]
+    return {
+        "name": "mixed",
+        "algos": config.algos,
+        "members": [
+            {
+                "name": m.algo,
+                "policy": m.policy,
+                "hyperparameters": m.hyperparameters,
+                "lr_max": m.lr_max,
+                "timesteps": m.timesteps,
+                "seed": m.seed,
+                "n_envs": m.n_envs,
+                "normalize": m.normalize,
+            }
+            for m in members
+        ],
+        "timesteps": config.timesteps,
+        "cycles": config.cycles,
+        "baseline": config.baseline,
+        "seed": config.seed,
+        "seerl_version": config.seerl_version,
+    }
+
+
+def train_mixed(
+    config: TrainConfig,
+    run_dir: Path,
+    reservoir: Reservoir,
+    start_member: int,
+    on_snapshot: SnapshotHook | None = None,
+) -> None:
+    """Train members ``start_member..M`` of a B2 run one after another into ``run_dir``.
+
+    ``reservoir``: the run's one reservoir (empty, or restored from the last snapshot), offered
+    every member's env steps. ``on_snapshot(record)`` is called after each member's snapshot.
+    """
+    ends = cycle_ends(config)
+    for k in range(start_member, config.cycles + 1):
+        member = member_config(config, k)
+        offset = ends[k - 2] if k > 1 else 0
+        budget = ends[k - 1] - offset
+        venv = _build_env(member, reservoir, seed=member.seed)
+        model = _new_model(member, venv, ConstantRate(member.lr_max), member.seed)
+        logger = _logger(member, run_dir, resume_from=offset if k > 1 else None, offset=offset)
+        model.set_logger(logger)
+
+        def on_member_end(
+            _: int, t: int, k=k, offset=offset, member=member, model=model, venv=venv
+        ):
+            record = {
+                "index": k - 1,
+                "cycle": k,
+                "step": offset + int(t),
+                "train_return": recent_return(model),
+                "lr": member.lr_max,
+                "baseline": "mixed",
+                "algo": member.algo,
+                "seed": member.seed,
+            }
+            vn = find_vec_normalize(venv)
+            save_snapshot(
+                run_dir,
+                record,
+                model,
+                normalization=normalization_state(vn) if vn is not None else None,
+                reservoir=reservoir,
+                save_replay=False,  # a finished member never resumes: its buffer is not needed
+            )
+            if on_snapshot is not None:
+                on_snapshot(record)
+
+        callback = SeerlCallback(
+            cycle_ends=[budget],
+            next_cycle=1,
+            on_cycle_end=on_member_end,
+            schedule=None,
+            logs_per_cycle=member.logs_per_cycle,
+            progress_bar=config.progress_bar,
+        )
+        try:
+            model.learn(total_timesteps=budget, callback=callback, log_interval=None)
+        finally:
+            venv.close()
+            logger.close()
