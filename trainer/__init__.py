@@ -10,6 +10,7 @@ Run directory layout (the contract between training, selection and export)::
         model.zip                 the learner's full SB3 state (trainer side only, never served)
         normalization.json        VecNormalize statistics at that moment (when used)
         snapshot.json             {"index": i-1, "cycle": i, "step": t, "train_return": ..., "lr": ...}
+                                  (a mixed run, B2: also the member's "algo" and "seed")
       transitions.npz             the reservoir sample over the whole run: obs, actions, rewards,
                                   next_obs, dones (raw observations; each snapshot normalises them
                                   with its own statistics)

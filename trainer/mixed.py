@@ -117,9 +117,8 @@ def split_mixed_settings(settings: dict, algos: list[str]) -> tuple[dict, dict[s
     for key, value in settings.items():
         if key in ALGOS:
             if key not in algos:
-                raise ValueError(
-                    f"settings for {key!r}, which is not in --algos ({', '.join(dict.fromkeys(algos))})"
-                )
+                mix = ", ".join(dict.fromkeys(algos))
+                raise ValueError(f"settings for {key!r}, which is not in --algos ({mix})")
             if not isinstance(value, dict):
                 raise ValueError(
                     f"settings {key!r} must be a table of {key}'s settings (--set {key}.KEY=VALUE)"

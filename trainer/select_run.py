@@ -4,7 +4,8 @@ Reads RUN_DIR's config, snapshots and sampled transitions (never writes them), e
 snapshot with its own networks and its own learner's formulas (``trainer.errors``; in a mixed
 run, B2, each snapshot loads with its own learner class, ``trainer.run.snapshot_algo``), selects
 m members (``trainer.selection``) and writes the bundle with ``trainer.export.write_run_bundle``,
-which builds it in a temporary directory and renames it into place. Every check runs before anything is written.
+which builds it in a temporary directory and renames it into place. Every check runs before
+anything is written.
 """
 
 from __future__ import annotations
