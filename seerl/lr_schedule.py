@@ -31,6 +31,7 @@ BASELINE_SCHEDULES = {
     "random-perturbation": "constant",  # B3: a constant rate, perturbed parameters
     "cyclic-gradient-noise": "cyclic_cosine",  # the cyclic-rate ablation of B3
     "independent": "constant",
+    "mixed": "constant",  # B2: each learner at its own preset's rate (alpha0 is the run's)
 }
 
 

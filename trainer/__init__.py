@@ -10,8 +10,9 @@ Run directory layout (the contract between training, selection and export)::
         model.zip                 the learner's full SB3 state (trainer side only, never served)
         normalization.json        VecNormalize statistics at that moment (when used)
         snapshot.json             {"index": i-1, "cycle": i, "step": t, "train_return": ...,
-                                  "lr": ..., "baseline": ..., "seed": the learner's seed (B1:
-                                  member i's), B3 also "perturbation" (docs/baselines.md)}
+                                  "lr": ..., "baseline": ..., "seed": the learner's seed (B1,
+                                  B2: member i's), B2 also the member's "algo", B3 also
+                                  "perturbation" (docs/baselines.md)}
       transitions.npz             the reservoir sample over the whole run: obs, actions, rewards,
                                   next_obs, dones (raw observations; each snapshot normalises them
                                   with its own statistics)

@@ -53,8 +53,21 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         help="gymnasium env id: CartPole-v1, HalfCheetah-v5, ALE/Pong-v5, ...",
     )
     parser.add_argument("--algo", choices=sorted(ALGOS), help="base learner")
+    parser.add_argument(
+        "--algos",
+        default=None,
+        metavar="ALGO:COUNT,...",
+        help="--baseline mixed (B2) only: the learners and how many members of each, e.g. "
+        "a2c:2,acer:2,acktr:1 (T is split evenly over the members; settings of one learner: "
+        "--set ALGO.KEY=VALUE)",
+    )
     parser.add_argument("--timesteps", type=int, help="T, env steps of the whole run")
-    parser.add_argument("--cycles", type=int, default=5, help="M, cycles = snapshots")
+    parser.add_argument(
+        "--cycles",
+        type=int,
+        default=None,
+        help="M, cycles = snapshots; with --baseline mixed, the members of --algos (default: 5)",
+    )
     parser.add_argument(
         "--lr-max",
         type=float,
@@ -82,7 +95,8 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         default="none",
         help=(
             "none = SEERL; independent = B1: M learners of c = ceil(T/M) steps each at the "
-            "constant rate alpha_0, member seeds drawn from SeedSequence(--seed); "
+            "constant rate alpha_0, member seeds drawn from SeedSequence(--seed); mixed = B2: several learners "
+            "(--algos a2c:2,acer:2,acktr:1), c steps each, in one bundle; "
             "random-perturbation = B3: one learner at the constant rate alpha_0, its parameters "
             "+ Gaussian noise (std = perturb_scale x each tensor's std, --set perturb_scale=0.1) "
             "at the start of every c-step interval but the first, a snapshot at each interval's "
@@ -182,11 +196,12 @@ def run(command: str, args: argparse.Namespace) -> int:
         config.progress_bar = not args.no_progress
         members = config.members
     else:
+        mixed = args.baseline == "mixed" or args.algos is not None
         missing = [
             f
             for f, v in (
                 ("ENV_ID", args.env_id),
-                ("--algo", args.algo),
+                ("--algos" if mixed else "--algo", args.algos if mixed else args.algo),
                 ("--timesteps", args.timesteps),
                 ("--out", args.out),
             )
@@ -202,7 +217,7 @@ def run(command: str, args: argparse.Namespace) -> int:
             args.timesteps,
             cycles=args.cycles,
             lr_max=args.lr_max,
-            members=args.members if args.members is not None else min(3, args.cycles),
+            members=args.members,
             seed=args.seed,
             n_envs=args.n_envs,
             baseline=args.baseline,
@@ -210,6 +225,7 @@ def run(command: str, args: argparse.Namespace) -> int:
             settings=parse_settings(args.config, args.set),
             tensorboard=args.tensorboard,
             progress_bar=not args.no_progress,
+            algos=args.algos,
         )
         members = config.members
         if run_dir.exists() and args.force:

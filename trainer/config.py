@@ -11,10 +11,11 @@ from typing import Any
 from seerl import __version__
 
 # none: SEERL itself. independent: B1, M learners of T/M steps from SeedSequence-derived seeds.
+# mixed: B2, several learners (--algos) of T/M steps each, one bundle (trainer/mixed.py).
 # random-perturbation: B3, constant rate, parameters perturbed with Gaussian noise every c steps.
 # cyclic-gradient-noise: ablation, SEERL's cyclic rate with random gradients at each cycle start.
 # (trainer/train.py and trainer/perturbation.py describe each.)
-BASELINES = ("none", "independent", "random-perturbation", "cyclic-gradient-noise")
+BASELINES = ("none", "independent", "mixed", "random-perturbation", "cyclic-gradient-noise")
 CONFIG_FILE = "config.json"
 
 
@@ -23,7 +24,7 @@ class TrainConfig:
     """Everything a run needs to be rebuilt or resumed; the resolved preset included."""
 
     env_id: str  # gymnasium id, e.g. CartPole-v1, HalfCheetah-v5, ALE/Pong-v5
-    algo: str  # key of trainer.learners.ALGOS
+    algo: str  # key of trainer.learners.ALGOS; "mixed" for B2 (the members' are in member_configs)
     timesteps: int  # T, env steps of the whole run (all cycles)
     cycles: int = 5  # M, cycles = snapshots
     lr_max: float | None = None  # alpha_0 of Eq. 1; None: the preset's rate
@@ -49,6 +50,8 @@ class TrainConfig:
     tensorboard: bool = False  # also write TensorBoard logs to RUN_DIR/tb
     progress_bar: bool = True  # tqdm bar with cycle, lr and recent return
     seerl_version: str = __version__  # the SEERL that wrote the run
+    algos: str | None = None  # B2: the member mix, e.g. "a2c:2,acer:2,acktr:1"
+    member_configs: list[dict] = field(default_factory=list)  # B2: each member's config, in order
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)

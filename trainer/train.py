@@ -15,6 +15,7 @@ the same budget of T env steps and M snapshots:
   interval's end, whose record keeps the perturbation that opened it.
 - ``cyclic-gradient-noise`` (ablation): the cyclic run of Eq. 1 with
   :class:`~trainer.perturbation.GradientPerturbation` (random gradients at each cycle start).
+- ``mixed`` (B2): several learners in one run, each of cycle k's budget, in :mod:`trainer.mixed`.
 """
 
 from __future__ import annotations
@@ -71,9 +72,9 @@ def resolve_config(
     algo: str,
     timesteps: int,
     *,
-    cycles: int = 5,
+    cycles: int | None = None,
     lr_max: float | None = None,
-    members: int = 3,
+    members: int | None = None,
     seed: int = 0,
     n_envs: int | None = None,
     baseline: str = "none",
@@ -81,8 +82,23 @@ def resolve_config(
     settings: dict | None = None,
     tensorboard: bool = False,
     progress_bar: bool = True,
+    algos: str | None = None,
 ) -> TrainConfig:
-    """Preset of (algo, env family) <- ``settings`` (--config, --set) <- explicit arguments."""
+    """Preset of (algo, env family) <- ``settings`` (--config, --set) <- explicit arguments.
+
+    ``cycles`` None: 5; ``members`` None: min(3, cycles). ``baseline="mixed"`` (B2) takes its
+    learners from ``algos`` (``trainer.mixed``), and its cycles are the members of ``algos``.
+    """
+    if baseline == "mixed" or algos is not None:
+        from trainer.mixed import resolve_mixed_config
+
+        return resolve_mixed_config(
+            env_id, algos, timesteps, algo=algo, baseline=baseline, cycles=cycles,
+            lr_max=lr_max, members=members, seed=seed, n_envs=n_envs, selector=selector,
+            settings=settings, tensorboard=tensorboard, progress_bar=progress_bar,
+        )  # fmt: skip
+    cycles = 5 if cycles is None else cycles
+    members = min(3, cycles) if members is None else members
     spec = get_algo(algo)
     if timesteps < 1:
         raise ValueError(f"--timesteps must be >= 1, got {timesteps}")
@@ -261,6 +277,10 @@ def train(
     )
     if config.baseline == "independent":
         _train_independent(config, run_dir, reservoir, len(done) + 1, on_snapshot)
+    elif config.baseline == "mixed":
+        from trainer.mixed import train_mixed
+
+        train_mixed(config, run_dir, reservoir, len(done) + 1, on_snapshot)
     else:
         _train_cyclic(config, run_dir, reservoir, last, on_snapshot)
     return run_dir
