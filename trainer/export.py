@@ -156,8 +156,13 @@ def exploration_sigma(model) -> float:
     return float(torch.as_tensor(sigma, dtype=torch.float64).mean())
 
 
-def run_schedule(config) -> LrSchedule:
-    """The learning-rate schedule a run trained with, as the bundle's ``schedule`` records it."""
+def run_schedule(config) -> LrSchedule | None:
+    """The learning-rate schedule a run trained with, as the bundle's ``schedule`` records it.
+
+    None for a mixed run (B2): each learner trained at its own preset's rate.
+    """
+    if config.baseline == "mixed" or config.lr_max is None:
+        return None
     kind = BASELINE_SCHEDULES.get(config.baseline)
     if kind is None:
         raise ValueError(
@@ -214,6 +219,7 @@ def write_run_bundle(
     or None when they differ.
     """
     config = load_config(run_dir)
+    schedule = run_schedule(config)
     records = list_snapshots(run_dir)
     if not records:
         raise ValueError(f"{run_dir}: no snapshots to export")
@@ -270,7 +276,7 @@ def write_run_bundle(
         "observation_space": space_to_json(obs_space),
         "action_space": space_to_json(action_space),
         "algorithm": _algorithm_manifest(config),
-        "schedule": run_schedule(config).to_json(),
+        "schedule": None if schedule is None else schedule.to_json(),
         "policy": shared_spec,
         "members": [
             {

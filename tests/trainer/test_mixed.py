@@ -104,7 +104,8 @@ def test_members_split_the_budget_with_spawned_seeds():
     assert [m["algo"] for m in members] == ["a2c", "a2c", "acktr"]
     assert [m["timesteps"] for m in members] == [334, 334, 332]  # c = ceil(T/M), the last to T
     spawned = np.random.SeedSequence(0).spawn(3)
-    assert [m["seed"] for m in members] == [int(s.generate_state(1)[0]) for s in spawned]
+    mask = 2**31 - 1  # trainer.seeds.SEED_MASK: room for the per-env seed + i
+    assert [m["seed"] for m in members] == [int(s.generate_state(1)[0]) & mask for s in spawned]
     assert [m["seed"] for m in members] == member_seeds(0, 3)
     assert not {m["seed"] for m in members} & {m["seed"] for m in second.member_configs}
     assert members[0]["hyperparameters"]["n_steps"] == 8  # a learner's own table applies
