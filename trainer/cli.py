@@ -1,4 +1,4 @@
-"""``seerl train`` (DESIGN §8): train with Eq. 1, snapshot every cycle, select, write the bundle."""
+"""``seerl train``: train with Eq. 1, snapshot every cycle, select, write the bundle."""
 
 from __future__ import annotations
 
@@ -13,10 +13,10 @@ import tomllib
 
 from seerl.cli import CommandError
 from trainer.config import BASELINES, coerce_value
+from trainer.indicator import check_epsilon
 from trainer.learners import ALGOS
 from trainer.presets import set_nested
-
-SELECTORS = ("qp", "top-return", "last-m", "all", "random")
+from trainer.selection import SELECTORS
 
 
 class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -74,7 +74,14 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         help="B1 = independent runs, B3 = random gradient perturbation",
     )
     parser.add_argument(
-        "--selector", choices=SELECTORS, default="qp", help="policy selection at the end"
+        "--selector", choices=sorted(SELECTORS), default="qp", help="policy selection at the end"
+    )
+    parser.add_argument(
+        "--epsilon",
+        type=float,
+        default=0.01,
+        help="match radius of Eq. 4 for the selection at the end: ||a_i - a_e|| < EPSILON on "
+        "actions rescaled to [-1, 1] per dimension (kept in the run's config)",
     )
     parser.add_argument("--out", type=Path, default=None, help="run directory to write")
     parser.add_argument(
@@ -178,6 +185,7 @@ def run(command: str, args: argparse.Namespace) -> int:
         if missing:
             raise ValueError(f"missing {', '.join(missing)} (or pass --resume RUN_DIR)")
         run_dir = Path(args.out)
+        epsilon = check_epsilon(args.epsilon)
         _check_out(run_dir, args.force)
         config = resolve_config(
             args.env_id,
@@ -194,6 +202,7 @@ def run(command: str, args: argparse.Namespace) -> int:
             tensorboard=args.tensorboard,
             progress_bar=not args.no_progress,
         )
+        config.epsilon = epsilon  # the run's selection setting, saved in its config.json
         members = config.members
         if run_dir.exists() and args.force:
             shutil.rmtree(run_dir)
@@ -205,6 +214,7 @@ def run(command: str, args: argparse.Namespace) -> int:
             members=members,
             selector=config.selector,
             beta=1.0,
+            epsilon=config.epsilon,
             out_dir=run_dir / "bundle",
             progress=config.progress_bar,
         )

@@ -28,6 +28,7 @@ class TrainConfig:
     n_envs: int | None = None  # parallel envs (DummyVecEnv); None: the preset's
     baseline: str = "none"  # none | independent (B1) | random-perturbation (B3)
     selector: str = "qp"  # selection run at the end (trainer.selection)
+    epsilon: float = 0.01  # Eq. 4's match radius on actions rescaled to [-1, 1] (selection)
     env: dict = field(default_factory=dict)  # env spec (seerl.envspec) the manifest records
     family: str = "classic"  # preset family: classic | mujoco | atari
     policy: str = "MlpPolicy"  # SB3 policy alias (CnnPolicy for images)

@@ -1,4 +1,4 @@
-"""KL divergences between members' action distributions (DESIGN §4, the KL term of Eq. 3/10).
+"""KL divergences between members' action distributions (the KL term of Eq. 3/10; docs/selection.md).
 
 Categorical (from logits; for Q-learners the logits are the Q-values, i.e. a softmax of Q) and
 diagonal Gaussian in closed form. For SAC the Gaussian is the pre-tanh one: tanh is a bijection, and

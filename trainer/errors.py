@@ -1,10 +1,15 @@
-"""Per-learner total error L'_i(s), action distribution and deterministic action (DESIGN §4).
+"""Per-learner total error L'_i(s), action distribution and deterministic action
+(docs/selection.md, Eq. 5-7 of the paper).
 
 ``evaluate_snapshot`` runs one SB3 snapshot over the K logged transitions with its *own* networks
 (batched, ``torch.no_grad``) and returns a :class:`~trainer.types.SnapshotEvaluation`. Each
 learner's formula sits next to its code: SB3's learners here (``EVALUATORS``); a learner written in
-this project (Rainbow, ACER, ACKTR) implements ``selection_terms(batch, gamma, seed)`` itself. Notation: delta = r + gamma (1 - done) V(s') - V(s); a
-terminal s' (``done``; a truncation is not terminal) has no bootstrap, as in SB3's own targets.
+this project (Rainbow, ACER, ACKTR) implements ``selection_terms(batch, gamma, seed)`` itself.
+Every policy learner's L' is Eq. 7, L' = pi_loss + C_v * V_loss with pi_loss = -log pi(a|s) A(s, a)
+(Eq. 6) at the logged action; the actor-critics (SAC, TD3, DDPG) take A from their own critics,
+never their training actor loss (whose size is |Q|). Both terms are returned next to L'.
+Notation: delta = r + gamma (1 - done) V(s') - V(s); a terminal s' (``done``; a truncation is not
+terminal) has no bootstrap, as in SB3's own targets.
 
 Deterministic actions are in env units and equal ``model.predict(obs, deterministic=True)`` on the
 observations normalised with the snapshot's own statistics. Distributions are in the scale SB3
@@ -22,11 +27,16 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.distributions import CategoricalDistribution
+from stable_baselines3.common.distributions import (
+    CategoricalDistribution,
+    SquashedDiagGaussianDistribution,
+)
 
+from trainer.learners import exploration_sigma
 from trainer.types import ActionDistribution, SnapshotEvaluation, Transitions
 
-DEFAULT_EXPLORATION_SIGMA = 0.1  # TD3/DDPG without an action_noise object (scaled action units)
+SAC_VALUE_SAMPLES = 8  # sampled a' ~ pi(s) per state for SAC's soft value V(s) (and V(s'))
+ACTOR_CRITIC_C_V = 1.0  # C_v of Eq. 7 for SAC/TD3/DDPG: their critic has its own optimiser
 DEFAULT_CHUNK = 2_048  # transitions per forward pass: bounds memory for CNN snapshots
 
 
@@ -117,7 +127,7 @@ def _on_policy(
     V_loss(s) = delta = r + gamma (1 - done) V(s') - V(s)           (Eq. 5, the TD error itself)
     pi_loss   = -log pi(a|s) * A(s, a),  A = delta (one-step)       (Eq. 6)
     L'(s, a)  = pi_loss + C_v * V_loss                               (Eq. 7)
-    DESIGN writes V_loss as the TD error, not its square; we follow it. C_v is the learner's
+    V_loss is the TD error itself, not its square (docs/selection.md). C_v is the learner's
     vf_coef (A2C, PPO). TRPO fits its value function with its own optimiser at full weight (SB3
     stores vf_coef = 0 only because no loss is shared), so C_v = 1 for TRPO.
     """
@@ -131,7 +141,8 @@ def _on_policy(
     log_prob = dist.log_prob(logged)
     delta = chunk.rewards + gamma * chunk.not_done * next_values - values  # Eq. 5
     c_v = 1.0 if type(model).__name__ == "TRPO" else float(model.vf_coef)
-    errors = -log_prob * delta + c_v * delta  # Eq. 6 + Eq. 7
+    pi_loss = -log_prob * delta  # Eq. 6
+    errors = pi_loss + c_v * delta  # Eq. 7
     if isinstance(dist, CategoricalDistribution):
         distribution = ActionDistribution(
             "categorical", logits=dist.distribution.logits.cpu().numpy()
@@ -146,7 +157,9 @@ def _on_policy(
             f"selection supports Discrete and Box action spaces; got {type(dist).__name__}"
         )
     actions = _env_actions(model, dist.get_actions(deterministic=True))
-    return SnapshotEvaluation(actions, distribution, errors.cpu().numpy())
+    return SnapshotEvaluation(
+        actions, distribution, errors.cpu().numpy(), pi_loss.cpu().numpy(), delta.cpu().numpy()
+    )
 
 
 def _q_learner(
@@ -166,9 +179,8 @@ def _dqn(
     q_values = model.policy.q_net(chunk.obs)  # (K, n)
     errors = _q_learner(q_values, model.policy.q_net_target(chunk.next_obs), chunk, gamma)
     actions = q_values.argmax(dim=1).cpu().numpy()
-    return SnapshotEvaluation(
-        actions, ActionDistribution("categorical", logits=q_values.cpu().numpy()), errors
-    )
+    logits = ActionDistribution("categorical", logits=q_values.cpu().numpy())
+    return SnapshotEvaluation(actions, logits, errors, v_loss=errors)
 
 
 def _qrdqn(
@@ -179,80 +191,143 @@ def _qrdqn(
     next_q = model.policy.quantile_net_target(chunk.next_obs).mean(dim=1)
     errors = _q_learner(q_values, next_q, chunk, gamma)
     actions = q_values.argmax(dim=1).cpu().numpy()
-    return SnapshotEvaluation(
-        actions, ActionDistribution("categorical", logits=q_values.cpu().numpy()), errors
-    )
+    logits = ActionDistribution("categorical", logits=q_values.cpu().numpy())
+    return SnapshotEvaluation(actions, logits, errors, v_loss=errors)
+
+
+def sac_standard_normals(
+    seed: int, n_samples: int, n_states: int, action_dim: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The standard normal draws of SAC's sampled actions: (eps_s, eps_next), each
+    (n_samples, n_states, action_dim), from a CPU generator seeded with ``seed`` (reproducible,
+    and independent of torch's global generator)."""
+    generator = torch.Generator(device="cpu").manual_seed(int(seed))
+    shape = (n_samples, n_states, action_dim)
+    return torch.randn(shape, generator=generator), torch.randn(shape, generator=generator)
+
+
+def _squashed_log_prob(
+    mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor, pre_tanh: torch.Tensor | None
+) -> torch.Tensor:
+    """log pi(a|s) of SB3's tanh-squashed diagonal Gaussian, (...,) for actions (..., K, d).
+
+    SB3's own ``SquashedDiagGaussianDistribution.log_prob``: log N(u; mean, std) summed over d,
+    minus sum_d log(1 - a_d^2 + 1e-6), with u = atanh(a) (clamped) when ``pre_tanh`` is None.
+    """
+    lead = actions.shape[:-2]
+    n = int(np.prod(lead)) if lead else 1
+    d = mean.shape[-1]
+    dist = SquashedDiagGaussianDistribution(d).proba_distribution(
+        mean.repeat(n, 1), log_std.repeat(n, 1)
+    )  # rows: sample-major copies of the K states
+    flat_u = None if pre_tanh is None else pre_tanh.reshape(-1, d)
+    return dist.log_prob(actions.reshape(-1, d), flat_u).reshape(*lead, -1)
+
+
+def _sac_soft_value(
+    critic: Any,
+    obs: torch.Tensor,
+    mean: torch.Tensor,
+    log_std: torch.Tensor,
+    eps: torch.Tensor,
+    alpha: torch.Tensor,
+) -> torch.Tensor:
+    """V(s) = 1/n sum_n [min_j Q_j(s, a_n) - alpha log pi(a_n|s)],  a_n = tanh(mean + std eps_n).
+
+    ``eps`` (n, K, d); returns (K,). ``critic`` is the online critic for V(s), the target critic
+    for the bootstrap V(s').
+    """
+    n_samples, n_states, d = eps.shape
+    pre_tanh = mean.unsqueeze(0) + log_std.exp().unsqueeze(0) * eps.to(mean.device)  # (n, K, d)
+    actions = torch.tanh(pre_tanh)
+    log_prob = _squashed_log_prob(mean, log_std, actions, pre_tanh)  # (n, K)
+    repeated = obs.repeat(n_samples, *([1] * (obs.dim() - 1)))  # (n K, *obs_shape)
+    q = _min_q(critic(repeated, actions.reshape(n_samples * n_states, d)))
+    return (q.reshape(n_samples, n_states) - alpha * log_prob).mean(dim=0)
 
 
 def _sac(
     model: BaseAlgorithm, chunk: TransitionBatch, gamma: float, seed: int
 ) -> SnapshotEvaluation:
-    """SAC: critic TD error plus actor loss, in the [-1, 1] action scale.
+    """SAC, Eq. 5-7 with the advantage from SAC's own critics, in the [-1, 1] action scale.
 
-    y        = r + gamma (1 - done) [min_j Q_target_j(s', a') - alpha log pi(a'|s')],  a' ~ pi(s')
-    critic   = y - mean_j Q_j(s, a)          (the mean of the twin critics' TD errors)
-    actor    = alpha log pi(ã|s) - min_j Q_j(s, ã),  ã ~ pi(s)
-    L'       = critic + actor
-    a' and ã are drawn from a generator seeded with ``seed`` so selection is reproducible. The
-    distribution is the pre-tanh Gaussian (mean, log_std): KL is invariant under the tanh squash.
+    a        = the logged action (scaled to [-1, 1]); Q = min_j Q_j (SAC's twin-critic minimum)
+    V(s)     = E_{a'~pi(s)}[Q(s, a') - alpha log pi(a'|s)]     (SAC's soft value, n sampled a')
+    A(s, a)  = Q(s, a) - V(s)
+    pi_loss  = -log pi(a|s) * A(s, a)                           (Eq. 6; log pi of the squashed
+                                                                 Gaussian at the logged action)
+    V_loss   = y - mean_j Q_j(s, a),  y = r + gamma (1 - done) V_target(s')
+               V_target(s') = E_{a''~pi(s')}[min_j Q_target_j(s', a'') - alpha log pi(a''|s')]
+               (the critics' TD error: SB3 regresses every Q_j to y; the expectation over
+               n sampled a'' is the mean of SB3's one-sample target)
+    L'       = pi_loss + C_v * V_loss,  C_v = 1 (the critic has its own optimiser, full weight)
+    n = ``SAC_VALUE_SAMPLES``; the draws come from ``sac_standard_normals(seed)`` so selection is
+    reproducible. The distribution is the pre-tanh Gaussian (mean, log_std): KL is invariant under
+    the tanh squash. Not SAC's training actor loss alpha log pi - Q: its size is |Q|.
     """
     policy = model.policy
     if getattr(policy, "use_sde", False):
         raise ValueError("selection does not support SAC with gSDE (use_sde=True)")
     log_ent = getattr(model, "log_ent_coef", None)
-    alpha = torch.exp(log_ent) if log_ent is not None else model.ent_coef_tensor
-    mean, log_std, _ = policy.actor.get_action_dist_params(chunk.obs)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        next_actions, next_log_prob = policy.actor.action_log_prob(chunk.next_obs)
-        pi_actions, log_prob = policy.actor.action_log_prob(chunk.obs)
-    next_v = _min_q(policy.critic_target(chunk.next_obs, next_actions)) - alpha * next_log_prob
-    target = chunk.rewards + gamma * chunk.not_done * next_v
-    q_logged = torch.cat(policy.critic(chunk.obs, _scaled_logged_actions(model, chunk)), dim=1)
-    critic_td = target - q_logged.mean(dim=1)
-    actor_loss = alpha * log_prob - _min_q(policy.critic(chunk.obs, pi_actions))
+    alpha = torch.exp(log_ent.detach()) if log_ent is not None else model.ent_coef_tensor
+    mean, log_std, _ = policy.actor.get_action_dist_params(chunk.obs)  # (K, d) pre-tanh
+    next_mean, next_log_std, _ = policy.actor.get_action_dist_params(chunk.next_obs)
+    eps_s, eps_next = sac_standard_normals(seed, SAC_VALUE_SAMPLES, *mean.shape)
+    value = _sac_soft_value(policy.critic, chunk.obs, mean, log_std, eps_s, alpha)
+    next_value = _sac_soft_value(
+        policy.critic_target, chunk.next_obs, next_mean, next_log_std, eps_next, alpha
+    )
+    target = chunk.rewards + gamma * chunk.not_done * next_value
+    logged = _scaled_logged_actions(model, chunk)
+    q_logged = torch.cat(policy.critic(chunk.obs, logged), dim=1)  # (K, n_critics)
+    v_loss = target - q_logged.mean(dim=1)
+    advantage = q_logged.min(dim=1).values - value
+    pi_loss = -_squashed_log_prob(mean, log_std, logged, None) * advantage  # Eq. 6
+    errors = pi_loss + ACTOR_CRITIC_C_V * v_loss  # Eq. 7
     actions = _env_actions(model, torch.tanh(mean))  # SB3's deterministic SAC action
     distribution = ActionDistribution(
         "gaussian", mean=mean.cpu().numpy(), log_std=log_std.cpu().numpy()
     )
-    return SnapshotEvaluation(actions, distribution, (critic_td + actor_loss).cpu().numpy())
-
-
-def exploration_sigma(model: BaseAlgorithm, action_dim: int) -> np.ndarray:
-    """The Gaussian exploration sigma of TD3/DDPG (scaled units): action_noise's, else 0.1."""
-    noise = getattr(model, "action_noise", None)
-    noise = getattr(noise, "noises", [noise])[0] if noise is not None else None  # vectorised
-    sigma = getattr(noise, "_sigma", None)
-    if sigma is None:
-        return np.full(action_dim, DEFAULT_EXPLORATION_SIGMA)
-    return np.broadcast_to(np.asarray(sigma, dtype=np.float64).reshape(-1), (action_dim,)).copy()
+    return SnapshotEvaluation(
+        actions, distribution, errors.cpu().numpy(), pi_loss.cpu().numpy(), v_loss.cpu().numpy()
+    )
 
 
 def _td3(
     model: BaseAlgorithm, chunk: TransitionBatch, gamma: float, seed: int
 ) -> SnapshotEvaluation:
-    """TD3 / DDPG (SB3's DDPG is TD3 with one critic): critic TD error plus actor loss.
+    """TD3 / DDPG (SB3's DDPG is TD3 with one critic), Eq. 5-7 with the critics' advantage.
 
-    y        = r + gamma (1 - done) min_j Q_target_j(s', mu_target(s'))
-               (without TD3's target smoothing noise: its mean is zero, and selection is
-               deterministic)
-    critic   = y - mean_j Q_j(s, a)
-    actor    = -Q_1(s, mu(s))
-    L'       = critic + actor
-    Distribution: Gaussian N(mu(s), sigma) with the exploration sigma, in the [-1, 1] scale.
+    a        = the logged action (scaled to [-1, 1]); mu(s) the deterministic actor
+    pi(.|s)  = N(mu(s), sigma^2 I), sigma = ``trainer.learners.exploration_sigma`` (the Gaussian
+               exploration noise, the same one the KL and the bundle use)
+    A(s, a)  = Q_1(s, a) - Q_1(s, mu(s))      (Q_1: the critic TD3's actor is trained on)
+    pi_loss  = -log pi(a|s) * A(s, a)          (Eq. 6)
+    V_loss   = y - mean_j Q_j(s, a),  y = r + gamma (1 - done) min_j Q_target_j(s', mu_target(s'))
+               (the critics' TD error, SB3's target without TD3's smoothing noise: its mean is
+               zero, and selection is deterministic)
+    L'       = pi_loss + C_v * V_loss,  C_v = 1 (the critic has its own optimiser, full weight)
+    Not the training actor loss -Q_1(s, mu(s)): its size is |Q|.
     """
     policy = model.policy
     mu = policy.actor(chunk.obs)  # (K, d) in [-1, 1]
     next_q = _min_q(policy.critic_target(chunk.next_obs, policy.actor_target(chunk.next_obs)))
     target = chunk.rewards + gamma * chunk.not_done * next_q
-    q_logged = torch.cat(policy.critic(chunk.obs, _scaled_logged_actions(model, chunk)), dim=1)
-    critic_td = target - q_logged.mean(dim=1)
-    actor_loss = -policy.critic.q1_forward(chunk.obs, mu).flatten()
+    logged = _scaled_logged_actions(model, chunk)
+    q_logged = torch.cat(policy.critic(chunk.obs, logged), dim=1)  # (K, n_critics)
+    v_loss = target - q_logged.mean(dim=1)
+    advantage = q_logged[:, 0] - policy.critic.q1_forward(chunk.obs, mu).flatten()
+    sigma = exploration_sigma(model)
+    log_prob = torch.distributions.Normal(mu, sigma).log_prob(logged).sum(dim=1)
+    pi_loss = -log_prob * advantage  # Eq. 6
+    errors = pi_loss + ACTOR_CRITIC_C_V * v_loss  # Eq. 7
     mean = mu.cpu().numpy()
-    log_std = np.broadcast_to(np.log(exploration_sigma(model, mean.shape[1])), mean.shape)
-    distribution = ActionDistribution("gaussian", mean=mean, log_std=log_std.copy())
+    log_std = np.full(mean.shape, np.log(sigma))
+    distribution = ActionDistribution("gaussian", mean=mean, log_std=log_std)
     actions = _env_actions(model, mu)
-    return SnapshotEvaluation(actions, distribution, (critic_td + actor_loss).cpu().numpy())
+    return SnapshotEvaluation(
+        actions, distribution, errors.cpu().numpy(), pi_loss.cpu().numpy(), v_loss.cpu().numpy()
+    )
 
 
 def _own_formula(
@@ -287,10 +362,16 @@ def _concat(parts: list[SnapshotEvaluation]) -> SnapshotEvaluation:
         mean=cat([d.mean for d in dists]),
         log_std=cat([d.log_std for d in dists]),
     )
+
+    def term(values: list[np.ndarray | None]) -> np.ndarray | None:
+        return None if any(v is None for v in values) else np.concatenate(values).astype(np.float64)
+
     return SnapshotEvaluation(
         np.concatenate([p.actions for p in parts]),
         distribution,
         np.concatenate([p.errors for p in parts]).astype(np.float64),
+        term([p.pi_loss for p in parts]),
+        term([p.v_loss for p in parts]),
     )
 
 

@@ -1,12 +1,12 @@
 """Export SB3 policies to the bundle's architecture spec + tensors (``seerl.policies``), and a run's
-snapshots to a bundle (DESIGN §6).
+snapshots to a bundle.
 
 Mapping per learner (SB3 module -> seerl tensor names):
 - A2C/PPO/TRPO: ``pi_features_extractor`` -> ``features``, ``mlp_extractor.policy_net`` ->
   ``trunk``, ``action_net`` -> ``head.logits`` (Discrete) or ``head.mean`` + ``log_std`` (Box).
 - SAC: ``actor.latent_pi`` -> trunk, ``actor.mu``/``actor.log_std`` -> squashed_gaussian head.
 - TD3/DDPG: ``actor.mu`` linears -> trunk + ``head.action`` (deterministic, tanh); the exploration
-  sigma is the action noise's (0.1 when the run had none).
+  sigma is ``trainer.learners.exploration_sigma`` (the one selection uses too; 0.1 without noise).
 - DQN: ``q_net.q_net`` -> trunk + ``head.q`` (quantiles 1).
 - QR-DQN: ``quantile_net.quantile_net`` likewise; SB3 reads its last layer as
   ``view(-1, n_quantiles, n_actions)`` (output ``j * A + a``) while seerl reads ``a * Q + j``, so
@@ -25,10 +25,11 @@ from torch import Tensor, nn
 
 from seerl.bundle import write_bundle
 from seerl.spaces import space_to_json
-from trainer.learners import action_space_kind, get_algo
+from trainer.learners import action_space_kind, exploration_sigma, get_algo
 from trainer.run import list_snapshots, load_config, load_snapshot_model
 
 ACTIVATION_NAMES = {nn.Tanh: "tanh", nn.ReLU: "relu"}
+SUMMARY_PER_MEMBER = ("match_rate", "error_rate")  # lists the manifest's selection summary keeps
 
 
 def _linears(module: nn.Module) -> list[nn.Linear]:
@@ -146,15 +147,6 @@ def export_policy(model, algo: str) -> tuple[dict, dict[str, Tensor]]:
     return spec, {k: v.detach().to(torch.float32).cpu().clone() for k, v in tensors.items()}
 
 
-def exploration_sigma(model) -> float:
-    """Mean sigma of a TD3/DDPG model's Gaussian action noise ([-1, 1] units), 0.1 without one."""
-    noise = getattr(model, "action_noise", None)
-    sigma = getattr(noise, "_sigma", None)
-    if sigma is None:
-        return 0.1
-    return float(torch.as_tensor(sigma, dtype=torch.float64).mean())
-
-
 def default_strategy_for(action_space) -> str:
     return "majority_vote" if action_space_kind(action_space) == "discrete" else "average"
 
@@ -174,7 +166,7 @@ def write_run_bundle(
     ``chosen``: selected member indices (index = cycle - 1). ``weights``: one per snapshot (the
     QP's w), or one per chosen member. ``members``: "all" exports every snapshot, "selected" only
     the chosen ones. ``selection`` is written as selection.json; its scalar entries (and chosen,
-    weights) form the manifest's selection summary.
+    weights, the per-member ``SUMMARY_PER_MEMBER``) form the manifest's selection summary.
     """
     config = load_config(run_dir)
     records = list_snapshots(run_dir)
@@ -217,6 +209,8 @@ def write_run_bundle(
         k: v for k, v in selection.items() if isinstance(v, (str, int, float, bool)) or v is None
     }
     summary.update(chosen=[int(i) for i in chosen], weights=[weight_of[i] for i in indices])
+    # per-member signs of life of Eq. 4, one entry per snapshot (selection.json has the rest)
+    summary.update({k: selection[k] for k in SUMMARY_PER_MEMBER if k in selection})
     manifest = {
         "env": config.env,
         "observation_space": space_to_json(obs_space),

@@ -1,4 +1,4 @@
-"""The base learners: a small registry over Stable-Baselines3 and sb3-contrib (DESIGN §3).
+"""The base learners: a small registry over Stable-Baselines3 and sb3-contrib.
 
 Each :class:`AlgoSpec` says what the rest of the trainer needs to know about one learner: its SB3
 class, which action spaces it fits, its default peak rate ``lr_max`` (alpha_0 of Eq. 1, RL Zoo's
@@ -81,6 +81,32 @@ def check_algo_fits(algo: str, action_space: Any) -> AlgoSpec:
             f"algorithms for {kind} actions: {fitting}"
         )
     return spec
+
+
+DEFAULT_EXPLORATION_SIGMA = 0.1  # TD3/DDPG without Gaussian action noise ([-1, 1] action units)
+
+
+def exploration_sigma(model: Any) -> float:
+    """The Gaussian exploration sigma of a TD3/DDPG model, in SB3's [-1, 1] action units.
+
+    The one place this is read: the exported deterministic head (``exploration_sigma``), the KL of
+    selection and its log pi all use it, so bundle and selection agree. SB3 wraps the configured
+    noise in a ``VectorizedActionNoise`` (one copy per env) when n_envs > 1; the sigma is the
+    wrapped noise's. The bundle's head holds one sigma, so a per-dimension sigma is averaged (the
+    trainer configures one scalar for every dimension). A model without action noise (or with
+    noise that has no sigma) gets ``DEFAULT_EXPLORATION_SIGMA``.
+    """
+    import numpy as np
+
+    noise = getattr(model, "action_noise", None)
+    noise = getattr(noise, "base_noise", noise)  # VectorizedActionNoise -> the configured noise
+    sigma = getattr(noise, "_sigma", None)
+    if sigma is None:
+        return DEFAULT_EXPLORATION_SIGMA
+    sigma = np.asarray(sigma, dtype=np.float64).reshape(-1)
+    if sigma.size == 0 or not np.isfinite(sigma).all() or (sigma <= 0).any():
+        raise ValueError(f"the action noise sigma must be finite and > 0; got {sigma.tolist()}")
+    return float(sigma.mean())
 
 
 ACTIVATION_FNS = {"tanh": "Tanh", "relu": "ReLU", "elu": "ELU", "leaky_relu": "LeakyReLU"}

@@ -1,4 +1,4 @@
-"""``seerl select``: policy selection on a finished run, written as a new bundle (DESIGN §4, §8).
+"""``seerl select``: policy selection on a finished run, written as a new bundle (docs/selection.md).
 
 Reads RUN_DIR's config, snapshots and sampled transitions (never writes them), evaluates every
 snapshot with its own networks (``trainer.errors``), selects m members (``trainer.selection``) and
@@ -17,6 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from seerl.strategies import get_strategy, strategies_for
+from trainer.indicator import DEFAULT_EPSILON, check_epsilon
 from trainer.selection import BETA_RANGE, SELECTORS, SelectionResult, select, validate
 
 DEFAULT_BUNDLE = "bundle"
@@ -77,6 +78,7 @@ def run_selection(
     config = load_config(run_dir)
     m = config.members if members is None else int(members)
     selector = config.selector if selector is None else selector
+    epsilon = config.epsilon if epsilon is None else check_epsilon(epsilon)
     records = list_snapshots(run_dir)
     if not records:
         raise ValueError(f"{run_dir}: the run has no complete snapshot to select from")
@@ -94,9 +96,9 @@ def run_selection(
         if not evaluations:
             low, high, discrete = _box_bounds(model.action_space)
             _check_strategy(strategy, discrete)
-        evaluations.append(
-            evaluate_snapshot(model, config.algo, transitions, normalization, seed=seed)
-        )
+        # each member is evaluated with its own learner's formula (a mixed run has several)
+        algo = str(record.get("algo") or config.algo)
+        evaluations.append(evaluate_snapshot(model, algo, transitions, normalization, seed=seed))
     result = select(
         evaluations,
         returns=[r.get("train_return") for r in records],
@@ -137,7 +139,9 @@ def select_and_export(
         out_dir: bundle directory; default RUN_DIR/bundle (replaced atomically).
         strategy: ensemble strategy for a_e and the bundle's default strategy.
         seed: seeds a_e's vote ties, SAC's sampled actions and the random selector.
-        t_err, epsilon: Eq. 4 overrides (defaults: median |L'|, 0.01 x the action box diagonal).
+        t_err: Eq. 4's threshold (default: median |L'| over members and states).
+        epsilon: Eq. 4's match radius on actions rescaled to [-1, 1] per dimension (default:
+            the run's ``epsilon``, 0.01 unless changed).
     """
     from trainer.export import write_run_bundle
 
@@ -148,6 +152,8 @@ def select_and_export(
         raise ValueError(f"beta must be in [{BETA_RANGE[0]:g}, {BETA_RANGE[1]:g}]; got {beta}")
     if strategy is not None:
         get_strategy(strategy)  # unknown name: ValueError listing the strategies
+    if epsilon is not None:
+        check_epsilon(epsilon)
     out = Path(out_dir) if out_dir is not None else run_dir / DEFAULT_BUNDLE
     _check_out_dir(run_dir, out)
     result, records, config = run_selection(
@@ -228,7 +234,8 @@ def build_parser(command: str = "select") -> argparse.ArgumentParser:
     )  # fmt: skip
     parser.add_argument(
         "--epsilon", type=float, default=None,
-        help="continuous match radius of Eq. 4 (default: 0.01 x the action box diagonal)",
+        help="match radius of Eq. 4: ||a_i - a_e|| < EPSILON on actions rescaled to [-1, 1] per "
+        f"dimension (default: the run's, {DEFAULT_EPSILON:g} unless changed)",
     )  # fmt: skip
     parser.add_argument(
         "--out",

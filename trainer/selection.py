@@ -1,12 +1,13 @@
-"""Policy selection: the paper's QP over error and diversity (DESIGN §4, Eq. 2–10).
+"""Policy selection: the paper's QP over error and diversity (Eq. 2–10; docs/selection.md).
 
-Pure math on arrays (numpy, scipy, clarabel): no models, no files. Shapes: M snapshots, K sampled
-states, n discrete actions, d action dimensions.
+Pure math on arrays (numpy; the QP solver is ``trainer.qp``): no models, no files. Shapes: M
+snapshots, K sampled states, n discrete actions, d action dimensions.
 
 Pipeline (``select``): the ensemble action a_e(s) of all M snapshots under the configured strategy,
 the indicator L_i(s) (Eq. 4), the pairwise KL_ik(s), the vectors b_i(s) (Eq. 10), the matrix
 B = bᵀb/|S| (Eq. 9), the weights w = argmin wᵀBw on the simplex (Eq. 8), then the m members with
-the largest w (ties to the later snapshot). The alternatives of RQ3 live in ``SELECTORS``.
+the largest w (ties to the later snapshot). ``qp-diverse`` solves the convex variant of
+``diverse_weights`` instead; the other alternatives of RQ3 live in ``SELECTORS``.
 """
 
 from __future__ import annotations
@@ -15,23 +16,33 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import clarabel
 import numpy as np
-from scipy import sparse
 
 from seerl.strategies import aggregate_batch, get_strategy, strategies_for
 from trainer.divergence import kl_categorical, kl_diag_gaussian, log_softmax, pairwise_kl
+from trainer.indicator import (
+    DEFAULT_EPSILON,
+    action_half_range,
+    check_epsilon,
+    error_indicator,
+    matches_ensemble,
+)
+from trainer.qp import objective, solve_simplex_qp, solve_weights
 from trainer.types import SnapshotEvaluation
 
 __all__ = [
     "SELECTORS",
     "SelectionResult",
+    "action_half_range",
     "b_matrix",
     "b_vectors",
-    "default_epsilon",
+    "diverse_weights",
+    "diversity_scores",
+    "error_cooccurrence",
     "error_indicator",
     "kl_categorical",
     "kl_diag_gaussian",
+    "matches_ensemble",
     "pairwise_kl",
     "select",
     "solve_weights",
@@ -41,76 +52,10 @@ __all__ = [
 # Weights within this distance of each other are tied (top_m hands the tie to the later snapshot).
 WEIGHT_TIE_ATOL = 1e-9
 BETA_RANGE = (0.0, 10.0)
-EPSILON_FRACTION = 0.01  # Eq. 4: epsilon = 0.01 x the diagonal of the action box
+DIVERSE_RIDGE = 1.0  # lambda of qp-diverse: E's entries are rates in [0, 1], so is lambda
 
 
-# --------------------------------------------------------------------------- Eq. 4, 9, 10
-
-
-def default_epsilon(low: Any, high: Any, actions: np.ndarray) -> float:
-    """0.01 x the Euclidean diagonal ||high - low|| of the action box (Eq. 4's epsilon).
-
-    A dimension without finite bounds uses the spread (max - min) of the members' actions in it.
-    ``actions``: (M, K, *action_shape).
-    """
-    flat = np.asarray(actions, dtype=np.float64).reshape(actions.shape[0] * actions.shape[1], -1)
-    span = np.ptp(flat, axis=0) if flat.size else np.zeros(flat.shape[1])
-    if low is not None and high is not None:
-        box = np.asarray(high, np.float64) - np.asarray(low, np.float64)
-        box = np.broadcast_to(box, actions.shape[2:]).reshape(-1)  # (d,)
-        span = np.where(np.isfinite(box), box, span)
-    return float(EPSILON_FRACTION * np.linalg.norm(span))
-
-
-def matches_ensemble(
-    actions: np.ndarray, ensemble_actions: np.ndarray, *, discrete: bool, epsilon: float | None
-) -> np.ndarray:
-    """(M, K) bool: a_i(s) == a_e(s) (discrete) or ||a_i(s) - a_e(s)||_2 < epsilon (continuous)."""
-    actions = np.asarray(actions)
-    n_members, n_states = actions.shape[:2]
-    if discrete:
-        return actions.reshape(n_members, n_states) == np.asarray(ensemble_actions).reshape(1, -1)
-    diff = actions.astype(np.float64) - np.asarray(ensemble_actions, dtype=np.float64)[None]
-    return np.linalg.norm(diff.reshape(n_members, n_states, -1), axis=-1) < float(epsilon)
-
-
-def error_indicator(
-    errors: np.ndarray,
-    actions: np.ndarray,
-    ensemble_actions: np.ndarray,
-    *,
-    discrete: bool,
-    t_err: float | None = None,
-    epsilon: float | None = None,
-    low: Any = None,
-    high: Any = None,
-) -> tuple[np.ndarray, float]:
-    """Eq. 4: L_i(s) = 1 where |L'_i(s)| >= T_err and member i agrees with the ensemble, else 0.
-
-    Args:
-        errors: (M, K) the learners' total errors L'.
-        actions: (M, K) ints or (M, K, *action_shape) deterministic member actions.
-        ensemble_actions: (K,) or (K, *action_shape) a_e(s).
-        discrete: agreement is a_i == a_e; else ||a_i - a_e||_2 < epsilon.
-        t_err: threshold; default the median of |L'| over all members and states.
-        epsilon: continuous match radius; default ``default_epsilon(low, high, actions)``.
-
-    Returns:
-        (L of shape (M, K) in {0., 1.}, the T_err used).
-    """
-    errors = np.asarray(errors, dtype=np.float64)
-    if errors.ndim != 2:
-        raise ValueError(f"errors must have shape (M, K); got {errors.shape}")
-    if np.isnan(errors).any():
-        raise ValueError("errors L' contain NaN; a snapshot's networks produced NaN outputs")
-    magnitude = np.abs(errors)
-    threshold = float(np.median(magnitude)) if t_err is None else float(t_err)
-    actions = np.asarray(actions)
-    if not discrete and epsilon is None:
-        epsilon = default_epsilon(low, high, actions)
-    match = matches_ensemble(actions, ensemble_actions, discrete=discrete, epsilon=epsilon)
-    # Eq. 4: an error only counts when the member agrees with the ensemble
-    return ((magnitude >= threshold) & match).astype(np.float64), threshold
+# --------------------------------------------------------------------------- Eq. 9, 10
 
 
 def b_vectors(L: np.ndarray, kl: np.ndarray, beta: float) -> np.ndarray:
@@ -134,110 +79,76 @@ def b_matrix(b: np.ndarray) -> np.ndarray:
     return 0.5 * (B + B.T)
 
 
-# --------------------------------------------------------------------------- Eq. 8: the QP
+# --------------------------------------------------------------------------- qp-diverse
 
 
-def _objective(B: np.ndarray, w: np.ndarray) -> float:
-    return float(w @ B @ w)
+def error_cooccurrence(L: np.ndarray) -> np.ndarray:
+    """E = L Lᵀ / |S| (M, M): E_ii the share of states where member i's error counts (Eq. 4),
+    E_ik the share where i's and k's count together. PSD: xᵀEx = ||Lᵀx||² / |S| >= 0."""
+    L = np.asarray(L, dtype=np.float64)
+    E = L @ L.T / L.shape[1]
+    return 0.5 * (E + E.T)
 
 
-def _to_simplex(w: np.ndarray) -> np.ndarray | None:
-    """Clip a solver's tiny negatives and renormalise; None when nothing usable is left."""
-    w = np.where(np.isfinite(w), np.maximum(w, 0.0), 0.0)
-    total = w.sum()
-    return w / total if total > 0 else None
+def diversity_scores(kl_mean: np.ndarray) -> np.ndarray:
+    """k_i = 1/(M-1) sum_{k != i} (KL_ik + KL_ki) / 2 over the state-averaged KL (M, M) -> (M,).
 
-
-def _clarabel(B: np.ndarray) -> np.ndarray | None:
-    """min 1/2 wᵀ(2B)w  s.t.  1ᵀw = 1 (zero cone), w >= 0 (nonnegative cone), interior point."""
-    n = B.shape[0]
-    P = sparse.csc_matrix(np.triu(2.0 * B))
-    A = sparse.csc_matrix(np.vstack([np.ones((1, n)), -np.eye(n)]))
-    b = np.concatenate([[1.0], np.zeros(n)])
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-10
-    cones = [clarabel.ZeroConeT(1), clarabel.NonnegativeConeT(n)]
-    solution = clarabel.DefaultSolver(P, np.zeros(n), A, b, cones, settings).solve()
-    ok = str(solution.status) in ("Solved", "AlmostSolved", "SolverStatus.Solved")
-    return _to_simplex(np.asarray(solution.x, dtype=np.float64)) if ok else None
-
-
-def _kkt_on_support(B: np.ndarray, support: np.ndarray) -> tuple[np.ndarray, float]:
-    """min wᵀBw s.t. 1ᵀw = 1 on the coordinates in `support` (others 0), exactly via lstsq.
-
-    Stationarity 2 B_SS w_S = nu 1 with 1ᵀ w_S = 1. lstsq also handles a singular B_SS: the system
-    is consistent (the objective is bounded below), and it returns a minimiser.
+    Member i's mean symmetric divergence from the others; zero for M = 1.
     """
-    idx = np.flatnonzero(support)
-    k = idx.size
-    kkt = np.zeros((k + 1, k + 1))
-    kkt[:k, :k] = 2.0 * B[np.ix_(idx, idx)]
-    kkt[:k, k] = -1.0
-    kkt[k, :k] = 1.0
-    rhs = np.zeros(k + 1)
-    rhs[k] = 1.0
-    solution = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
-    w = np.zeros(B.shape[0])
-    w[idx] = solution[:k]
-    return w, float(solution[k])
+    kl_mean = np.asarray(kl_mean, dtype=np.float64)
+    n_members = kl_mean.shape[0]
+    if n_members == 1:
+        return np.zeros(1)
+    symmetric = 0.5 * (kl_mean + kl_mean.T)
+    off_diagonal = symmetric.sum(axis=1) - np.diag(symmetric)
+    return off_diagonal / (n_members - 1)
 
 
-def _polish(B: np.ndarray, start: np.ndarray, tol: float = 1e-9) -> np.ndarray | None:
-    """Active-set refinement from a solver's support to a KKT point (machine precision).
+def diverse_weights(
+    L: np.ndarray, kl_mean: np.ndarray, beta: float, ridge: float = DIVERSE_RIDGE
+) -> tuple[np.ndarray, np.ndarray]:
+    """qp-diverse: w = argmin wᵀ(E + lambda I)w - beta kᵀw on the simplex; (w, gradient), (M,).
 
-    KKT on the simplex: g = 2Bw equals nu on the support and g_j >= nu off it, w >= 0.
+    E = ``error_cooccurrence(L)`` (wᵀEw = mean_s (sum_i w_i L_i(s))², the squared ensemble error
+    of Eq. 2 with beta = 0), k = ``diversity_scores(kl_mean)``: the error term stays squared as in
+    the paper, the diversity term is a linear *reward* instead of a squared one. Convex: E is a
+    Gram matrix (PSD, see ``error_cooccurrence``), lambda I with lambda > 0 is positive definite,
+    so P = E + lambda I is positive definite and the objective strictly convex on the convex
+    simplex: one minimiser, which Clarabel finds. The ridge spreads the weight over the members
+    (without it, when L = 0 the objective is linear and all weight goes to one vertex).
+
+    The gradient g = 2(E + lambda I)w - beta k is equal (to nu) on the support and >= nu off it;
+    it ranks the members the optimum leaves at w = 0 (a smaller g is closer to entering).
     """
-    n = B.shape[0]
-    support = start > tol * start.max()
-    for _ in range(2 * n + 2):
-        w, nu = _kkt_on_support(B, support)
-        if w[support].min() < -tol:  # infeasible: drop the most negative coordinate
-            support[np.argmin(np.where(support, w, np.inf))] = False
-            continue
-        w = _to_simplex(w)
-        if w is None:
-            return None
-        gap = 2.0 * B @ w - nu  # >= 0 off the support at an optimum
-        gap[support] = np.inf
-        if gap.min() >= -tol * max(1.0, abs(nu)):
-            return w
-        support[np.argmin(gap)] = True  # the most violated coordinate enters
-    return None
+    ridge = float(ridge)
+    if not np.isfinite(ridge) or ridge <= 0.0:
+        raise ValueError(f"the qp-diverse ridge lambda must be finite and > 0; got {ridge}")
+    E = error_cooccurrence(L)
+    P = E + ridge * np.eye(E.shape[0])
+    q = -float(beta) * diversity_scores(kl_mean)
+    w = solve_simplex_qp(P, q)
+    return w, 2.0 * P @ w + q
 
 
-def solve_weights(B: np.ndarray) -> np.ndarray:
-    """Eq. 8: w = argmin wᵀBw subject to sum(w) = 1, w >= 0; (M,) feasible, never NaN.
+def top_m(w: np.ndarray, m: int, gradient: np.ndarray | None = None) -> list[int]:
+    """Indices of the m largest weights, ascending; weights tied within 1e-9 go to the later one.
 
-    Clarabel (interior point) finds the optimum; an active-set polish on its support makes it exact
-    (also for a singular B: few states, identical snapshots); the better of the two feasible points
-    is returned, uniform weights when B is zero.
+    ``gradient`` (optional, (M,)): among tied weights (e.g. the members a QP left at 0), the
+    smaller gradient of the QP's objective ranks first (ties within 1e-9 of its scale), then the
+    later snapshot.
     """
-    B = np.asarray(B, dtype=np.float64)
-    if B.ndim != 2 or B.shape[0] != B.shape[1] or B.shape[0] == 0:
-        raise ValueError(f"B must be a non-empty square (M, M) matrix; got shape {B.shape}")
-    if not np.isfinite(B).all():
-        raise ValueError("B contains NaN or Inf")
-    n = B.shape[0]
-    uniform = np.full(n, 1.0 / n)
-    scale = np.abs(B).max()
-    if n == 1 or scale == 0.0:
-        return uniform
-    Bs = 0.5 * (B + B.T) / scale  # scaling changes the objective, not the minimiser
-    solver_w = _clarabel(Bs)
-    polished = _polish(Bs, solver_w if solver_w is not None else uniform)
-    candidates = [w for w in (polished, solver_w, uniform) if w is not None]
-    return candidates[int(np.argmin([_objective(Bs, w) for w in candidates]))]
-
-
-def top_m(w: np.ndarray, m: int) -> list[int]:
-    """Indices of the m largest weights, ascending; weights tied within 1e-9 go to the later one."""
     w = np.asarray(w, dtype=np.float64)
+    g = None if gradient is None else np.asarray(gradient, dtype=np.float64)
+    g_atol = 0.0 if g is None else WEIGHT_TIE_ATOL * max(1.0, float(np.abs(g).max()))
     left = list(range(w.size))
     chosen: list[int] = []
     for _ in range(m):
         best = max(w[i] for i in left)
-        pick = max(i for i in left if w[i] >= best - WEIGHT_TIE_ATOL)
+        tied = [i for i in left if w[i] >= best - WEIGHT_TIE_ATOL]
+        if g is not None:
+            least = min(g[i] for i in tied)
+            tied = [i for i in tied if g[i] <= least + g_atol]
+        pick = max(tied)
         chosen.append(pick)
         left.remove(pick)
     return sorted(chosen)
@@ -254,10 +165,16 @@ class SelectorInput:
     returns: np.ndarray  # (M,) recent training return per snapshot (NaN where unknown)
     m: int
     seed: int
+    w_diverse: np.ndarray  # (M,) qp-diverse's weights (``diverse_weights``)
+    gradient_diverse: np.ndarray  # (M,) its objective's gradient at w_diverse (ranks w = 0 ties)
 
 
 def _select_qp(x: SelectorInput) -> list[int]:
     return top_m(x.w, x.m)
+
+
+def _select_qp_diverse(x: SelectorInput) -> list[int]:
+    return top_m(x.w_diverse, x.m, gradient=x.gradient_diverse)
 
 
 def _select_top_return(x: SelectorInput) -> list[int]:
@@ -279,11 +196,53 @@ def _select_random(x: SelectorInput) -> list[int]:
 
 SELECTORS: dict[str, Callable[[SelectorInput], list[int]]] = {
     "qp": _select_qp,
+    "qp-diverse": _select_qp_diverse,
     "top-return": _select_top_return,
     "last-m": _select_last_m,
     "all": _select_all,
     "random": _select_random,
 }
+
+
+@dataclass(frozen=True)
+class ErrorTerms:
+    """Whether the error term of Eq. 4 is alive: the sizes of L' and its two terms (Eq. 7).
+
+    Medians of absolute values; the per-run ones pool every member's states, the per-member ones
+    are NaN (null in JSON) where a learner does not report the term (Q-learners: no pi_loss).
+    """
+
+    error_median_abs: float  # median |L'| over members and states (the default T_err)
+    pi_loss_median_abs: float  # median |pi_loss| = |-log pi(a|s) A(s, a)|
+    v_loss_median_abs: float  # median |V_loss| (the value term before C_v: a TD error)
+    error_median_abs_per_member: np.ndarray  # (M,)
+    pi_loss_median_abs_per_member: np.ndarray  # (M,)
+    v_loss_median_abs_per_member: np.ndarray  # (M,)
+
+
+def _median_abs(values: Sequence[np.ndarray | None]) -> tuple[float, np.ndarray]:
+    per_member = np.array(
+        [np.nan if v is None else float(np.median(np.abs(v))) for v in values], dtype=np.float64
+    )
+    present = [np.abs(np.asarray(v, np.float64)).reshape(-1) for v in values if v is not None]
+    pooled = float(np.median(np.concatenate(present))) if present else float("nan")
+    return pooled, per_member
+
+
+def error_terms(evaluations: Sequence[SnapshotEvaluation]) -> ErrorTerms:
+    """Medians of |L'|, |pi_loss| and |V_loss|, per run and per member."""
+    error, error_each = _median_abs([e.errors for e in evaluations])
+    pi_loss, pi_each = _median_abs([e.pi_loss for e in evaluations])
+    v_loss, v_each = _median_abs([e.v_loss for e in evaluations])
+    return ErrorTerms(error, pi_loss, v_loss, error_each, pi_each, v_each)
+
+
+def _floats(x: Any) -> Any:
+    """JSON has no NaN/Inf: those become null (arrays to nested lists, scalars to float/None)."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim == 0:
+        return float(x) if np.isfinite(x) else None
+    return np.where(np.isfinite(x), x, None).tolist()
 
 
 @dataclass
@@ -295,39 +254,54 @@ class SelectionResult:
     m: int
     beta: float
     chosen: list[int]  # selected snapshot indices (cycle - 1), ascending
-    weights: np.ndarray  # (M,) member weights for the bundle: w for qp, else 1/m on the chosen
+    weights: np.ndarray  # (M,) bundle weights: w (qp), w_diverse (qp-diverse), else 1/m on chosen
     w: np.ndarray  # (M,) QP solution of Eq. 8 (computed for every selector, for comparison)
+    w_diverse: np.ndarray  # (M,) qp-diverse's solution (computed for every selector, likewise)
     B: np.ndarray  # (M, M) Eq. 9
+    E: np.ndarray  # (M, M) qp-diverse's error co-occurrence L Lᵀ / |S|
     kl_mean: np.ndarray  # (M, M) KL_ik averaged over the sampled states
+    diversity: np.ndarray  # (M,) k_i of qp-diverse: mean symmetric KL to the other members
+    ridge: float  # lambda of qp-diverse
     t_err: float
-    epsilon: float | None  # continuous match radius of Eq. 4; None for discrete actions
-    error_rate: np.ndarray  # (M,) mean over states of L_i(s)
-    agreement_rate: np.ndarray  # (M,) share of states where a_i matches a_e
+    epsilon: float | None  # Eq. 4 radius on actions rescaled to [-1, 1]; None for discrete
+    error_rate: np.ndarray  # (M,) share of states with L_i(s) = 1
+    match_rate: np.ndarray  # (M,) share of states where a_i matches a_e
+    terms: ErrorTerms  # medians of |L'|, |pi_loss|, |V_loss|
     returns: np.ndarray  # (M,) recent training return per snapshot
     n_states: int
     objective: float  # wᵀBw at the QP solution
 
     def to_json(self) -> dict[str, Any]:
-        def floats(x: np.ndarray) -> list:  # JSON has no NaN/Inf: those become null
-            return np.where(np.isfinite(x), x, None).tolist()
-
         chosen_returns = self.returns[self.chosen]
         finite = chosen_returns[np.isfinite(chosen_returns)]
+        terms = self.terms
         return {
             "selector": self.selector,
             "strategy": self.strategy,
             "m": self.m,
             "beta": self.beta,
             "chosen": list(self.chosen),
-            "weights": floats(self.weights),
-            "w": floats(self.w),
-            "B": floats(self.B),
-            "kl_mean": floats(self.kl_mean),
+            "weights": _floats(self.weights),
+            "w": _floats(self.w),
+            "w_diverse": _floats(self.w_diverse),
+            "B": _floats(self.B),
+            "E": _floats(self.E),
+            "kl_mean": _floats(self.kl_mean),
+            "diversity": _floats(self.diversity),
+            "ridge": self.ridge,
             "t_err": self.t_err,
             "epsilon": self.epsilon,
-            "error_rate": floats(self.error_rate),
-            "agreement_rate": floats(self.agreement_rate),
-            "returns": floats(self.returns),
+            # is the error term alive? (Eq. 4 and Eq. 7)
+            "error_median_abs": _floats(terms.error_median_abs),
+            "pi_loss_median_abs": _floats(terms.pi_loss_median_abs),
+            "v_loss_median_abs": _floats(terms.v_loss_median_abs),
+            "error_median_abs_per_member": _floats(terms.error_median_abs_per_member),
+            "pi_loss_median_abs_per_member": _floats(terms.pi_loss_median_abs_per_member),
+            "v_loss_median_abs_per_member": _floats(terms.v_loss_median_abs_per_member),
+            "match_rate_overall": float(self.match_rate.mean()),
+            "match_rate": _floats(self.match_rate),
+            "error_rate": _floats(self.error_rate),
+            "returns": _floats(self.returns),
             "mean_return": float(finite.mean()) if finite.size else None,
             "n_states": self.n_states,
             "objective": self.objective,
@@ -376,18 +350,21 @@ def select(
     seed: int = 0,
     t_err: float | None = None,
     epsilon: float | None = None,
+    ridge: float = DIVERSE_RIDGE,
 ) -> SelectionResult:
-    """Run the selection of DESIGN §4 on M snapshot evaluations over the same K states.
+    """Run the selection of Eq. 2-10 (docs/selection.md) on M snapshots over the same K states.
 
     Args:
-        evaluations: per snapshot, its actions, action distribution and errors L'.
+        evaluations: per snapshot, its actions, action distribution and errors L' (and terms).
         returns: per snapshot, its recent training return (None where unknown).
         m: members to select; beta: diversity weight of Eq. 10 in [0, 10].
         selector: a key of SELECTORS; strategy: the ensemble strategy for a_e (default
             majority_vote for discrete actions, average for continuous ones).
         low, high: action bounds (continuous); discrete: the action space kind.
         seed: seeds the vote tie breaks of a_e and the random selector.
-        t_err, epsilon: Eq. 4 overrides (defaults: median |L'|, 0.01 x the box diagonal).
+        t_err, epsilon: Eq. 4 overrides (defaults: median |L'|; 0.01 on actions rescaled to
+            [-1, 1] per dimension).
+        ridge: lambda of qp-diverse (``diverse_weights``).
     """
     n_members = len(evaluations)
     validate(n_members, m, beta, selector)
@@ -400,23 +377,24 @@ def select(
             f"strategy {strategy!r} does not fit a {kind} action space; "
             f"choose from {strategies_for(kind)}"
         )
+    radius = None if discrete else check_epsilon(DEFAULT_EPSILON if epsilon is None else epsilon)
     a_e = ensemble_actions(evaluations, strategy=strategy, low=low, high=high, seed=seed)
     actions = np.stack([np.asarray(e.actions) for e in evaluations])
     errors = np.stack([np.asarray(e.errors, dtype=np.float64).reshape(-1) for e in evaluations])
-    radius = None
-    if not discrete:
-        radius = default_epsilon(low, high, actions) if epsilon is None else float(epsilon)
-    L, threshold = error_indicator(
-        errors, actions, a_e, discrete=discrete, t_err=t_err, epsilon=radius
-    )
-    agreement = matches_ensemble(actions, a_e, discrete=discrete, epsilon=radius)
+    bounds = {"epsilon": radius, "low": low, "high": high}
+    L, threshold = error_indicator(errors, actions, a_e, discrete=discrete, t_err=t_err, **bounds)
+    match = matches_ensemble(actions, a_e, discrete=discrete, **bounds)
     kl = pairwise_kl([e.distribution for e in evaluations])  # (M, M, K)
+    kl_mean = kl.mean(axis=2)
     B = b_matrix(b_vectors(L, kl, beta))
     w = solve_weights(B)
+    w_diverse, gradient = diverse_weights(L, kl_mean, beta, ridge)
     returns_arr = np.array([np.nan if r is None else float(r) for r in returns], dtype=np.float64)
-    chosen = SELECTORS[selector](SelectorInput(w, returns_arr, m, seed))
+    chosen = SELECTORS[selector](SelectorInput(w, returns_arr, m, seed, w_diverse, gradient))
     if selector == "qp":
         weights = w.copy()
+    elif selector == "qp-diverse":
+        weights = w_diverse.copy()
     else:
         weights = np.zeros(n_members)
         weights[chosen] = 1.0 / len(chosen)
@@ -428,13 +406,18 @@ def select(
         chosen=chosen,
         weights=weights,
         w=w,
+        w_diverse=w_diverse,
         B=B,
-        kl_mean=kl.mean(axis=2),
+        E=error_cooccurrence(L),
+        kl_mean=kl_mean,
+        diversity=diversity_scores(kl_mean),
+        ridge=float(ridge),
         t_err=threshold,
         epsilon=radius,
         error_rate=L.mean(axis=1),
-        agreement_rate=agreement.mean(axis=1),
+        match_rate=match.mean(axis=1),
+        terms=error_terms(evaluations),
         returns=returns_arr,
         n_states=int(errors.shape[1]),
-        objective=_objective(B, w),
+        objective=objective(B, w),
     )

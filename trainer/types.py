@@ -1,4 +1,4 @@
-"""Types shared by the learners and policy selection (DESIGN §4)."""
+"""Types shared by the learners and policy selection."""
 
 from __future__ import annotations
 
@@ -33,8 +33,15 @@ class ActionDistribution(NamedTuple):
 
 
 class SnapshotEvaluation(NamedTuple):
-    """What selection needs of one snapshot on the sampled transitions."""
+    """What selection needs of one snapshot on the sampled transitions.
+
+    ``pi_loss`` and ``v_loss`` are the two terms of Eq. 7 (L' = pi_loss + C_v * V_loss), kept so
+    the selection result can show whether each is alive; ``v_loss`` alone for Q-learners (their
+    L' is the TD error), None where a learner does not split its error.
+    """
 
     actions: np.ndarray  # deterministic actions a_i(s): (K,) int or (K, *action_shape) env units
     distribution: ActionDistribution
     errors: np.ndarray  # (K,) the learner's total error L'_i(s) on each logged transition
+    pi_loss: np.ndarray | None = None  # (K,) -log pi(a|s) * A(s, a) of Eq. 6
+    v_loss: np.ndarray | None = None  # (K,) the value term of Eq. 7 (a TD error), before C_v

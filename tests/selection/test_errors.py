@@ -11,8 +11,8 @@ import torch
 from stable_baselines3 import A2C
 from stable_baselines3.common.noise import NormalActionNoise
 
-from trainer.errors import EVALUATORS, evaluate_snapshot, exploration_sigma, normalize_observations
-from trainer.learners import ALGOS
+from trainer.errors import EVALUATORS, evaluate_snapshot, normalize_observations
+from trainer.learners import ALGOS, DEFAULT_EXPLORATION_SIGMA, exploration_sigma
 from trainer.types import Transitions
 
 
@@ -155,13 +155,17 @@ def test_dqn_error_is_the_td_error() -> None:
 
 
 def test_td3_distribution_uses_the_exploration_sigma() -> None:
+    from stable_baselines3.common.noise import VectorizedActionNoise
+
     model, env = make_model("td3", "Pendulum-v1")
-    np.testing.assert_allclose(exploration_sigma(model, 1), [0.3])
+    assert exploration_sigma(model) == pytest.approx(0.3)
     ev = evaluate_snapshot(model, "td3", random_transitions(env, 10))
     np.testing.assert_allclose(ev.distribution.log_std, np.log(0.3))
     assert np.abs(ev.distribution.mean).max() <= 1.0  # the [-1, 1] scale of the actor
+    model.action_noise = VectorizedActionNoise(model.action_noise, 3)  # SB3 does so for n_envs > 1
+    assert exploration_sigma(model) == pytest.approx(0.3)
     model.action_noise = None
-    np.testing.assert_allclose(exploration_sigma(model, 2), [0.1, 0.1])
+    assert exploration_sigma(model) == DEFAULT_EXPLORATION_SIGMA == 0.1
 
 
 def test_unknown_algorithm_and_empty_transitions() -> None:

@@ -1,4 +1,5 @@
-"""solve_weights (Eq. 8) against an exact active-set enumeration; top_m's tie rule."""
+"""solve_weights (Eq. 8) and solve_simplex_qp (with a linear term, qp-diverse's) against an exact
+active-set enumeration; top_m's tie rule."""
 
 from __future__ import annotations
 
@@ -7,16 +8,19 @@ import itertools
 import numpy as np
 import pytest
 
+from trainer.qp import solve_simplex_qp
 from trainer.selection import b_matrix, solve_weights, top_m
 
 
-def enumerate_qp(B: np.ndarray) -> float:
-    """min wᵀBw on the simplex by brute force: the KKT point of every support, feasible ones only.
+def enumerate_qp(B: np.ndarray, q: np.ndarray | None = None) -> float:
+    """min wᵀBw (+ qᵀw) on the simplex by brute force: the KKT point of every support, feasible
+    ones only.
 
     The optimum of minimal support is the unique minimiser on its face's affine hull, so lstsq on
     that support finds it; taking the least objective over all feasible supports is exact.
     """
     n = B.shape[0]
+    q = np.zeros(n) if q is None else q
     best = np.inf
     for size in range(1, n + 1):
         for support in itertools.combinations(range(n), size):
@@ -26,13 +30,14 @@ def enumerate_qp(B: np.ndarray) -> float:
             kkt[:size, size] = -1.0
             kkt[size, :size] = 1.0
             rhs = np.zeros(size + 1)
+            rhs[:size] = -q[idx]
             rhs[size] = 1.0
             sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
             if np.linalg.norm(kkt @ sol - rhs) > 1e-9 or sol[:size].min() < -1e-12:
                 continue
             w = np.zeros(n)
             w[idx] = sol[:size]
-            best = min(best, float(w @ B @ w))
+            best = min(best, float(w @ B @ w + q @ w))
     return best
 
 
@@ -134,9 +139,10 @@ def test_either_stage_alone_still_finds_the_optimum(
     monkeypatch: pytest.MonkeyPatch, broken: str
 ) -> None:
     """Solver failure: the active-set polish from uniform weights; polish failure: the solver's."""
+    import trainer.qp as qp
     import trainer.selection as selection
 
-    monkeypatch.setattr(selection, broken, lambda *args, **kwargs: None)
+    monkeypatch.setattr(qp, broken, lambda *args, **kwargs: None)
     for seed in range(20):
         rng = np.random.default_rng(seed)
         n = int(rng.integers(2, 9))
@@ -148,3 +154,31 @@ def test_either_stage_alone_still_finds_the_optimum(
             assert w.min() >= 0 and abs(w.sum() - 1) < 1e-12 and np.isfinite(w).all()
             best = enumerate_qp(B)
             assert w @ B @ w <= best + 1e-7 * max(abs(best), np.abs(B).max())
+
+
+@pytest.mark.parametrize("seed", range(24))
+def test_linear_term_matches_enumeration(seed: int) -> None:
+    """min wᵀPw + qᵀw on the simplex (qp-diverse's form): the optimum, for singular P too."""
+    rng = np.random.default_rng(500 + seed)
+    n = int(rng.integers(2, 8))
+    P = random_psd(rng, n, int(rng.integers(1, n + 2)), scale=float(rng.choice([1e-3, 1.0, 50.0])))
+    if seed % 3 == 0:
+        P = P + np.eye(n)  # the ridge of qp-diverse
+    q = rng.normal(size=n) * float(rng.choice([0.01, 1.0, 30.0]))
+    w = solve_simplex_qp(P, q)
+    assert w.min() >= 0.0 and abs(w.sum() - 1.0) <= 1e-12 and np.isfinite(w).all()
+    best = enumerate_qp(P, q)
+    got = float(w @ P @ w + q @ w)
+    assert got <= best + 1e-9 * max(1.0, abs(best)), (got, best)
+
+
+def test_linear_term_known_solutions() -> None:
+    # P = I, q = -k: w is the Euclidean projection of k / 2 onto the simplex
+    np.testing.assert_allclose(solve_simplex_qp(np.eye(3), -np.array([2.0, 1.0, 0.0])),
+                               [0.75, 0.25, 0.0], atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(solve_simplex_qp(np.zeros((3, 3)), np.array([1.0, -1.0, 0.0])),
+                               [0.0, 1.0, 0.0], atol=1e-9)  # linear: the best vertex  # fmt: skip
+    with pytest.raises(ValueError, match="linear term must have shape"):
+        solve_simplex_qp(np.eye(2), np.zeros(3))
+    with pytest.raises(ValueError, match="NaN or Inf"):
+        solve_simplex_qp(np.eye(2), np.array([np.inf, 0.0]))

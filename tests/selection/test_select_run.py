@@ -200,3 +200,101 @@ def test_every_learner_end_to_end(algo: str, tmp_path: Path) -> None:
     assert selection["algo"] == algo and len(selection["chosen"]) == 1
     assert np.isfinite(selection["B"]).all() and sum(selection["w"]) == pytest.approx(1.0)
     assert len(load_bundle(out).members) == 1
+
+
+def check_error_terms(selection: dict, n_members: int) -> None:
+    """selection.json says whether Eq. 4's error term is alive (medians, T_err, match rates)."""
+    for key in ("error_median_abs", "pi_loss_median_abs", "v_loss_median_abs", "t_err"):
+        assert selection[key] > 0, key
+    assert selection["t_err"] == pytest.approx(selection["error_median_abs"])  # default T_err
+    for key in ("match_rate", "error_rate", "pi_loss_median_abs_per_member",
+                "v_loss_median_abs_per_member", "error_median_abs_per_member"):  # fmt: skip
+        assert len(selection[key]) == n_members, key
+    match, error = np.array(selection["match_rate"]), np.array(selection["error_rate"])
+    assert ((match >= 0) & (match <= 1)).all() and (error <= match + 1e-12).all()  # L=1 => match
+    assert selection["match_rate_overall"] == pytest.approx(match.mean())
+
+
+def test_selection_reports_the_error_terms(a2c_run: Path, sac_run: Path, tmp_path: Path) -> None:
+    selection = json.loads((a2c_run / "bundle" / "selection.json").read_text())
+    check_error_terms(selection, 5)
+    summary = json.loads((a2c_run / "bundle" / "manifest.json").read_text())["selection"]
+    for key in ("pi_loss_median_abs", "v_loss_median_abs", "t_err", "match_rate_overall"):
+        assert summary[key] == selection[key], key
+    assert summary["match_rate"] == selection["match_rate"]
+    assert summary["error_rate"] == selection["error_rate"]
+    out = select_and_export(sac_run, members=2, out_dir=tmp_path / "b", progress=False)
+    check_error_terms(json.loads((out / "selection.json").read_text()), 3)
+
+
+def test_epsilon_is_the_papers_on_rescaled_actions(sac_run: Path, tmp_path: Path) -> None:
+    """Default 0.01 (on actions rescaled to [-1, 1]), --epsilon overrides it and is recorded; a
+    wider radius can only match more often."""
+    narrow = select_and_export(sac_run, members=2, out_dir=tmp_path / "a", progress=False)
+    narrow = json.loads((narrow / "selection.json").read_text())
+    assert narrow["epsilon"] == 0.01
+    argv = ["select", str(sac_run), "--quiet", "--epsilon", "1.5", "--out", str(tmp_path / "b")]
+    assert main(argv) == 0
+    wide = json.loads((tmp_path / "b" / "selection.json").read_text())
+    assert wide["epsilon"] == 1.5
+    assert json.loads((tmp_path / "b" / "manifest.json").read_text())["selection"]["epsilon"] == 1.5
+    assert wide["match_rate_overall"] >= narrow["match_rate_overall"]
+    assert wide["match_rate_overall"] > 0.5  # 1.5 of the [-1, 1] range: nearly every state
+    for bad in ("0", "-1", "nan"):
+        argv = ["select", str(sac_run), "--quiet", "--epsilon", bad, "--out", str(tmp_path / "x")]
+        assert main(argv) == 2
+    assert not (tmp_path / "x").exists()
+
+
+def test_train_keeps_epsilon_in_the_run_config(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    argv = ["train", "Pendulum-v1", "--algo", "td3", "--timesteps", "200", "--cycles", "2",
+            "--members", "1", "--epsilon", "0.2", "--set", "learning_starts=20",
+            "--set", "policy_kwargs.net_arch=[8,8]", "--n-envs", "1", "--no-progress",
+            "--out", str(run_dir)]  # fmt: skip
+    assert main(argv) == 0
+    assert json.loads((run_dir / "config.json").read_text())["epsilon"] == 0.2
+    assert json.loads((run_dir / "bundle" / "selection.json").read_text())["epsilon"] == 0.2
+    # seerl select defaults to the run's own epsilon
+    assert main(["select", str(run_dir), "--quiet", "--out", str(tmp_path / "again")]) == 0
+    assert json.loads((tmp_path / "again" / "selection.json").read_text())["epsilon"] == 0.2
+    bad = [*argv[:-1], str(tmp_path / "bad")]
+    bad[bad.index("0.2")] = "0"
+    assert main(bad) == 2 and not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("run", ["a2c_run", "sac_run"])
+def test_qp_diverse_end_to_end(run: str, tmp_path: Path, request: pytest.FixtureRequest) -> None:
+    from trainer.qp import solve_simplex_qp
+    from trainer.selection import diversity_scores, top_m
+
+    run_dir = request.getfixturevalue(run)
+    out = tmp_path / "diverse"
+    argv = ["select", str(run_dir), "--selector", "qp-diverse", "--members", "2", "--beta", "1.5"]
+    assert main([*argv, "--quiet", "--out", str(out)]) == 0
+    selection = json.loads((out / "selection.json").read_text())
+    manifest = json.loads((out / "manifest.json").read_text())
+    w = np.array(selection["w_diverse"])
+    assert selection["selector"] == "qp-diverse" and len(selection["chosen"]) == 2
+    assert w.min() >= 0 and w.sum() == pytest.approx(1.0)
+    assert selection["weights"] == selection["w_diverse"]
+    assert [m["weight"] for m in manifest["members"]] == pytest.approx(selection["w_diverse"])
+    assert [m["index"] for m in manifest["members"] if m["selected"]] == selection["chosen"]
+    # the weights are the convex QP's solution on the written E and KL
+    kl_mean, E = np.array(selection["kl_mean"]), np.array(selection["E"])
+    k = diversity_scores(kl_mean)
+    np.testing.assert_allclose(selection["diversity"], k)
+    P, q = E + selection["ridge"] * np.eye(len(w)), -1.5 * k
+    np.testing.assert_allclose(w, solve_simplex_qp(P, q), atol=1e-9)
+    assert selection["chosen"] == top_m(w, 2, 2.0 * P @ w + q)
+    assert len(load_bundle(out).members) == 2
+
+
+def test_each_member_is_evaluated_with_its_own_learner(a2c_run: Path, tmp_path: Path) -> None:
+    """The formula follows the snapshot's own algorithm (a mixed run has several), else the run's."""
+    run_dir = copy_run(a2c_run, tmp_path)
+    record_file = run_dir / "snapshots" / "cycle-2" / "snapshot.json"
+    record = json.loads(record_file.read_text())
+    record_file.write_text(json.dumps({**record, "algo": "no-such-learner"}))
+    with pytest.raises(ValueError, match="no error formula for 'no-such-learner'"):
+        select_and_export(run_dir, out_dir=tmp_path / "b", progress=False)

@@ -7,12 +7,13 @@ import json
 import numpy as np
 import pytest
 
+from trainer.indicator import DEFAULT_EPSILON, action_half_range
 from trainer.selection import (
     SELECTORS,
     b_matrix,
     b_vectors,
-    default_epsilon,
     error_indicator,
+    matches_ensemble,
     select,
     solve_weights,
 )
@@ -31,20 +32,42 @@ def test_indicator_discrete_with_median_threshold() -> None:
     np.testing.assert_array_equal(L, [[1, 1, 0], [1, 0, 0]])
 
 
-def test_indicator_continuous_epsilon_is_a_fraction_of_the_box_diagonal() -> None:
-    low, high = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
-    actions = np.zeros((2, 2, 2))
-    assert default_epsilon(low, high, actions) == pytest.approx(0.01 * np.sqrt(8.0))
-    a_e = np.zeros((2, 2))
-    actions[0, 0] = [0.02, 0.0]  # inside 0.0283
-    actions[0, 1] = [0.021, 0.021]  # outside
-    actions[1, 0] = [0.0, -0.028]  # inside
-    actions[1, 1] = [0.03, 0.0]  # outside
-    L, _ = error_indicator(np.ones((2, 2)), actions, a_e, discrete=False, low=low, high=high)
-    np.testing.assert_array_equal(L, [[1, 0], [1, 0]])
-    # unbounded dimensions use the members' spread
-    spread = default_epsilon(np.array([-np.inf, -1.0]), np.array([np.inf, 1.0]), actions)
-    assert spread == pytest.approx(0.01 * np.hypot(0.03, 2.0))
+def test_indicator_continuous_epsilon_is_absolute_on_actions_rescaled_per_dimension() -> None:
+    """Eq. 4 as the paper: ||a_i - a_e|| < 0.01 on actions rescaled to [-1, 1] per dimension.
+
+    Box [-2, 2] x [0, 10]: a difference of 0.015 env units in dimension 0 is 0.0075 rescaled
+    (a match), 0.06 in dimension 1 is 0.012 rescaled (no match), though both are far inside
+    0.01 x the box diagonal (0.108).
+    """
+    low, high = np.array([-2.0, 0.0]), np.array([2.0, 10.0])
+    a_e = np.array([[0.0, 5.0], [1.0, 1.0], [-1.0, 9.0]])
+    actions = np.repeat(a_e[None], 2, axis=0)  # (M=2, K=3, d=2)
+    actions[0, 0] += [0.015, 0.0]  # rescaled 0.0075 -> match
+    actions[0, 1] += [0.0, 0.06]  # rescaled 0.012 -> no match
+    actions[0, 2] += [0.014, 0.035]  # rescaled hypot(0.007, 0.007) = 0.0099 -> match
+    actions[1, 0] += [0.03, 0.0]  # rescaled 0.015 -> no match
+    actions[1, 2] += [0.0, -0.049]  # rescaled 0.0098 -> match; actions[1, 1] is a_e itself
+    kwargs = {"discrete": False, "low": low, "high": high}
+    L, _ = error_indicator(np.ones((2, 3)), actions, a_e, t_err=0.0, **kwargs)
+    np.testing.assert_array_equal(L, [[1, 0, 1], [0, 1, 1]])
+    np.testing.assert_array_equal(
+        matches_ensemble(actions, a_e, epsilon=DEFAULT_EPSILON, **kwargs), L.astype(bool)
+    )
+    # a wider radius admits the rest
+    L, _ = error_indicator(np.ones((2, 3)), actions, a_e, t_err=0.0, epsilon=0.02, **kwargs)
+    np.testing.assert_array_equal(L, np.ones((2, 3)))
+    np.testing.assert_allclose(action_half_range(low, high, actions.reshape(-1, 2)), [2.0, 5.0])
+    # a dimension without finite bounds is rescaled by the compared actions' spread
+    spread = action_half_range(np.array([-np.inf, 0.0]), np.array([np.inf, 10.0]), a_e)
+    np.testing.assert_allclose(spread, [1.0, 5.0])  # (1 - -1) / 2
+    assert DEFAULT_EPSILON == 0.01
+
+
+@pytest.mark.parametrize("epsilon", [0.0, -0.01, float("nan"), float("inf")])
+def test_indicator_rejects_a_bad_epsilon(epsilon: float) -> None:
+    with pytest.raises(ValueError, match="epsilon must be a finite distance > 0"):
+        error_indicator(np.ones((1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1)), discrete=False,
+                        low=-np.ones(1), high=np.ones(1), epsilon=epsilon)  # fmt: skip
 
 
 def test_indicator_rejects_nan() -> None:

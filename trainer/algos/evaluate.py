@@ -55,8 +55,9 @@ def rainbow_terms(model, obs, next_obs, actions, rewards, not_done, gamma) -> Sn
     next_q = target.q_values(next_obs, noise=False).gather(1, next_a).squeeze(1)
     td = rewards + gamma * not_done * next_q - q.gather(1, actions).squeeze(1)
     logits = q.cpu().numpy()
+    td = td.cpu().numpy()
     return SnapshotEvaluation(
-        logits.argmax(axis=1), ActionDistribution("categorical", logits=logits), td.cpu().numpy()
+        logits.argmax(axis=1), ActionDistribution("categorical", logits=logits), td, v_loss=td
     )
 
 
@@ -76,6 +77,8 @@ def acer_terms(model, obs, next_obs, actions, rewards, not_done, gamma) -> Snaps
         out.argmax(axis=1),
         ActionDistribution("categorical", logits=out),
         (critic + policy).cpu().numpy(),
+        pi_loss=policy.cpu().numpy(),
+        v_loss=critic.cpu().numpy(),
     )
 
 
