@@ -220,14 +220,18 @@ def build_parser(command: str = "select") -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--selector", choices=sorted(SELECTORS), default=None,
-        help="how members are chosen (default: the run's selector, qp unless changed)",
+        help="how members are chosen: qp = the paper's QP (Eq. 8), qp-diverse = its convex "
+        "variant that rewards diversity (docs/selection.md), or a baseline (default: the run's "
+        "selector, qp unless changed)",
     )  # fmt: skip
     parser.add_argument(
         "--strategy", default=None,
         help="ensemble strategy for the ensemble action a_e and the bundle default (default: "
         "majority_vote for discrete, average for continuous actions)",
     )  # fmt: skip
-    parser.add_argument("--seed", type=int, default=0, help="seed of vote ties and 'random'")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of vote ties, SAC's sampled actions and 'random'"
+    )
     parser.add_argument(
         "--t-err", type=float, default=None,
         help="T_err of Eq. 4 (default: the median |L'| over members and states)",
