@@ -296,5 +296,5 @@ def test_each_member_is_evaluated_with_its_own_learner(a2c_run: Path, tmp_path: 
     record_file = run_dir / "snapshots" / "cycle-2" / "snapshot.json"
     record = json.loads(record_file.read_text())
     record_file.write_text(json.dumps({**record, "algo": "no-such-learner"}))
-    with pytest.raises(ValueError, match="no error formula for 'no-such-learner'"):
+    with pytest.raises(ValueError, match="unknown algorithm 'no-such-learner'"):
         select_and_export(run_dir, out_dir=tmp_path / "b", progress=False)
