@@ -21,6 +21,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "trainer.cli",
         "train one agent with a cyclic cosine learning rate; write snapshots and a bundle",
     ),
+    "presets": (
+        "trainer.cli",
+        "print the hyperparameters a training run would use (RL Zoo's per env id), with sources",
+    ),
     "select": (
         "trainer.select_run",
         "re-run policy selection on a run directory and write a new bundle",

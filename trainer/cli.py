@@ -1,11 +1,14 @@
-"""``seerl train`` (DESIGN §8): train with Eq. 1, snapshot every cycle, select, write the bundle."""
+"""``seerl train``: train with Eq. 1, snapshot every cycle, select, write the bundle; and
+``seerl presets``: the settings such a run resolves to, each with its source, as JSON."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
 import errno
+import json
 import shutil
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -14,7 +17,7 @@ import tomllib
 from seerl.cli import CommandError
 from trainer.config import BASELINES, coerce_value
 from trainer.learners import ALGOS
-from trainer.presets import set_nested
+from trainer.presets import Layer, set_nested
 
 SELECTORS = ("qp", "top-return", "last-m", "all", "random")
 
@@ -29,7 +32,52 @@ class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
+PRESETS_EPILOG = (
+    "Sources, later ones winning: project defaults; RL Zoo's tuned entry of ENV_ID "
+    "(rl_zoo3/hyperparams/ALGO.yml of the installed rl-zoo3; another version's entry when the zoo "
+    "lists only that, the generic 'atari' entry for Atari envs) or, for Rainbow/ACER/ACKTR and "
+    "envs the zoo lacks, the project's preset per env family (trainer/presets.py); then --config, "
+    "then --set. RL Zoo keys the trainer cannot honour are refused with a message; informational "
+    'ones are listed with "ignored" and the reason. See docs/presets.md.'
+)
+
+
+def _add_settings_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="TOML file of preset overrides (keys as for --set; tables nest)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a preset entry, e.g. n_steps=16 or policy_kwargs.net_arch=[64,64]",
+    )
+
+
+def build_presets_parser(command: str = "presets") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=f"seerl {command}",
+        description=(
+            "Print the hyperparameters `seerl train ENV_ID --algo ALGO` would use, as JSON: "
+            '{"key": {"value": ..., "source": ...}}.'
+        ),
+        formatter_class=_DefaultsFormatter,
+        epilog=PRESETS_EPILOG,
+    )
+    parser.add_argument("env_id", metavar="ENV_ID", help="gymnasium env id, e.g. LunarLander-v3")
+    parser.add_argument("--algo", choices=sorted(ALGOS), required=True, help="base learner")
+    _add_settings_arguments(parser)
+    return parser
+
+
 def build_parser(command: str = "train") -> argparse.ArgumentParser:
+    if command == "presets":
+        return build_presets_parser(command)
     parser = argparse.ArgumentParser(
         prog=f"seerl {command}",
         description=(
@@ -38,9 +86,10 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         ),
         formatter_class=_DefaultsFormatter,
         epilog=(
-            "Hyperparameters come from RL Zoo presets per algorithm and env family (classic, "
-            "mujoco, atari; trainer/presets.py), then --config, then --set. Default alpha_0 "
-            "without a preset: "
+            PRESETS_EPILOG
+            + " `seerl presets ENV_ID --algo ALGO` prints them; the run logs them and keeps them "
+            "in RUN_DIR/config.json. A zoo schedule lin_A gives alpha_0 = A for SEERL; plain and B1 "
+            "runs keep the schedule. Default alpha_0 without a preset: "
             + ", ".join(f"{name} {spec.lr_max:g}" for name, spec in sorted(ALGOS.items()))
             + "."
         ),
@@ -93,39 +142,53 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         default=1,
         help="torch CPU threads (default 1: small nets train faster on one thread per process)",
     )
-    parser.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        metavar="FILE.toml",
-        help="TOML file of preset overrides (keys as for --set; tables nest)",
-    )
-    parser.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a preset entry, e.g. n_steps=16 or policy_kwargs.net_arch=[64,64]",
-    )
+    _add_settings_arguments(parser)
     return parser
 
 
-def parse_settings(config_file: Path | None, assignments: list[str]) -> dict:
-    """--config FILE.toml then --set KEY=VALUE pairs (later wins) as one nested dict."""
-    settings: dict = {}
+def parse_setting_layers(config_file: Path | None, assignments: list[str]) -> list[Layer]:
+    """--config FILE.toml and --set KEY=VALUE pairs as source-labelled layers (later wins)."""
+    layers: list[Layer] = []
     if config_file is not None:
         if not config_file.is_file():
             raise FileNotFoundError(f"--config {config_file}: no such file")
         try:
-            settings = tomllib.loads(config_file.read_text())
+            layers.append((f"--config {config_file}", tomllib.loads(config_file.read_text())))
         except tomllib.TOMLDecodeError as exc:
             raise ValueError(f"--config {config_file}: not valid TOML ({exc})") from exc
+    assigned: dict = {}
     for item in assignments:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
-        set_nested(settings, key.strip(), coerce_value(value.strip()))
-    return settings
+        set_nested(assigned, key.strip(), coerce_value(value.strip()))
+    if assigned:
+        layers.append(("--set", assigned))
+    return layers
+
+
+def run_presets(args: argparse.Namespace) -> int:
+    """``seerl presets``: the resolved table on stdout (a zoo entry of another version, or none,
+    is logged on stderr by trainer.presets)."""
+    from trainer.envs import env_family
+    from trainer.presets import resolve_settings
+
+    layers = parse_setting_layers(args.config, args.set)
+    resolved = resolve_settings(args.env_id, args.algo, env_family(args.env_id), layers)
+    print(json.dumps(resolved.table(), indent=2))
+    return 0
+
+
+def log_settings(config) -> None:
+    """The run's resolved settings and their sources, on stderr at the start of training."""
+    from trainer.presets import format_table
+
+    if config.resolved_settings:
+        print(
+            f"seerl train: {config.algo} on {config.env_id}, settings and sources:\n"
+            + format_table(config.resolved_settings),
+            file=sys.stderr,
+        )
 
 
 def _check_out(out: Path, force: bool) -> None:
@@ -153,6 +216,8 @@ def _disk_full_is_a_user_error(run_dir: Path) -> Iterator[None]:
 
 
 def run(command: str, args: argparse.Namespace) -> int:
+    if command == "presets":
+        return run_presets(args)
     import torch
 
     from trainer.run import load_config
@@ -190,13 +255,14 @@ def run(command: str, args: argparse.Namespace) -> int:
             n_envs=args.n_envs,
             baseline=args.baseline,
             selector=args.selector,
-            settings=parse_settings(args.config, args.set),
+            layers=parse_setting_layers(args.config, args.set),
             tensorboard=args.tensorboard,
             progress_bar=not args.no_progress,
         )
         members = config.members
         if run_dir.exists() and args.force:
             shutil.rmtree(run_dir)
+    log_settings(config)
     torch.set_num_threads(args.torch_threads)
     with _disk_full_is_a_user_error(run_dir):
         train(config, run_dir, resume=args.resume is not None)

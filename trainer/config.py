@@ -23,6 +23,7 @@ class TrainConfig:
     timesteps: int  # T, env steps of the whole run (all cycles)
     cycles: int = 5  # M, cycles = snapshots
     lr_max: float | None = None  # alpha_0 of Eq. 1; None: the preset's rate
+    lr_schedule: str = "constant"  # the preset's own schedule of lr_max (plain/B1): constant|linear
     members: int = 3  # m, members the selection keeps
     seed: int = 0  # seeds the learner, the envs and the transition reservoir
     n_envs: int | None = None  # parallel envs (DummyVecEnv); None: the preset's
@@ -38,12 +39,15 @@ class TrainConfig:
     action_noise_sigma: float | None = (
         None  # TD3/DDPG Gaussian exploration noise (fraction of range)
     )
+    action_noise_type: str = "normal"  # TD3/DDPG noise process: normal | ornstein-uhlenbeck
     reservoir_size: int = 10_000  # K, transitions sampled uniformly over the run
     perturb_updates: int = 10  # B3: updates per cycle start whose gradients are randomised
     logs_per_cycle: int = 10  # progress.csv rows per cycle (at least)
     tensorboard: bool = False  # also write TensorBoard logs to RUN_DIR/tb
     progress_bar: bool = True  # tqdm bar with cycle, lr and recent return
     seerl_version: str = __version__  # the SEERL that wrote the run
+    # the resolved settings, {key: {"value", "source"}} as `seerl presets` prints them
+    resolved_settings: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)

@@ -30,7 +30,9 @@ def env_family(env_id: str) -> str:
     try:
         spec = gym.spec(env_id)
     except gym.error.Error as exc:
-        raise ValueError(f"unknown env {env_id!r}: {exc}") from exc
+        spec = _legacy_atari_spec(env_id)  # PongNoFrameskip-v4 & co. register with ale-py
+        if spec is None:
+            raise ValueError(f"unknown env {env_id!r}: {exc}") from exc
     entry = str(spec.entry_point)
     if env_id.startswith("ALE/") or "ale_py" in entry:
         return "atari"
@@ -39,9 +41,27 @@ def env_family(env_id: str) -> str:
     return "classic"
 
 
-def default_env_spec(env_id: str, family: str) -> dict:
-    """The env spec of the manifest: Atari preprocessing + 4-frame stack, else the plain env."""
-    return atari_spec(env_id) if family == "atari" else plain_spec(env_id)
+def _legacy_atari_spec(env_id: str):
+    """gymnasium's spec of ``env_id`` once ale-py's envs are registered; None if still unknown."""
+    import gymnasium as gym
+
+    try:
+        import ale_py
+    except ImportError:
+        return None
+    gym.register_envs(ale_py)
+    try:
+        return gym.spec(env_id)
+    except gym.error.Error:
+        return None
+
+
+def default_env_spec(env_id: str, family: str, *, frame_stack: int | None = None) -> dict:
+    """The env spec of the manifest: Atari preprocessing + frame stack (4 unless the preset says
+    otherwise), else the plain env."""
+    if family == "atari":
+        return atari_spec(env_id, frame_stack=4 if frame_stack is None else int(frame_stack))
+    return plain_spec(env_id)
 
 
 class TransitionRecorder(VecEnvWrapper):

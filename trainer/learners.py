@@ -83,13 +83,45 @@ def check_algo_fits(algo: str, action_space: Any) -> AlgoSpec:
     return spec
 
 
-ACTIVATION_FNS = {"tanh": "Tanh", "relu": "ReLU", "elu": "ELU", "leaky_relu": "LeakyReLU"}
+# JSON names of policy_kwargs classes -> torch / SB3 classes (RL Zoo's nn.ReLU etc. are read into
+# these names by trainer.zoo).
+ACTIVATION_FNS = {
+    "tanh": "Tanh",
+    "relu": "ReLU",
+    "elu": "ELU",
+    "leaky_relu": "LeakyReLU",
+    "gelu": "GELU",
+    "silu": "SiLU",
+    "selu": "SELU",
+}
+OPTIMIZERS = {
+    "Adam": "torch.optim.Adam",
+    "AdamW": "torch.optim.AdamW",
+    "RMSprop": "torch.optim.RMSprop",
+    "SGD": "torch.optim.SGD",
+    "RMSpropTFLike": "stable_baselines3.common.sb2_compat.rmsprop_tf_like.RMSpropTFLike",
+}
 
 
-def sb3_kwargs(hyperparameters: dict, *, algo: str, action_space: Any) -> dict:
-    """JSON hyperparameters -> SB3 constructor kwargs (activation names to classes, noise)."""
+def _import(path: str) -> type:
+    import importlib
+
+    module, _, name = path.rpartition(".")
+    return getattr(importlib.import_module(module), name)
+
+
+def sb3_kwargs(
+    hyperparameters: dict, *, algo: str, action_space: Any, usual_schedules: bool = False
+) -> dict:
+    """JSON hyperparameters -> SB3 constructor kwargs (class names to classes, noise, schedules).
+
+    ``clip_range``/``clip_range_vf`` written as RL Zoo's ``lin_<x>`` decay linearly when
+    ``usual_schedules`` (plain and B1 runs), else stay at ``x`` (SEERL cycles only the rate).
+    """
     import numpy as np
     from torch import nn
+
+    from trainer.schedule import scheduled_setting
 
     kwargs = dict(hyperparameters)
     policy_kwargs = dict(kwargs.pop("policy_kwargs", None) or {})
@@ -98,13 +130,31 @@ def sb3_kwargs(hyperparameters: dict, *, algo: str, action_space: Any) -> dict:
         if act.lower() not in ACTIVATION_FNS:
             raise ValueError(f"unknown activation_fn {act!r}; choose from {sorted(ACTIVATION_FNS)}")
         policy_kwargs["activation_fn"] = getattr(nn, ACTIVATION_FNS[act.lower()])
+    optimizer = policy_kwargs.get("optimizer_class")
+    if isinstance(optimizer, str):
+        if optimizer not in OPTIMIZERS:
+            raise ValueError(
+                f"unknown optimizer_class {optimizer!r}; choose from {sorted(OPTIMIZERS)}"
+            )
+        policy_kwargs["optimizer_class"] = _import(OPTIMIZERS[optimizer])
     if policy_kwargs:
         kwargs["policy_kwargs"] = policy_kwargs
+    for key in ("clip_range", "clip_range_vf"):
+        if isinstance(kwargs.get(key), str):
+            kwargs[key] = scheduled_setting(kwargs[key], what=key, usual=usual_schedules)
+    if isinstance(kwargs.get("train_freq"), list):
+        kwargs["train_freq"] = tuple(kwargs["train_freq"])  # JSON [1, "episode"]
     sigma = kwargs.pop("action_noise_sigma", None)
+    noise_type = kwargs.pop("action_noise_type", None) or "normal"
     if sigma is not None and algo in ("td3", "ddpg"):
-        from stable_baselines3.common.noise import NormalActionNoise
+        from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
+        noises = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}
+        if noise_type not in noises:
+            raise ValueError(
+                f"unknown action_noise_type {noise_type!r}; choose from {list(noises)}"
+            )
         d = int(np.prod(action_space.shape))
         # SB3 acts in [-1, 1] (scaled) space, so sigma is a fraction of the half-range.
-        kwargs["action_noise"] = NormalActionNoise(np.zeros(d), float(sigma) * np.ones(d))
+        kwargs["action_noise"] = noises[noise_type](np.zeros(d), float(sigma) * np.ones(d))
     return kwargs

@@ -7,6 +7,10 @@ is the picklable callable SB3 receives as ``learning_rate``: SB3 calls it with i
 optimizer (actor, critic, SAC's entropy coefficient), so all of them follow Eq. 1. The env-step
 counter comes from the SEERL callback (``schedule.t = model.num_timesteps``), not from
 ``progress_remaining``, so resuming a run never shifts the phase.
+
+Runs of the base learner alone (plain, B1) use its usual schedule instead: :class:`ConstantRate`
+or RL Zoo's linear decay :class:`LinearRate` (``lin_<alpha>`` in its hyperparameter files, whose
+initial value is SEERL's alpha_0).
 """
 
 from __future__ import annotations
@@ -71,3 +75,53 @@ class ConstantRate:
 
     def __call__(self, progress_remaining: float) -> float:
         return self.value
+
+    def __repr__(self) -> str:
+        return f"ConstantRate({self.value})"
+
+
+class LinearRate:
+    """RL Zoo's ``lin_<value>``: ``value * progress_remaining``, from ``value`` down to 0 at the end
+    of the ``learn()`` call (SB3's ``progress_remaining`` runs 1 -> 0); picklable."""
+
+    def __init__(self, value: float) -> None:
+        self.value = float(value)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.value * float(progress_remaining)
+
+    def __repr__(self) -> str:
+        return f"LinearRate({self.value})"
+
+
+SCHEDULES = {"constant": ConstantRate, "linear": LinearRate}
+LINEAR_PREFIX = "lin_"
+
+
+def parse_schedule(value: float | int | str, *, what: str) -> tuple[str, float]:
+    """A rate as RL Zoo writes it -> (schedule name, initial value): ``"lin_1e-3"`` ->
+    ``("linear", 0.001)``, ``3e-4`` -> ``("constant", 0.0003)``."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return "constant", float(value)
+    if isinstance(value, str) and value.startswith(LINEAR_PREFIX):
+        try:
+            return "linear", float(value[len(LINEAR_PREFIX) :])
+        except ValueError:
+            pass
+    raise ValueError(
+        f"{what}: expected a number or {LINEAR_PREFIX}<number> (a linear schedule), got {value!r}"
+    )
+
+
+def usual_rate(value: float, schedule: str) -> ConstantRate | LinearRate:
+    """The base learner's own schedule (plain and B1 runs), as an SB3 schedule."""
+    if schedule not in SCHEDULES:
+        raise ValueError(f"unknown schedule {schedule!r}; choose from {sorted(SCHEDULES)}")
+    return SCHEDULES[schedule](value)
+
+
+def scheduled_setting(value: float | int | str, *, what: str, usual: bool) -> float | LinearRate:
+    """A schedule-able SB3 setting other than the rate (PPO's ``clip_range``): its schedule in
+    plain/B1 runs (``usual``), else held at its initial value (SEERL cycles only the rate)."""
+    schedule, initial = parse_schedule(value, what=what)
+    return usual_rate(initial, schedule) if usual and schedule != "constant" else initial

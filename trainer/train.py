@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import inspect
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from stable_baselines3.common.logger import Logger
@@ -31,7 +31,7 @@ from trainer.envs import (
 from trainer.learners import check_algo_fits, get_algo, sb3_kwargs
 from trainer.logs import STEP_COLUMN, make_logger
 from trainer.perturbation import GradientPerturbation
-from trainer.presets import merge, preset, split_settings
+from trainer.presets import Layer, resolve_settings, split_settings
 from trainer.reservoir import Reservoir
 from trainer.run import (
     MODEL,
@@ -46,7 +46,7 @@ from trainer.run import (
     save_snapshot,
     snapshot_dir,
 )
-from trainer.schedule import ConstantRate, CyclicSchedule, cycle_length
+from trainer.schedule import CyclicSchedule, cycle_length, usual_rate
 
 SnapshotHook = Callable[[dict], None]
 
@@ -69,10 +69,13 @@ def resolve_config(
     baseline: str = "none",
     selector: str = "qp",
     settings: dict | None = None,
+    layers: Sequence[Layer] = (),
     tensorboard: bool = False,
     progress_bar: bool = True,
 ) -> TrainConfig:
-    """Preset of (algo, env family) <- ``settings`` (--config, --set) <- explicit arguments."""
+    """RL Zoo's entry of ``env_id`` (else the project's preset) <- ``settings`` <- ``layers``
+    (``[("--config F", {...}), ("--set", {...})]``) <- ``lr_max`` / ``n_envs``
+    (:func:`trainer.presets.resolve_settings`; the table of sources lands in config.json)."""
     spec = get_algo(algo)
     if timesteps < 1:
         raise ValueError(f"--timesteps must be >= 1, got {timesteps}")
@@ -88,34 +91,30 @@ def resolve_config(
         except ImportError as exc:
             raise ValueError("--tensorboard needs the tensorboard package") from exc
     family = env_family(env_id)
-    merged = merge(preset(spec.name, family), settings or {})
-    fields, hyper = split_settings(merged)
-    known = set(inspect.signature(spec.cls.__init__).parameters) | {"action_noise_sigma"}
-    unknown = sorted(set(hyper) - known - {"self", "policy", "env", "learning_rate", "seed"})
-    if unknown:
-        raise ValueError(f"unknown {spec.name} hyperparameters {unknown}")
-    for reserved in ("learning_rate", "seed", "policy", "env"):
-        if reserved in hyper:
-            raise ValueError(f"{reserved!r} is set by SEERL (use --lr-max / --seed / --algo)")
-    action_noise_sigma = fields.pop("action_noise_sigma", None)
+    given = [("settings", settings)] if settings else []
+    explicit = [("--lr-max", {"lr_max": lr_max}), ("--n-envs", {"n_envs": n_envs})]
+    explicit = [layer for layer in explicit if None not in layer[1].values()]
+    resolved = resolve_settings(env_id, spec.name, family, [*given, *layers, *explicit])
+    fields, hyper = split_settings(resolved.values)
+    frame_stack = fields.pop("frame_stack", None)
     config = TrainConfig(
         env_id=env_id,
         algo=spec.name,
         timesteps=int(timesteps),
         cycles=int(cycles),
-        lr_max=float(lr_max if lr_max is not None else fields.pop("lr_max", spec.lr_max)),
+        lr_max=float(fields.pop("lr_max")),
         members=int(members),
         seed=int(seed),
-        n_envs=int(n_envs if n_envs is not None else fields.pop("n_envs", 1)),
+        n_envs=int(fields.pop("n_envs")),
         baseline=baseline,
         selector=selector,
-        env=default_env_spec(env_id, family),
+        env=default_env_spec(env_id, family, frame_stack=frame_stack),
         family=family,
         hyperparameters=hyper,
-        action_noise_sigma=action_noise_sigma,
         tensorboard=tensorboard,
         progress_bar=progress_bar,
-        **{k: v for k, v in fields.items() if k not in ("lr_max", "n_envs")},
+        resolved_settings=resolved.table(),
+        **fields,
     )
     if config.n_envs < 1:
         raise ValueError(f"--n-envs must be >= 1, got {config.n_envs}")
@@ -180,12 +179,18 @@ def cycle_ends(config: TrainConfig) -> list[int]:
     return [i * c for i in range(1, config.cycles)] + [config.timesteps]
 
 
-def _new_model(config: TrainConfig, venv, learning_rate, seed: int):
+def _new_model(config: TrainConfig, venv, learning_rate, seed: int, *, usual: bool = False):
+    """``usual``: the learner's own schedules (plain/B1) for clip_range & co., else constant."""
     spec = get_algo(config.algo)
+    noise = {
+        "action_noise_sigma": config.action_noise_sigma,
+        "action_noise_type": config.action_noise_type,
+    }
     kwargs = sb3_kwargs(
-        {**config.hyperparameters, "action_noise_sigma": config.action_noise_sigma},
+        {**config.hyperparameters, **noise},
         algo=spec.name,
         action_space=venv.action_space,
+        usual_schedules=usual,
     )
     return spec.cls(
         config.policy,
@@ -343,7 +348,8 @@ def _train_independent(config, run_dir, reservoir, start_cycle, on_snapshot) -> 
         offset = ends[cycle - 2] if cycle > 1 else 0
         seed = config.seed + cycle - 1
         venv = _build_env(config, reservoir, seed=seed)
-        model = _new_model(config, venv, ConstantRate(config.lr_max), seed)
+        rate = usual_rate(config.lr_max, config.lr_schedule)  # the preset's own schedule
+        model = _new_model(config, venv, rate, seed, usual=True)
         logger = _logger(config, run_dir, resume_from=offset if cycle > 1 else None, offset=offset)
         model.set_logger(logger)
 
@@ -353,7 +359,7 @@ def _train_independent(config, run_dir, reservoir, start_cycle, on_snapshot) -> 
                 "cycle": cycle,
                 "step": offset + int(t),
                 "train_return": recent_return(model),
-                "lr": config.lr_max,
+                "lr": float(model.lr_schedule(model._current_progress_remaining)),
                 "baseline": config.baseline,
             }
             _snapshot(config, run_dir, model, venv, reservoir, record, on_snapshot)
