@@ -4,7 +4,8 @@ Run directory layout (the contract between training, selection and export)::
 
     RUN_DIR/
       config.json                 the full TrainConfig (env spec, algo, T, M, lr_max, seed, n_envs,
-                                  hyperparameters) and the SEERL version that wrote it
+                                  hyperparameters, each setting's source: resolved_settings) and
+                                  the SEERL version that wrote it
       progress.csv                SB3's CSV logger (time/total_timesteps, train/learning_rate, ...)
       snapshots/cycle-{i}/        i = 1..M, one per cycle end, each written atomically
         model.zip                 the learner's full SB3 state (trainer side only, never served)

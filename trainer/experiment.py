@@ -55,7 +55,7 @@ class Method:
 METHODS: dict[str, Method] = {
     "seerl": Method("none", False, "cyclic cosine LR (Eq. 1), M snapshots, selection of m"),
     "plain": Method(
-        "independent", True, "the base learner alone for T steps at its usual constant rate"
+        "independent", True, "the base learner alone for T steps at its usual rate schedule"
     ),
     "b1": Method("independent", False, "B1: M independent learners of T/M steps, selection of m"),
     "b3": Method("random-perturbation", False, "B3: cyclic LR with randomised gradients"),

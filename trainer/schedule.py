@@ -68,7 +68,7 @@ class CyclicSchedule:
 
 
 class ConstantRate:
-    """The base learner's usual constant rate (baseline B1), picklable."""
+    """A constant rate: the base learner's usual one (plain and B1 runs) unless RL Zoo decays it."""
 
     def __init__(self, value: float) -> None:
         self.value = float(value)

@@ -3,8 +3,9 @@
 :func:`resolve_config` turns CLI arguments + preset + overrides into a validated
 :class:`~trainer.config.TrainConfig` (every bad argument fails here, before anything is written);
 :func:`train` runs it (or resumes it) into a run directory. Baselines: ``independent`` (B1) trains M
-independent learners with their usual constant rate, ``sum = T`` env steps (each run one cycle's
-budget, so the sample cost matches SEERL's), the final model of run i becomes snapshot i;
+independent learners with their usual rate schedule (constant or RL Zoo's linear decay), ``sum = T``
+env steps (each run one cycle's budget, so the sample cost matches SEERL's), the final model of run
+i becomes snapshot i;
 ``random-perturbation`` (B3) is the cyclic run with :class:`~trainer.perturbation.GradientPerturbation`.
 """
 
