@@ -36,8 +36,8 @@ PRESETS_EPILOG = (
     "Sources, later ones winning: project defaults; RL Zoo's tuned entry of ENV_ID "
     "(rl_zoo3/hyperparams/ALGO.yml of the installed rl-zoo3; another version's entry when the zoo "
     "lists only that, the generic 'atari' entry for Atari envs) or, for Rainbow/ACER/ACKTR and "
-    "envs the zoo lacks, the project's preset per env family (trainer/presets.py); then --config, "
-    "then --set. RL Zoo keys the trainer cannot honour are refused with a message; informational "
+    "envs the zoo lacks, the project's preset per env family (trainer/family_presets.py); then "
+    "--config, then --set. RL Zoo keys the trainer cannot honour are refused with a message; informational "
     'ones are listed with "ignored" and the reason. See docs/presets.md.'
 )
 
