@@ -37,8 +37,8 @@ PRESETS_EPILOG = (
     "(rl_zoo3/hyperparams/ALGO.yml of the installed rl-zoo3; another version's entry when the zoo "
     "lists only that, the generic 'atari' entry for Atari envs) or, for Rainbow/ACER/ACKTR and "
     "envs the zoo lacks, the project's preset per env family (trainer/family_presets.py); then "
-    "--config, then --set. RL Zoo keys the trainer cannot honour are refused with a message; informational "
-    'ones are listed with "ignored" and the reason. See docs/presets.md.'
+    "--config, then --set. RL Zoo keys the trainer cannot honour are refused with a message; "
+    'informational ones are listed with "ignored" and the reason. See docs/presets.md.'
 )
 
 
@@ -88,8 +88,8 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         epilog=(
             PRESETS_EPILOG
             + " `seerl presets ENV_ID --algo ALGO` prints them; the run logs them and keeps them "
-            "in RUN_DIR/config.json. A zoo schedule lin_A gives alpha_0 = A for SEERL; plain and B1 "
-            "runs keep the schedule. Default alpha_0 without a preset: "
+            "in RUN_DIR/config.json. A zoo schedule lin_A gives alpha_0 = A for SEERL; plain and "
+            "B1 runs keep the schedule. Default alpha_0 without a preset: "
             + ", ".join(f"{name} {spec.lr_max:g}" for name, spec in sorted(ALGOS.items()))
             + "."
         ),

@@ -1,4 +1,4 @@
-"""RL Zoo's tuned hyperparameters (``rl_zoo3/hyperparams/{algo}.yml``), per env id, as trainer settings.
+"""RL Zoo's tuned hyperparameters (``rl_zoo3/hyperparams/{algo}.yml``) per env id, as settings.
 
 The files are read from the installed ``rl_zoo3`` package (located, not imported: importing it pulls
 in its training stack) with ``yaml.safe_load``. :func:`find_entry` picks the entry of an env id the
@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from trainer.learners import ACTIVATION_FNS, OPTIMIZERS
 from trainer.literals import parse_literal
 from trainer.schedule import parse_schedule
 
@@ -34,22 +35,22 @@ NOISE_TYPES = ("normal", "ornstein-uhlenbeck")
 
 # RL Zoo's Python names in policy_kwargs -> the JSON names trainer.learners.sb3_kwargs resolves
 # (ACTIVATION_FNS, OPTIMIZERS) to torch classes.
-_ACTIVATIONS = {
-    "ReLU": "relu",
-    "Tanh": "tanh",
-    "ELU": "elu",
-    "LeakyReLU": "leaky_relu",
-    "GELU": "gelu",
-    "SiLU": "silu",
-    "SELU": "selu",
+_ACTIVATIONS = {cls: name for name, cls in ACTIVATION_FNS.items()}  # "ReLU" -> "relu"
+_TORCH_OPTIMIZERS = [name for name, path in OPTIMIZERS.items() if path.startswith("torch.optim.")]
+_PREFIXES = {
+    "activation": ("nn", "th.nn", "torch.nn"),
+    "optimizer": ("optim", "th.optim", "torch.optim"),
 }
-_OPTIMIZERS = {"Adam": "Adam", "AdamW": "AdamW", "RMSprop": "RMSprop", "SGD": "SGD"}
 POLICY_NAMES: dict[str, str] = {
-    **{f"{prefix}.{cls}": json for prefix in ("nn", "th.nn", "torch.nn") for cls, json in _ACTIVATIONS.items()},
-    **{f"{prefix}.{cls}": json for prefix in ("optim", "th.optim", "torch.optim") for cls, json in _OPTIMIZERS.items()},
+    **{
+        f"{pre}.{cls}": name
+        for pre in _PREFIXES["activation"]
+        for cls, name in _ACTIVATIONS.items()
+    },
+    **{f"{pre}.{name}": name for pre in _PREFIXES["optimizer"] for name in _TORCH_OPTIMIZERS},
     "RMSpropTFLike": "RMSpropTFLike",
     "stable_baselines3.common.sb2_compat.rmsprop_tf_like.RMSpropTFLike": "RMSpropTFLike",
-}  # fmt: skip
+}
 
 _GSDE = (
     "gSDE (state-dependent exploration) has no served head: the policy keeps SB3's "
@@ -63,10 +64,8 @@ IGNORED: dict[str, str] = {
     "callback": "RL Zoo's training callbacks are not run: the SEERL callback drives Eq. 1 and the "
     "snapshots",
 }
-REFUSED: dict[str, str] = {
-    "replay_buffer_class": "the trainer keeps SB3's standard replay buffer (saved with each snapshot)",
-    "replay_buffer_kwargs": "the trainer keeps SB3's standard replay buffer (saved with each snapshot)",
-}
+_REPLAY = "the trainer keeps SB3's standard replay buffer (saved with each snapshot)"
+REFUSED: dict[str, str] = {"replay_buffer_class": _REPLAY, "replay_buffer_kwargs": _REPLAY}
 ATARI_WRAPPERS = ("stable_baselines3.common.atari_wrappers.AtariWrapper",)
 
 

@@ -20,7 +20,7 @@ from tests.trainer.helpers import read_progress
 from trainer import zoo
 from trainer.config import TrainConfig
 from trainer.envs import default_env_spec, env_family
-from trainer.learners import ALGOS, sb3_kwargs
+from trainer.learners import ACTIVATION_FNS, ALGOS, sb3_kwargs
 from trainer.literals import parse_literal
 from trainer.presets import PRESETS, constructor_arguments, resolve_settings
 from trainer.run import load_config
@@ -379,3 +379,11 @@ def test_plain_run_follows_the_zoo_linear_schedule(tmp_path):
         progress_remaining = 1.0 - float(row["time/total_timesteps"]) / 1024
         assert float(row["train/learning_rate"]) == pytest.approx(0.001 * progress_remaining)
         assert float(row["train/clip_range"]) == pytest.approx(0.2 * progress_remaining)
+
+
+@pytest.mark.parametrize("name", sorted(zoo.POLICY_NAMES))
+def test_every_zoo_name_builds_the_class_it_names(name):
+    json_name = zoo.POLICY_NAMES[name]
+    key = "activation_fn" if json_name in ACTIVATION_FNS else "optimizer_class"
+    built = sb3_kwargs({"policy_kwargs": {key: json_name}}, algo="ppo", action_space=None)
+    assert built["policy_kwargs"][key].__name__ == name.rpartition(".")[2]
