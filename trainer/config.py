@@ -28,6 +28,7 @@ class TrainConfig:
     timesteps: int  # T, env steps of the whole run (all cycles)
     cycles: int = 5  # M, cycles = snapshots
     lr_max: float | None = None  # alpha_0 of Eq. 1; None: the preset's rate
+    lr_schedule: str = "constant"  # the preset's own schedule of lr_max (plain/B1): constant|linear
     members: int = 3  # m, members the selection keeps
     seed: int = 0  # seeds learner, envs, reservoir; B1 derives member seeds (trainer.seeds)
     n_envs: int | None = None  # parallel envs (DummyVecEnv); None: the preset's
@@ -44,6 +45,7 @@ class TrainConfig:
     action_noise_sigma: float | None = (
         None  # TD3/DDPG Gaussian exploration noise (fraction of range)
     )
+    action_noise_type: str = "normal"  # TD3/DDPG noise process: normal | ornstein-uhlenbeck
     reservoir_size: int = 10_000  # K, transitions sampled uniformly over the run
     perturb_scale: float = 0.1  # B3: noise std added to each tensor, as a fraction of its std
     perturb_updates: int = 10  # cyclic-gradient-noise: updates per cycle start with random grads
@@ -53,6 +55,8 @@ class TrainConfig:
     seerl_version: str = __version__  # the SEERL that wrote the run
     algos: str | None = None  # B2: the member mix, e.g. "a2c:2,acer:2,acktr:1"
     member_configs: list[dict] = field(default_factory=list)  # B2: each member's config, in order
+    # the resolved settings, {key: {"value", "source"}} as `seerl presets` prints them
+    resolved_settings: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)

@@ -5,7 +5,8 @@
 :func:`train` runs it (or resumes it) into a run directory. Baselines (``--baseline``), each with
 the same budget of T env steps and M snapshots:
 
-- ``independent`` (B1): M independent learners at the preset's constant rate alpha_0, learner k
+- ``independent`` (B1): M independent learners at the preset's usual schedule (constant, or RL
+  Zoo's linear decay from alpha_0), learner k
   trained for cycle k's budget (``c = ceil(T/M)`` steps, so the sample cost matches SEERL's) from
   its own seed :func:`trainer.seeds.member_seed` (``SeedSequence(seed).spawn(M)``: two run seeds
   never share a member); its final model is snapshot k, whose record keeps that seed.
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import inspect
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from stable_baselines3.common.logger import Logger
@@ -41,7 +42,7 @@ from trainer.envs import (
 from trainer.learners import check_algo_fits, get_algo, sb3_kwargs
 from trainer.logs import STEP_COLUMN, make_logger
 from trainer.perturbation import GradientPerturbation, check_perturbation_settings, perturb_learner
-from trainer.presets import merge, preset, split_settings
+from trainer.presets import Layer, resolve_settings, split_settings
 from trainer.reservoir import Reservoir
 from trainer.run import (
     MODEL,
@@ -56,7 +57,7 @@ from trainer.run import (
     save_snapshot,
     snapshot_dir,
 )
-from trainer.schedule import ConstantRate, CyclicSchedule, cycle_length
+from trainer.schedule import ConstantRate, CyclicSchedule, cycle_length, usual_rate
 from trainer.seeds import check_run_seed, member_seed, perturbation_seed
 
 SnapshotHook = Callable[[dict], None]
@@ -80,22 +81,29 @@ def resolve_config(
     baseline: str = "none",
     selector: str = "qp",
     settings: dict | None = None,
+    layers: Sequence[Layer] = (),
     tensorboard: bool = False,
     progress_bar: bool = True,
     algos: str | None = None,
 ) -> TrainConfig:
-    """Preset of (algo, env family) <- ``settings`` (--config, --set) <- explicit arguments.
+    """RL Zoo's entry of ``env_id`` (else the project's preset) <- ``settings`` <- ``layers``
+    (``[("--config F", {...}), ("--set", {...})]``) <- ``lr_max`` / ``n_envs``
+    (:func:`trainer.presets.resolve_settings`; the table of sources lands in config.json).
 
     ``cycles`` None: 5; ``members`` None: min(3, cycles). ``baseline="mixed"`` (B2) takes its
     learners from ``algos`` (``trainer.mixed``), and its cycles are the members of ``algos``.
     """
     if baseline == "mixed" or algos is not None:
         from trainer.mixed import resolve_mixed_config
+        from trainer.presets import merge
 
+        merged = dict(settings or {})
+        for _, layer in layers:  # --config then --set: each member resolves its own sources
+            merged = merge(merged, layer)
         return resolve_mixed_config(
             env_id, algos, timesteps, algo=algo, baseline=baseline, cycles=cycles,
             lr_max=lr_max, members=members, seed=seed, n_envs=n_envs, selector=selector,
-            settings=settings, tensorboard=tensorboard, progress_bar=progress_bar,
+            settings=merged, tensorboard=tensorboard, progress_bar=progress_bar,
         )  # fmt: skip
     cycles = 5 if cycles is None else cycles
     members = min(3, cycles) if members is None else members
@@ -115,34 +123,30 @@ def resolve_config(
         except ImportError as exc:
             raise ValueError("--tensorboard needs the tensorboard package") from exc
     family = env_family(env_id)
-    merged = merge(preset(spec.name, family), settings or {})
-    fields, hyper = split_settings(merged)
-    known = set(inspect.signature(spec.cls.__init__).parameters) | {"action_noise_sigma"}
-    unknown = sorted(set(hyper) - known - {"self", "policy", "env", "learning_rate", "seed"})
-    if unknown:
-        raise ValueError(f"unknown {spec.name} hyperparameters {unknown}")
-    for reserved in ("learning_rate", "seed", "policy", "env"):
-        if reserved in hyper:
-            raise ValueError(f"{reserved!r} is set by SEERL (use --lr-max / --seed / --algo)")
-    action_noise_sigma = fields.pop("action_noise_sigma", None)
+    given = [("settings", settings)] if settings else []
+    explicit = [("--lr-max", {"lr_max": lr_max}), ("--n-envs", {"n_envs": n_envs})]
+    explicit = [layer for layer in explicit if None not in layer[1].values()]
+    resolved = resolve_settings(env_id, spec.name, family, [*given, *layers, *explicit])
+    fields, hyper = split_settings(resolved.values)
+    frame_stack = fields.pop("frame_stack", None)
     config = TrainConfig(
         env_id=env_id,
         algo=spec.name,
         timesteps=int(timesteps),
         cycles=int(cycles),
-        lr_max=float(lr_max if lr_max is not None else fields.pop("lr_max", spec.lr_max)),
+        lr_max=float(fields.pop("lr_max")),
         members=int(members),
         seed=int(seed),
-        n_envs=int(n_envs if n_envs is not None else fields.pop("n_envs", 1)),
+        n_envs=int(fields.pop("n_envs")),
         baseline=baseline,
         selector=selector,
-        env=default_env_spec(env_id, family),
+        env=default_env_spec(env_id, family, frame_stack=frame_stack),
         family=family,
         hyperparameters=hyper,
-        action_noise_sigma=action_noise_sigma,
         tensorboard=tensorboard,
         progress_bar=progress_bar,
-        **{k: v for k, v in fields.items() if k not in ("lr_max", "n_envs")},
+        resolved_settings=resolved.table(),
+        **fields,
     )
     if config.n_envs < 1:
         raise ValueError(f"--n-envs must be >= 1, got {config.n_envs}")
@@ -208,12 +212,18 @@ def cycle_ends(config: TrainConfig) -> list[int]:
     return [i * c for i in range(1, config.cycles)] + [config.timesteps]
 
 
-def _new_model(config: TrainConfig, venv, learning_rate, seed: int):
+def _new_model(config: TrainConfig, venv, learning_rate, seed: int, *, usual: bool = False):
+    """``usual``: the learner's own schedules (plain/B1) for clip_range & co., else constant."""
     spec = get_algo(config.algo)
+    noise = {
+        "action_noise_sigma": config.action_noise_sigma,
+        "action_noise_type": config.action_noise_type,
+    }
     kwargs = sb3_kwargs(
-        {**config.hyperparameters, "action_noise_sigma": config.action_noise_sigma},
+        {**config.hyperparameters, **noise},
         algo=spec.name,
         action_space=venv.action_space,
+        usual_schedules=usual,
     )
     return spec.cls(
         config.policy,
@@ -402,7 +412,8 @@ def _train_independent(config, run_dir, reservoir, start_cycle, on_snapshot) -> 
         offset = ends[cycle - 2] if cycle > 1 else 0
         seed = member_seed(config.seed, cycle)  # a pure function of (run seed, k): resumable
         venv = _build_env(config, reservoir, seed=seed)
-        model = _new_model(config, venv, ConstantRate(config.lr_max), seed)
+        rate = usual_rate(config.lr_max, config.lr_schedule)  # the preset's own schedule
+        model = _new_model(config, venv, rate, seed, usual=True)
         logger = _logger(config, run_dir, resume_from=offset if cycle > 1 else None, offset=offset)
         model.set_logger(logger)
 
@@ -414,7 +425,7 @@ def _train_independent(config, run_dir, reservoir, start_cycle, on_snapshot) -> 
                 "cycle": cycle,
                 "step": offset + int(t),
                 "train_return": recent_return(model),
-                "lr": config.lr_max,
+                "lr": float(model.lr_schedule(model._current_progress_remaining)),
                 "baseline": config.baseline,
                 "seed": seed,
             }
