@@ -37,7 +37,7 @@ from trainer.learners import ALGOS, check_algo_fits, get_algo
 from trainer.presets import merge
 from trainer.reservoir import Reservoir
 from trainer.run import save_snapshot
-from trainer.schedule import ConstantRate
+from trainer.schedule import usual_rate
 from trainer.seeds import member_seeds
 from trainer.train import (
     SnapshotHook,
@@ -296,7 +296,9 @@ def train_mixed(
         offset = ends[k - 2] if k > 1 else 0
         budget = ends[k - 1] - offset
         venv = _build_env(member, reservoir, seed=member.seed)
-        model = _new_model(member, venv, ConstantRate(member.lr_max), member.seed)
+        # each learner at its preset's usual schedule, as a B1 member (RL Zoo's lin_ decays)
+        rate = usual_rate(member.lr_max, member.lr_schedule)
+        model = _new_model(member, venv, rate, member.seed, usual=True)
         logger = _logger(member, run_dir, resume_from=offset if k > 1 else None, offset=offset)
         model.set_logger(logger)
 
