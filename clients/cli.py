@@ -167,9 +167,13 @@ def _run_evaluate(args: argparse.Namespace) -> int:
                 document = evaluate(client, config, source=source)
     else:
         from clients.local import LocalEnsemble
+        from seerl.bundle import bundle_dir_of
 
-        backend = LocalEnsemble(args.bundle, members=args.bundle_members)
-        document = evaluate(backend, config, source={"bundle": str(args.bundle)})
+        bundle, note = bundle_dir_of(args.bundle)
+        if note:
+            print(f"seerl evaluate: {note}", file=sys.stderr)
+        backend = LocalEnsemble(bundle, members=args.bundle_members)
+        document = evaluate(backend, config, source={"bundle": str(bundle)})
     print(format_table(document))
     if args.json:
         print(f"wrote {write_json_atomic(args.json, document)}")

@@ -135,6 +135,11 @@ def plan_rows(info: dict, config: EvalConfig) -> tuple[list[RowPlan], list[dict]
     return rows, skipped
 
 
+def plural(n: int, noun: str) -> str:
+    """``1 episode``, ``3 episodes``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def request_seed(seed: int, step: int) -> int:
     """The per-request seed at step ``step`` of a row: reproducible, different at every step."""
     return (seed * 1_000_003 + step) % 2**31
@@ -276,9 +281,11 @@ def format_table(document: dict) -> str:
         for line in lines
     ]
     out.insert(1, "  ".join("-" * w for w in widths))
+    episodes, first = int(document["episodes"]), int(document["seed"])
+    seeds = f"seed {first}" if episodes == 1 else f"seeds {first}..{first + episodes - 1}"
     title = (
-        f"bundle {document['bundle']} on {document['env']['id']}: {document['episodes']} "
-        f"episodes per row, seeds {document['seed']}..{document['seed'] + document['episodes'] - 1}"
+        f"bundle {document['bundle']} on {document['env']['id']}: "
+        f"{plural(episodes, 'episode')} per row, {seeds}"
     )
     notes = [f"skipped {s['name']}: {s['reason']}" for s in document.get("skipped", [])]
     return "\n".join([title, *out, *notes])

@@ -113,6 +113,8 @@ class LocalEnsemble:
 
     def act(self, observation: Any, **opts: Any) -> ActResult:
         """One observation; the same options as :meth:`act_batch`."""
+        # Checked as one observation first, so a batch passed here is told to use act_batch.
+        check_observations(observation, self.bundle.observation_space, batched=False)
         batch = self.act_batch(np.asarray(observation)[None], **opts)
         return ActResult(
             action=batch.actions[0, ...],

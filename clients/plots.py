@@ -7,9 +7,12 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from seerl.selection_table import ZERO_WEIGHT
 
 FIGSIZE = (8.0, 4.5)  # inches
 DPI = 100  # -> 800 x 450 pixels
@@ -106,25 +109,79 @@ def plot_kl_heatmap(
     return _save(plt, fig, path)
 
 
+@dataclass(frozen=True)
+class WeightBar:
+    """One bar of the selection-weights plot."""
+
+    label: str  # the member (snapshot index)
+    weight: float  # its selection weight w
+    height: float  # drawn height: a chosen member of weight 0 gets a visible stub
+    text: str  # printed above the bar
+    chosen: bool
+    zero: bool  # chosen at weight 0 (drawn hatched)
+
+
+def weight_bars(
+    weights: Sequence[float], labels: Sequence[str], chosen: Sequence[bool]
+) -> list[WeightBar]:
+    """The bars of :func:`plot_selection_weights`: every chosen member stays visible.
+
+    The QP can put all its weight on fewer than m members; the others are chosen by rank at weight
+    0 (``seerl.selection_table``). A bar of height 0 would hide them, so each gets a stub of 3 % of
+    the tallest bar, hatched, labelled "0 (chosen)".
+    """
+    finite = [float(w) for w in weights if np.isfinite(w)]
+    stub = 0.03 * max([*finite, 1e-12]) if finite else 0.03
+    bars = []
+    for weight, label, is_chosen in zip(weights, labels, chosen, strict=True):
+        w = float(weight) if np.isfinite(weight) else 0.0
+        zero = bool(is_chosen) and w <= ZERO_WEIGHT
+        bars.append(
+            WeightBar(
+                label=str(label),
+                weight=w,
+                height=stub if zero else w,
+                text="0 (chosen)" if zero else f"{w:.3f}",
+                chosen=bool(is_chosen),
+                zero=zero,
+            )
+        )
+    return bars
+
+
 def plot_selection_weights(
     weights: Sequence[float],
     labels: Sequence[str],
     chosen: Sequence[bool],
     path: str | os.PathLike,
 ) -> Path:
-    """QP weights w per snapshot; the chosen members highlighted (Eq. 10)."""
+    """QP weights w per snapshot; the chosen members highlighted, weight 0 ones too (Eq. 10)."""
     plt, fig, ax = _figure()
-    colors = [CHOSEN_COLOR if c else OTHER_COLOR for c in chosen]
-    bars = ax.bar(labels, weights, color=colors)
-    ax.bar_label(bars, fmt="%.3f", fontsize=8)
+    bars = weight_bars(weights, labels, chosen)
+    drawn = ax.bar(
+        [b.label for b in bars],
+        [b.height for b in bars],
+        color=[CHOSEN_COLOR if b.chosen else OTHER_COLOR for b in bars],
+        edgecolor=[CHOSEN_COLOR if b.chosen else OTHER_COLOR for b in bars],
+    )
+    for patch, bar in zip(drawn, bars, strict=True):
+        if bar.zero:
+            patch.set_facecolor("none")
+            patch.set_hatch("///")
+    ax.bar_label(drawn, labels=[b.text for b in bars], fontsize=8)
     from matplotlib.patches import Patch
 
-    ax.legend(
-        handles=[
-            Patch(color=CHOSEN_COLOR, label="chosen"),
-            Patch(color=OTHER_COLOR, label="not chosen"),
-        ]
-    )
+    handles = [
+        Patch(color=CHOSEN_COLOR, label="chosen"),
+        Patch(color=OTHER_COLOR, label="not chosen"),
+    ]
+    if any(b.zero for b in bars):
+        handles.insert(
+            1,
+            Patch(facecolor="none", edgecolor=CHOSEN_COLOR, hatch="///",
+                  label="chosen at weight 0 (filled by rank)"),
+        )  # fmt: skip
+    ax.legend(handles=handles)
     ax.set(xlabel="member (snapshot)", ylabel="selection weight w", title="Policy selection")
     ax.grid(axis="y", alpha=0.3)
     return _save(plt, fig, path)
@@ -132,6 +189,8 @@ def plot_selection_weights(
 
 def plot_evaluation(document: dict, path: str | os.PathLike) -> Path:
     """Mean ± std return per strategy and reference, from an evaluation document."""
+    from clients.evaluate import plural
+
     rows = document["results"]
     plt, fig, ax = _figure()
     names = [r["name"] for r in rows]
@@ -143,9 +202,11 @@ def plot_evaluation(document: dict, path: str | os.PathLike) -> Path:
     for label in ax.get_xticklabels():
         label.set_ha("right")
     env = document.get("env", {}).get("id", "")
+    n = document.get("episodes")
+    episodes = plural(int(n), "episode") if isinstance(n, int) else "? episodes"
     ax.set(
         ylabel="episode return (mean ± std)",
-        title=f"{env}: {document.get('episodes', '?')} episodes per bar, same seeds",
+        title=f"{env}: {episodes} per bar, same seeds",
     )
     from matplotlib.patches import Patch
 

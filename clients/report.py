@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from clients import plots
+from seerl.selection_table import format_selection_table
 
 STEP_COL, LR_COL, RETURN_COL = "time/total_timesteps", "train/learning_rate", "rollout/ep_rew_mean"
 EVAL_NAMES = ("eval.json", "evaluation.json")
@@ -26,7 +27,10 @@ PLOTS = {  # file -> what it shows (the markdown caption)
     "lr_schedule.png": "Learning rate against env step; dashed lines mark the snapshots (Eq. 1).",
     "training_curve.png": "Mean training return; dashed lines are cycle ends, dots the snapshots.",
     "kl_heatmap.png": "Mean KL divergence between members over the sampled states (Eq. 8).",
-    "selection_weights.png": "QP selection weights per snapshot; chosen members in orange.",
+    "selection_weights.png": (
+        "QP selection weights per snapshot; chosen members in orange, hatched where chosen at "
+        "weight 0 (filled by rank: weighted_average ignores them, every other strategy uses them)."
+    ),
     "evaluation.png": "Evaluation return per strategy and reference (mean ± std, same seeds).",
 }
 
@@ -251,6 +255,8 @@ def _summary_lines(run: RunData) -> list[str]:
     chosen = _first(run.selection, "chosen")
     if chosen is not None:
         lines.append(f"- selected members: {list(chosen)}")
+    if run.manifest and run.manifest.get("members"):
+        lines += ["", "```", format_selection_table(run.manifest), "```"]
     if run.evaluation and run.evaluation.get("results"):
         lines += [
             "",

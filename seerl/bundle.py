@@ -42,6 +42,7 @@ SELECTION = "selection.json"
 NORMALIZATION = "normalization.safetensors"
 MAX_JSON_BYTES = 64 * 1024 * 1024  # a manifest or selection file past this is not ours
 ALLOWED_SUFFIXES = (".safetensors", ".json")  # the only kinds of file a bundle holds
+RUN_BUNDLE = "bundle"  # where `seerl train` writes a run's bundle: RUN_DIR/bundle
 
 
 class BundleError(ValueError):
@@ -250,6 +251,8 @@ def _read_json(path: Path, label: str) -> Any:
 def read_manifest(path: str | os.PathLike) -> dict:
     """Read and check the manifest (version, required keys); does not hash the files."""
     root = Path(path)
+    if not root.exists():
+        raise BundleError(f"{root} does not exist: not a bundle directory")
     if not root.is_dir():
         raise BundleError(f"{root}: not a bundle directory")
     if (root / MANIFEST).is_symlink():  # like every file of a bundle, it must live inside it
@@ -284,6 +287,27 @@ def read_manifest(path: str | os.PathLike) -> dict:
     except (ValueError, KeyError, TypeError) as exc:
         raise BundleError(f"{MANIFEST}: {exc}") from exc
     return manifest
+
+
+def bundle_dir_of(path: str | os.PathLike) -> tuple[Path, str | None]:
+    """The bundle a user meant by ``path`` on the command line, and a note when it is not ``path``.
+
+    A run directory of ``seerl train`` (``config.json``, ``snapshots/``) holds its bundle in
+    ``RUN_DIR/bundle``: that one is meant (the note says so). A run directory without a bundle is
+    a :class:`BundleError` saying how to write one; anything else is returned as given, for
+    :func:`read_manifest` to judge.
+    """
+    root = Path(path)
+    if not root.is_dir() or (root / MANIFEST).exists():
+        return root, None
+    if (root / RUN_BUNDLE / MANIFEST).is_file():
+        return root / RUN_BUNDLE, f"{root} is a run directory; using its bundle {root / RUN_BUNDLE}"
+    if (root / "config.json").is_file() or (root / "snapshots").is_dir():
+        raise BundleError(
+            f"{root} is a run directory without a bundle ({root / RUN_BUNDLE} is missing): "
+            f"write one with `seerl select {root}`"
+        )
+    return root, None
 
 
 def verify_bundle(path: str | os.PathLike) -> dict:

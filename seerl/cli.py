@@ -67,8 +67,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CommandError, ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f"seerl {command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"seerl {command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        # A command may say how to continue (``seerl train``: the --resume command).
+        print(f"seerl {command}: interrupted{f'; {exc}' if str(exc) else ''}", file=sys.stderr)
         return 130
 
 

@@ -123,8 +123,15 @@ def check_observations(obs: np.ndarray, space: Space, *, batched: bool) -> np.nd
     if arr.ndim != len(expected) + 1 or tuple(arr.shape[1:]) != tuple(expected):
         want = f"(N, {', '.join(map(str, expected))})" if batched else f"{tuple(expected)}"
         got = tuple(arr.shape[1:]) if not batched else tuple(arr.shape)
+        hint = ""
+        if not batched and arr.ndim == len(expected) + 2 and tuple(arr.shape[2:]) == expected:
+            n = arr.shape[1]
+            hint = (
+                f"; this is a batch of {n} observation{'' if n == 1 else 's'}: send it as "
+                "'observations' (act_batch in the Python clients)"
+            )
         raise ValueError(
-            f"observation shape {got} does not match the observation space: expected {want}"
+            f"observation shape {got} does not match the observation space: expected {want}{hint}"
         )
     if arr.shape[0] == 0:
         raise ValueError("empty batch: 'observations' needs at least one observation")

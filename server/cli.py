@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 
 from seerl.cli import CommandError
 from server.settings import MiB, ServerSettings
@@ -182,7 +183,7 @@ def _serve_on_ray(args: argparse.Namespace, settings: ServerSettings, bundle, ma
 
 def run(command: str, args: argparse.Namespace) -> int:
     _check_ray_flags(args)
-    from seerl.bundle import BundleError, verify_bundle
+    from seerl.bundle import BundleError, bundle_dir_of, verify_bundle
     from server.runtime import resolve_bundle_path
     from server.uvicorn_runner import run_uvicorn
 
@@ -192,7 +193,12 @@ def run(command: str, args: argparse.Namespace) -> int:
         bundle = resolve_bundle_path(settings.bundle)
     except FileNotFoundError as exc:
         raise ServeError(f"no BUNDLE_DIR given and {exc}") from None
+    if not bundle.exists():
+        raise ServeError(f"BUNDLE_DIR {bundle} does not exist")
     try:
+        bundle, note = bundle_dir_of(bundle)
+        if note:
+            print(f"seerl {command}: {note}", file=sys.stderr)
         manifest = verify_bundle(bundle)
     except BundleError as exc:
         raise ServeError(f"cannot serve {bundle}: {exc}") from None

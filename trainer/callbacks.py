@@ -108,6 +108,7 @@ class SeerlCallback(BaseCallback):
                 unit="step",
                 dynamic_ncols=True,
                 mininterval=0.5,
+                disable=None,  # no bar in a log file (stderr not a terminal), as select's
             )
             self._bar_t = self.model.num_timesteps
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
+import shlex
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,7 +25,13 @@ class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
-        if "default" in text or action.default in (None, False, []):
+        # Identity, not ==: a default of 0 (--seed) is worth showing, unlike None/False/[].
+        if (
+            "default" in text
+            or action.default is None
+            or action.default is False
+            or action.default == []
+        ):
             return text
         return super()._get_help_string(action)
 
@@ -32,6 +39,10 @@ class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
 def build_parser(command: str = "train") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=f"seerl {command}",
+        usage=(
+            f"seerl {command} ENV_ID --algo ALGO --timesteps T --out RUN_DIR [options]\n"
+            f"       seerl {command} --resume RUN_DIR"
+        ),
         description=(
             "Train one agent with the cyclic cosine learning rate of Eq. 1, save a snapshot at the "
             "end of every cycle, select m members and write RUN_DIR/bundle."
@@ -49,10 +60,18 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         "env_id",
         nargs="?",
         metavar="ENV_ID",
-        help="gymnasium env id: CartPole-v1, HalfCheetah-v5, ALE/Pong-v5, ...",
+        help="gymnasium env id, e.g. CartPole-v1, HalfCheetah-v5, ALE/Pong-v5, PongNoFrameskip-v4 "
+        "(required unless --resume)",
     )
-    parser.add_argument("--algo", choices=sorted(ALGOS), help="base learner")
-    parser.add_argument("--timesteps", type=int, help="T, env steps of the whole run")
+    parser.add_argument(
+        "--algo", choices=sorted(ALGOS), help="base learner (required unless --resume)"
+    )
+    parser.add_argument(
+        "--timesteps",
+        type=int,
+        metavar="T",
+        help="T, env steps of the whole run (required unless --resume)",
+    )
     parser.add_argument("--cycles", type=int, default=5, help="M, cycles = snapshots")
     parser.add_argument(
         "--lr-max", type=float, default=None, help="alpha_0 of Eq. 1 (default: the preset's rate)"
@@ -76,7 +95,13 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
     parser.add_argument(
         "--selector", choices=SELECTORS, default="qp", help="policy selection at the end"
     )
-    parser.add_argument("--out", type=Path, default=None, help="run directory to write")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="RUN_DIR",
+        help="run directory to write (required unless --resume)",
+    )
     parser.add_argument(
         "--resume",
         type=Path,
@@ -152,9 +177,27 @@ def _disk_full_is_a_user_error(run_dir: Path) -> Iterator[None]:
         ) from None
 
 
+@contextlib.contextmanager
+def _interrupt_says_how_to_resume(run_dir: Path) -> Iterator[None]:
+    """Ctrl-C ends ``seerl train`` with the command that continues the run (exit status 130);
+    snapshots are written atomically, so every complete one is kept."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        from trainer.run import list_snapshots
+
+        done = len(list_snapshots(run_dir)) if run_dir.is_dir() else 0
+        kept = f"{done} snapshot{'' if done == 1 else 's'} kept"
+        raise KeyboardInterrupt(
+            f"{kept}; continue with: seerl train --resume {shlex.quote(str(run_dir))}"
+        ) from None
+
+
 def run(command: str, args: argparse.Namespace) -> int:
     import torch
 
+    from seerl.bundle import read_manifest
+    from seerl.selection_table import format_selection_table
     from trainer.run import load_config
     from trainer.select_run import select_and_export
     from trainer.train import resolve_config, train
@@ -198,7 +241,7 @@ def run(command: str, args: argparse.Namespace) -> int:
         if run_dir.exists() and args.force:
             shutil.rmtree(run_dir)
     torch.set_num_threads(args.torch_threads)
-    with _disk_full_is_a_user_error(run_dir):
+    with _disk_full_is_a_user_error(run_dir), _interrupt_says_how_to_resume(run_dir):
         train(config, run_dir, resume=args.resume is not None)
         bundle = select_and_export(
             run_dir,
@@ -208,5 +251,6 @@ def run(command: str, args: argparse.Namespace) -> int:
             out_dir=run_dir / "bundle",
             progress=config.progress_bar,
         )
+    print(format_selection_table(read_manifest(bundle)))
     print(f"run: {run_dir}\nbundle: {bundle}")
     return 0

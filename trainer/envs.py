@@ -13,25 +13,16 @@ from stable_baselines3.common.atari_wrappers import ClipRewardEnv
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
 
-from seerl.envspec import atari_spec, make_env, plain_spec
+from seerl.envspec import atari_spec, env_spec_of, make_env, plain_spec
 from trainer.reservoir import Reservoir
 
 FAMILIES = ("classic", "mujoco", "atari")
 
 
 def env_family(env_id: str) -> str:
-    """'atari', 'mujoco' or 'classic'; a ValueError for an id gymnasium does not know."""
-    import gymnasium as gym
-
-    if env_id.startswith("ALE/"):
-        import ale_py
-
-        gym.register_envs(ale_py)
-    try:
-        spec = gym.spec(env_id)
-    except gym.error.Error as exc:
-        raise ValueError(f"unknown env {env_id!r}: {exc}") from exc
-    entry = str(spec.entry_point)
+    """'atari' (every id ale-py registers), 'mujoco' or 'classic'; a ValueError naming the nearest
+    registered id for one gymnasium does not know."""
+    entry = str(env_spec_of(env_id).entry_point)
     if env_id.startswith("ALE/") or "ale_py" in entry:
         return "atari"
     if "mujoco" in entry:

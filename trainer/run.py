@@ -42,9 +42,15 @@ def snapshot_dir(run_dir: str | os.PathLike, cycle: int) -> Path:
 
 def load_config(run_dir: str | os.PathLike) -> TrainConfig:
     """The TrainConfig a run was started with."""
-    path = Path(run_dir) / CONFIG_FILE
+    root = Path(run_dir)
+    path = root / CONFIG_FILE
+    if not root.exists():
+        raise FileNotFoundError(f"run directory {root} does not exist")
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: not a SEERL run directory (no {CONFIG_FILE})")
+        hint = ""
+        if (root / "manifest.json").is_file():
+            hint = "; it is a bundle: pass the run directory that `seerl train --out` wrote"
+        raise FileNotFoundError(f"{path}: not a SEERL run directory (no {CONFIG_FILE}){hint}")
     return TrainConfig.from_json(json.loads(path.read_text()))
 
 

@@ -88,7 +88,16 @@ def run_selection(
         raise ValueError(f"{run_dir}/{TRANSITIONS} holds no transitions")
 
     evaluations, low, high, discrete = [], None, None, True
-    bar = tqdm(records, desc="evaluating snapshots", unit="snapshot", disable=not progress)
+    # disable=None: no bar when stderr is not a terminal. A bar's last state is drawn by its last
+    # update and again by close(); a terminal overwrites the one with the other, a log file (CI,
+    # `| tee`, nohup) keeps both lines, and the bar reads as printed twice.
+    bar = tqdm(
+        records,
+        desc="evaluating snapshots",
+        unit="snapshot",
+        disable=None if progress else True,
+        leave=False,
+    )
     for record in bar:
         model, normalization = load_snapshot_model(run_dir, int(record["cycle"]))
         if not evaluations:
@@ -241,6 +250,9 @@ def build_parser(command: str = "select") -> argparse.ArgumentParser:
 
 
 def run(command: str, args: argparse.Namespace) -> int:
+    from seerl.bundle import read_manifest
+    from seerl.selection_table import format_selection_table
+
     path = select_and_export(
         args.run_dir,
         members=args.members,
@@ -253,5 +265,6 @@ def run(command: str, args: argparse.Namespace) -> int:
         epsilon=args.epsilon,
         progress=not args.quiet,
     )
+    print(format_selection_table(read_manifest(path)))
     print(f"bundle written to {path}")
     return 0

@@ -10,8 +10,10 @@ step asks POST /act for the ensemble's action under the chosen strategy.
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
-from clients.client import SeerlClient
+from clients.client import SeerlClient, SeerlError
 from clients.envs import make_checked_env
 
 
@@ -49,4 +51,10 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except (SeerlError, ValueError) as exc:  # server refused or unreachable, env does not fit
+        print(f"{Path(__file__).name}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except KeyboardInterrupt:
+        raise SystemExit(130) from None

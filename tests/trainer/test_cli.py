@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -10,6 +16,7 @@ from seerl.bundle import load_bundle
 from seerl.cli import main
 from trainer.run import list_snapshots
 
+ROOT = Path(__file__).resolve().parents[2]
 TINY = ["--set", "n_steps=16", "--set", "policy_kwargs.net_arch=[8]", "--no-progress"]
 
 
@@ -21,6 +28,8 @@ def train_args(out, *extra, env="CartPole-v1", algo="a2c", timesteps="320"):
     ("args", "message"),
     [
         (dict(env="NoSuchEnv-v0"), "unknown env"),
+        (dict(env="Pong-v5"), "unknown env 'Pong-v5'; did you mean 'ALE/Pong-v5'?"),
+        (dict(env="HalfCheetah-v9"), "did you mean 'HalfCheetah-v5'?"),
         (dict(env="Pendulum-v1", algo="dqn"), "does not fit a box action space"),
         (dict(algo="sac"), "does not fit a discrete action space"),
         (dict(extra=("--cycles", "0")), "--cycles must be in"),
@@ -61,6 +70,30 @@ def test_help_shows_defaults(capsys):
     for flag in ("--cycles", "--members", "--baseline", "--selector", "--resume", "--set"):
         assert flag in text
     assert "(default: 5)" in text and "(default: qp)" in text
+    assert "(default: 0)" in text  # --seed: a default of 0 is shown too
+
+
+def test_help_marks_the_required_flags(capsys):
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = capsys.readouterr().out
+    usage = text.split("\n\n")[0]
+    assert "seerl train ENV_ID --algo ALGO --timesteps T --out RUN_DIR [options]" in usage
+    assert "seerl train --resume RUN_DIR" in usage
+    flat = " ".join(text.split())
+    assert "} base learner (required unless --resume)" in flat
+    assert "--timesteps T T, env steps of the whole run (required unless --resume)" in flat
+    assert "--out RUN_DIR run directory to write (required unless --resume)" in flat
+
+
+def test_missing_required_flags_are_named(tmp_path, capsys):
+    assert main(["train", "CartPole-v1", "--algo", "a2c"]) == 2
+    assert "missing --timesteps, --out (or pass --resume RUN_DIR)" in capsys.readouterr().err
+
+
+def test_resume_of_a_missing_directory_says_it_does_not_exist(tmp_path, capsys):
+    assert main(["train", "--resume", str(tmp_path / "nope")]) == 2
+    assert f"run directory {tmp_path / 'nope'} does not exist" in capsys.readouterr().err
 
 
 def test_cli_run_writes_run_dir_and_bundle(tmp_path, capsys):
@@ -73,6 +106,12 @@ def test_cli_run_writes_run_dir_and_bundle(tmp_path, capsys):
     bundle = load_bundle(out / "bundle")
     assert len(bundle.members) == 1
     assert (out / "transitions.npz").is_file()
+    # The selection table ends the run: one row per snapshot, the chosen one marked.
+    printed = capsys.readouterr().out
+    assert "selection: qp, m = 1 of M = 2 snapshots" in printed
+    rows = [line.split() for line in printed.splitlines() if line[:6].strip().isdigit()]
+    chosen = [int(r[0]) for r in rows if r[5] == "yes"]
+    assert [int(r[0]) for r in rows] == [0, 1] and chosen == bundle.member_indices
     # --force replaces, --resume of a finished run only re-selects.
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
     assert main(train_args(out, "--cycles", "2", "--force", *TINY)) == 0
@@ -95,3 +134,33 @@ def test_tensorboard_logs_when_asked(tmp_path):
     assert main(train_args(out, "--tensorboard", "--cycles", "2", *TINY, timesteps="256")) == 0
     events = list((out / "tb").rglob("events.out.tfevents.*"))
     assert events and all(e.stat().st_size > 0 for e in events)
+
+
+def test_ctrl_c_prints_the_resume_command(tmp_path):
+    """A real SIGINT in a real run: exit 130 and the command that continues it."""
+    out = tmp_path / "run"
+    argv = train_args(out, "--cycles", "400", *TINY, timesteps="4000000")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "seerl.cli", *argv],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        first = out / "snapshots" / "cycle-1" / "snapshot.json"
+        deadline = time.monotonic() + 120
+        while not first.is_file() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert first.is_file(), proc.stderr.read() if proc.poll() is not None else "no snapshot"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130
+    assert "seerl train: interrupted; " in err and "Traceback" not in err
+    assert f"continue with: seerl train --resume {out}" in err
+    kept = len(list_snapshots(out))
+    assert kept >= 1 and f"{kept} snapshot{'' if kept == 1 else 's'} kept" in err
