@@ -126,6 +126,14 @@ def test_a_4xx_raises_the_servers_status_and_message(local: LocalEnsemble) -> No
     assert err.value.status == 422 and "average" in err.value.message
 
 
+def test_act_given_a_batch_points_to_act_batch(local: LocalEnsemble) -> None:
+    with pytest.raises(ValueError, match=r"batch of 2 observations.*act_batch"):
+        local.act(np.zeros((2, 3), np.float32))
+    with pytest.raises(ValueError) as err:  # a wrong single observation gets no batch hint
+        local.act(np.zeros(4, np.float32))
+    assert "act_batch" not in str(err.value) and "expected (3,)" in str(err.value)
+
+
 def test_503_is_retried_and_honours_retry_after(local: LocalEnsemble) -> None:
     calls: list[httpx.Request] = []
     transport = httpx.MockTransport(fake_server(local, calls, fail_first=2))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -123,4 +124,19 @@ def test_bad_input_is_a_clear_message_and_exit_2(env_bundles, capsys, args, mess
 
 def test_a_missing_bundle_is_exit_2(tmp_path: Path, capsys) -> None:
     assert main(["evaluate", "--bundle", str(tmp_path / "nope"), "--episodes", "1"]) == 2
-    assert "not a bundle directory" in capsys.readouterr().err
+    assert f"{tmp_path / 'nope'} does not exist" in capsys.readouterr().err
+
+
+def test_a_run_directory_evaluates_its_bundle_and_one_episode_is_singular(
+    env_bundles, tmp_path: Path, capsys
+) -> None:
+    run = tmp_path / "run"
+    (run / "snapshots").mkdir(parents=True)
+    (run / "config.json").write_text("{}")
+    shutil.copytree(env_bundles["cartpole"], run / "bundle")
+    args = ["--episodes", "1", "--strategies", "majority_vote", "--no-references", "--quiet"]
+    assert main(["evaluate", "--bundle", str(run), *args]) == 0
+    out, err = capsys.readouterr()
+    assert f"{run} is a run directory; using its bundle {run / 'bundle'}" in err
+    title = out.splitlines()[0]
+    assert title.endswith(": 1 episode per row, seed 0"), title

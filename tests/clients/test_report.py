@@ -109,3 +109,32 @@ def test_cyclic_lr_follows_eq_1(t: int) -> None:
     assert cyclic_lr(np.array([t]), LR_MAX, TOTAL, CYCLES)[0] == pytest.approx(expected)
     if t in (1, 2001):
         assert expected == pytest.approx(LR_MAX)
+
+
+def test_chosen_members_at_weight_zero_stay_visible_and_labelled() -> None:
+    # m = 2 and the QP's weight all on member 2: member 1 is chosen at weight 0.
+    bars = plots.weight_bars([0.0, 0.0, 1.0], ["0", "1", "2"], [False, True, True])
+    assert [b.text for b in bars] == ["0.000", "0 (chosen)", "1.000"]
+    assert bars[0].height == 0.0 and bars[1].height > 0.0 and bars[2].height == 1.0
+    assert [b.zero for b in bars] == [False, True, False]
+    assert [b.weight for b in bars] == [0.0, 0.0, 1.0]  # the drawn stub is not the weight
+
+
+def test_report_lists_a_weight_zero_member_as_chosen(env_bundles, tmp_path: Path) -> None:
+    run = make_run_dir(tmp_path, env_bundles["pendulum"])
+    manifest_path = run / "bundle" / "manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    manifest["selection"]["selector"] = "qp"
+    for member in manifest["members"]:  # the QP's weight all on member 4, 2 and 3 by rank
+        member["weight"] = 1.0 if member["index"] == 4 else 0.0
+    manifest_path.write_text(json.dumps(manifest))
+    selection_path = run / "bundle" / "selection.json"
+    selection = json.loads(selection_path.read_text())
+    selection["w"] = [m["weight"] for m in manifest["members"]]
+    selection_path.write_text(json.dumps(selection))
+    out = tmp_path / "report"
+    assert main(["report", str(run), "--out", str(out)]) == 0
+    assert (out / "selection_weights.png").stat().st_size > 10_000
+    page = (out / "report.md").read_text()
+    assert "weight 0: filled by rank" in page
+    assert "the QP put all its weight on 1 of the m = 3 chosen members (4)" in page

@@ -101,6 +101,20 @@ def test_server_errors_reach_the_caller(env_bundles, serve) -> None:
         assert client.healthz() and client.readyz()
 
 
+def test_act_given_a_batch_points_to_act_batch(env_bundles, serve) -> None:
+    url = serve(env_bundles["cartpole"])
+    batch = np.zeros((5, 4), np.float32)
+    with SeerlClient(url, codec="msgpack") as client:
+        with pytest.raises(SeerlError) as err:
+            client.act(batch)
+        assert err.value.status == 422
+        assert "this is a batch of 5 observations" in err.value.message
+        assert "act_batch" in err.value.message
+        with client.session() as session, pytest.raises(SeerlError, match="act_batch"):
+            session.act(batch)
+        assert client.act_batch(batch).actions.shape == (5,)  # what the hint points to
+
+
 def test_unreachable_server_is_exit_2(capsys) -> None:
     url = f"http://127.0.0.1:{free_port()}"
     assert main(["evaluate", "--server", url, "--episodes", "1", "--quiet"]) == 2
@@ -151,3 +165,27 @@ def test_async_websocket_session_matches_http(env_bundles, serve, codec) -> None
 
     http, stream = asyncio.run(episode())
     np.testing.assert_array_equal(np.stack(http), np.stack(stream))
+
+
+@pytest.mark.parametrize(
+    ("script", "case", "extra", "message"),
+    [
+        ("mujoco_loop.py", None, [], "unavailable for /info"),  # no server at all
+        ("atari_loop.py", "cartpole", ["--strategy", "average"], "422"),  # refused by the server
+    ],
+)
+def test_example_errors_are_one_line(env_bundles, serve, script, case, extra, message) -> None:
+    url = serve(env_bundles[case]) if case else f"http://127.0.0.1:{free_port()}"
+    path = Path(__file__).resolve().parents[2] / "clients" / "examples" / script
+    done = subprocess.run(
+        [sys.executable, str(path), "--url", url, "--episodes", "1", *extra],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=path.parents[2],
+        env={**os.environ, "PYTHONPATH": str(path.parents[2])},
+    )
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert lines[0].startswith(f"{script}: error: ") and message in lines[0]

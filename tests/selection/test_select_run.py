@@ -92,6 +92,25 @@ def test_select_rewrites_only_the_bundle(a2c_run: Path, tmp_path: Path) -> None:
     assert [m["index"] for m in manifest["members"] if m["selected"]] == second["chosen"]
 
 
+def test_select_ends_with_the_selection_table(a2c_run: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "b"
+    assert main(["select", str(a2c_run), "--members", "5", "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert "selection: qp, m = 5 of M = 5 snapshots" in printed
+    rows = {int(r[0]): r for r in (line.split() for line in printed.splitlines()) if r[0].isdigit()}
+    assert sorted(rows) == [m["index"] for m in manifest["members"]]
+    zero = [m["index"] for m in manifest["members"] if m["weight"] <= 1e-9]
+    for member in manifest["members"]:
+        row = rows[member["index"]]
+        assert row[4] == f"{member['weight']:.3f}" and row[5] == "yes"  # m = M: all chosen
+        why = " ".join(row[6:])
+        assert why == ("weight 0: filled by rank (ties go to the later snapshot)"
+                       if member["index"] in zero else "top-m weight")  # fmt: skip
+    # Where the QP puts weight 0 on snapshots, m = M chooses them by rank and the note says so.
+    assert ("note: the QP put all its weight on" in printed) == bool(zero)
+
+
 @pytest.mark.parametrize("selector", ["qp", "last-m", "all", "random"])
 def test_select_to_another_directory(a2c_run: Path, tmp_path: Path, selector: str) -> None:
     before = tree_state(a2c_run, skip=None)

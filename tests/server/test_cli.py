@@ -87,3 +87,41 @@ def test_help_lists_the_flags(capsys):
         "--ray",
     ):
         assert flag in out
+
+
+def test_a_missing_path_says_it_does_not_exist(capsys, tmp_path):
+    assert main(["serve", str(tmp_path / "nope")]) == 2
+    assert f"BUNDLE_DIR {tmp_path / 'nope'} does not exist" in capsys.readouterr().err
+
+
+def test_a_run_directory_without_a_bundle_says_how_to_write_one(capsys, tmp_path):
+    run = tmp_path / "run"
+    (run / "snapshots").mkdir(parents=True)
+    (run / "config.json").write_text("{}")
+    assert main(["serve", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "is a run directory without a bundle" in err and f"seerl select {run}" in err
+
+
+def test_a_run_directory_serves_its_bundle(bundles, tmp_path):
+    """`seerl serve RUN_DIR` (what `seerl train --out` wrote) serves RUN_DIR/bundle, saying so."""
+    import json
+    import shutil
+
+    import httpx
+
+    from tests.server.conftest import LiveServer
+
+    run = tmp_path / "run"
+    (run / "snapshots").mkdir(parents=True)
+    (run / "config.json").write_text("{}")
+    shutil.copytree(bundles["categorical"], run / "bundle")
+    bundle_id = json.loads((run / "bundle" / "manifest.json").read_text())["bundle_id"]
+    server = LiveServer(run)
+    try:
+        assert httpx.get(f"{server.url}/info", timeout=10).json()["bundle"] == bundle_id
+        server.proc.terminate()
+        output = server.proc.communicate(timeout=20)[0].decode()
+    finally:
+        server.stop()
+    assert f"seerl serve: {run} is a run directory; using its bundle {run / 'bundle'}" in output
