@@ -12,7 +12,8 @@ Run directory layout (the contract between training, selection and export)::
         snapshot.json             {"index": i-1, "cycle": i, "step": t, "train_return": ..., "lr": ...}
       transitions.npz             the reservoir sample over the whole run: obs, actions, rewards,
                                   next_obs, dones (raw observations; each snapshot normalises them
-                                  with its own statistics)
+                                  with its own statistics); compressed, stacked frames stored once
+                                  (read it with trainer.run.load_transitions)
       bundle/                     the exported bundle (seerl.bundle format)
 
 Dependency direction: ``trainer`` imports ``seerl`` (never ``server`` or ``clients``).

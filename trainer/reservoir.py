@@ -10,6 +10,13 @@ Every ``STAGE_STEPS`` staged steps (and before any read or save) one gather and 
 field move the kept rows into the sample. The sample, the counters, the generator state and the
 replacements drawn but not reached yet are saved together (``.npz``, no pickle), so a resumed run
 keeps sampling exactly as the uninterrupted one.
+
+On disk the sample is compressed (``np.savez_compressed``), and stacked frames are not stored
+twice: for observations of shape (k, ...) with k > 1 (Atari: (4, 84, 84) uint8), s' of a
+transition is s shifted by one frame plus a new one, so only that new frame is kept
+(``next_frame``), plus the full s' of any row where the shift does not hold. The arrays read back
+are bit-identical to the ones saved (:func:`encode_sample`, :func:`decode_sample`); files of the
+earlier layout (plain ``next_obs``, uncompressed) still load.
 """
 
 from __future__ import annotations
@@ -191,14 +198,14 @@ class Reservoir:
         return Transitions(*(self.arrays[f][:k] for f in FIELDS))
 
     def save(self, path: Path) -> None:
-        """Write sample, counter and generator state to ``path`` (.npz) atomically."""
+        """Write sample, counter and generator state to ``path`` (.npz, compressed) atomically."""
         path = Path(path)
         self._flush()
         tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        data = {f: a[: len(self)] for f, a in (self.arrays or {}).items()}
+        data = encode_sample({f: a[: len(self)] for f, a in (self.arrays or {}).items()})
         state = json.dumps(self.rng.bit_generator.state)
         with open(tmp, "wb") as fh:
-            np.savez(
+            np.savez_compressed(
                 fh,
                 seen=np.int64(self.seen),
                 capacity=np.int64(self.capacity),
@@ -235,13 +242,68 @@ class Reservoir:
                 else:
                     res._continue_l(res.seen, w=1.0)
             if "obs" in data:
+                sample = decode_sample(data)
                 res.arrays = {
-                    f: np.zeros((res.capacity, *data[f].shape[1:]), dtype=data[f].dtype)
-                    for f in FIELDS
+                    f: np.zeros((res.capacity, *a.shape[1:]), dtype=a.dtype)
+                    for f, a in sample.items()
                 }
                 for f in FIELDS:
-                    res.arrays[f][: len(data[f])] = data[f]
+                    res.arrays[f][: len(sample[f])] = sample[f]
         return res
+
+
+# --- the layout on disk -------------------------------------------------------------------------
+SHIFT_CHUNK = 512  # rows compared at a time (bounds the temporary boolean array)
+
+
+def _shifted_rows(obs: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
+    """(N,) bool: next_obs[i] == obs[i] shifted by one frame along the stack axis (axis 1)."""
+    out = np.empty(len(obs), dtype=bool)
+    for start in range(0, len(obs), SHIFT_CHUNK):
+        a = obs[start : start + SHIFT_CHUNK, 1:]
+        b = next_obs[start : start + SHIFT_CHUNK, :-1]
+        out[start : start + SHIFT_CHUNK] = (a == b).reshape(len(a), -1).all(axis=1)
+    return out
+
+
+def encode_sample(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The arrays to save: for stacked frames (obs of shape (N, k, ...), k > 1) ``next_obs`` is
+    replaced by its last frame ``next_frame`` (N, ...), and the rows whose s' is not s shifted by
+    one frame (``next_obs_rows``) keep their full s' (``next_obs_other``)."""
+    obs, next_obs = arrays.get("obs"), arrays.get("next_obs")
+    if (
+        obs is None
+        or next_obs is None
+        or obs.ndim < 3
+        or obs.shape[1] < 2
+        or obs.shape != next_obs.shape
+        or obs.dtype != next_obs.dtype
+    ):
+        return dict(arrays)
+    shifted = _shifted_rows(obs, next_obs)
+    if not shifted.any():
+        return dict(arrays)
+    other = np.flatnonzero(~shifted)
+    out = {k: v for k, v in arrays.items() if k != "next_obs"}
+    out["next_frame"] = next_obs[:, -1]
+    out["next_obs_rows"] = other.astype(np.int64)
+    out["next_obs_other"] = next_obs[other]
+    return out
+
+
+def decode_sample(data) -> dict[str, np.ndarray]:
+    """The sample's fields (``FIELDS``) from a saved file's arrays, either layout."""
+    sample = {f: np.array(data[f]) for f in FIELDS if f != "next_obs"}
+    if "next_frame" in data:
+        obs = sample["obs"]
+        next_obs = np.empty_like(obs)
+        next_obs[:, :-1] = obs[:, 1:]
+        next_obs[:, -1] = data["next_frame"]
+        next_obs[data["next_obs_rows"]] = data["next_obs_other"]
+        sample["next_obs"] = next_obs
+    else:
+        sample["next_obs"] = np.array(data["next_obs"])
+    return {f: sample[f] for f in FIELDS}
 
 
 def load_transitions_file(path: Path) -> Transitions:
@@ -249,4 +311,4 @@ def load_transitions_file(path: Path) -> Transitions:
     if not Path(path).is_file():
         raise FileNotFoundError(f"{path}: no transitions were saved (is the run finished?)")
     with np.load(path, allow_pickle=False) as data:
-        return Transitions(*(np.array(data[f]) for f in FIELDS))
+        return Transitions(**decode_sample(data))

@@ -184,3 +184,104 @@ def test_recorder_keeps_terminal_observations_and_marks_only_terminations():
     assert len(tr.obs) == len(expected) == 160
     for field, column in zip(tr, zip(*expected, strict=True), strict=True):
         np.testing.assert_allclose(field, np.array(column, dtype=field.dtype))
+
+
+def _pong_reservoir(capacity: int, steps: int, seed: int = 0) -> Reservoir:
+    """A reservoir fed by the trainer's real Atari env: (4, 84, 84) uint8 stacked frames."""
+    from seerl.envspec import atari_spec
+    from trainer.envs import build_vec_env
+
+    res = Reservoir(capacity, seed=seed)
+    spec = atari_spec("PongNoFrameskip-v4", max_episode_steps=120)  # episode ends included
+    venv = build_vec_env(spec, n_envs=2, seed=seed, reservoir=res, clip_reward=True)
+    venv.reset()
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        venv.step(rng.integers(0, venv.action_space.n, size=2))
+    venv.close()
+    return res
+
+
+def _old_layout(res: Reservoir, path) -> None:
+    """What Reservoir.save wrote before frames were stored once: every field, uncompressed."""
+    import json
+
+    res.transitions()  # moves the staged rows into the sample, as save does
+    data = {f: a[: len(res)] for f, a in res.arrays.items()}
+    np.savez(
+        path,
+        seen=np.int64(res.seen),
+        capacity=np.int64(res.capacity),
+        w=np.float64(res.w),
+        tail=np.int64(res._tail),
+        next_accept=np.int64(res.next_accept),
+        ahead_positions=np.asarray(res._positions, dtype=np.int64),
+        ahead_slots=np.asarray(res._slots, dtype=np.int64),
+        rng_state=np.array(json.dumps(res.rng.bit_generator.state)),
+        **data,
+    )
+
+
+def test_stacked_frames_are_stored_once_and_read_back_bit_identical(tmp_path):
+    from trainer.reservoir import load_transitions_file
+
+    res = _pong_reservoir(capacity=100, steps=150)  # 300 transitions offered, 100 kept
+    want = res.transitions()
+    assert want.obs.shape == (100, 4, 84, 84) and want.obs.dtype == np.uint8
+    assert want.dones.sum() == 0 and res.seen == 300  # time limits end episodes: truncations
+    res.save(tmp_path / "new.npz")
+    with np.load(tmp_path / "new.npz") as data:
+        assert "next_obs" not in data.files and data["next_frame"].shape == (100, 84, 84)
+        assert len(data["next_obs_rows"]) == 0  # s' is s shifted by one frame on every row
+    got = load_transitions_file(tmp_path / "new.npz")
+    for name, x, y in zip(want._fields, want, got, strict=True):
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        np.testing.assert_array_equal(x, y, err_msg=name)
+    back = Reservoir.load(tmp_path / "new.npz")
+    for x, y in zip(want, back.transitions(), strict=True):
+        np.testing.assert_array_equal(x, y)
+    # Far smaller than the same sample in the earlier layout (every frame 8 times, uncompressed).
+    _old_layout(res, tmp_path / "old.npz")
+    assert (tmp_path / "new.npz").stat().st_size < (tmp_path / "old.npz").stat().st_size / 4
+
+
+def test_rows_whose_next_obs_is_not_a_shift_keep_it_whole(tmp_path):
+    from trainer.reservoir import decode_sample, encode_sample
+
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (21, 84, 84), dtype=np.uint8)
+    obs = np.stack([frames[i : i + 4] for i in range(16)])  # (16, 4, 84, 84)
+    next_obs = np.stack([frames[i + 1 : i + 5] for i in range(16)])
+    next_obs[[3, 9]] = rng.integers(0, 256, (2, 4, 84, 84), dtype=np.uint8)  # not shifts
+    arrays = {
+        "obs": obs,
+        "actions": np.arange(16),
+        "rewards": np.ones(16, np.float32),
+        "next_obs": next_obs,
+        "dones": np.zeros(16, np.float32),
+    }
+    stored = encode_sample(arrays)
+    assert stored["next_obs_rows"].tolist() == [3, 9]
+    np.savez_compressed(tmp_path / "s.npz", **stored)
+    with np.load(tmp_path / "s.npz") as data:
+        back = decode_sample(data)
+    for key, value in arrays.items():
+        np.testing.assert_array_equal(back[key], value, err_msg=key)
+        assert back[key].dtype == value.dtype
+
+
+def test_frames_saved_in_the_earlier_layout_still_load_and_continue(tmp_path):
+    a = _pong_reservoir(capacity=40, steps=60, seed=1)
+    _old_layout(a, tmp_path / "old.npz")
+    a.save(tmp_path / "new.npz")
+    old, new = Reservoir.load(tmp_path / "old.npz"), Reservoir.load(tmp_path / "new.npz")
+    for x, y, z in zip(a.transitions(), old.transitions(), new.transitions(), strict=True):
+        np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(x, z)
+    frame = np.zeros((2, 4, 84, 84), np.uint8)
+    for step in range(300):  # both continue sampling exactly as the reservoir they came from
+        for res in (a, old, new):
+            res.add(frame + step % 256, np.array([step, step]), np.zeros(2), frame, np.zeros(2))
+    for x, y, z in zip(a.transitions(), old.transitions(), new.transitions(), strict=True):
+        np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(x, z)
