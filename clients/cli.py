@@ -90,6 +90,15 @@ def _evaluate_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--plot", metavar="PATH", default=None, help="write a bar plot (PNG) of the returns"
     )
+    p.add_argument(
+        "--video", metavar="DIR", default=None,
+        help="also record one episode per strategy (env seed SEED) as DIR/STRATEGY-episode-0.mp4 "
+        "(replacing a video of that name)",
+    )  # fmt: skip
+    p.add_argument(
+        "--video-steps", type=int, default=3_000,
+        help="most env steps per video (frames stay in memory until the file is written)",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
@@ -136,6 +145,13 @@ def run(command: str, args: argparse.Namespace) -> int:
 def _run_evaluate(args: argparse.Namespace) -> int:
     from clients.evaluate import EvalConfig, evaluate, format_table, write_json_atomic
 
+    if args.video is not None:
+        from clients.video import check_video_support, prepare_headless_rendering
+
+        prepare_headless_rendering()  # before any env imports MuJoCo or pygame
+        check_video_support()
+        if args.video_steps < 1:
+            raise ValueError(f"--video-steps must be at least 1, got {args.video_steps}")
     strategies = (
         "all"
         if args.strategies == "all"
@@ -154,6 +170,17 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     )
     if config.episodes < 1:  # before connecting or loading anything
         raise ValueError(f"--episodes must be at least 1, got {config.episodes}")
+
+    def run(backend, source: dict) -> dict:
+        document = evaluate(backend, config, source=source)
+        if args.video is not None:
+            from clients.video import record_videos
+
+            document["videos"] = record_videos(
+                backend, config, args.video, max_steps=args.video_steps
+            )
+        return document
+
     if args.server:
         from clients.client import SeerlClient
 
@@ -162,9 +189,9 @@ def _run_evaluate(args: argparse.Namespace) -> int:
             client.info()  # fail fast (with retries) before opening a WebSocket
             if args.transport == "ws":
                 with client.session() as session:
-                    document = evaluate(session, config, source=source)
+                    document = run(session, source)
             else:
-                document = evaluate(client, config, source=source)
+                document = run(client, source)
     else:
         from clients.local import LocalEnsemble
         from seerl.bundle import bundle_dir_of
@@ -173,8 +200,13 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         if note:
             print(f"seerl evaluate: {note}", file=sys.stderr)
         backend = LocalEnsemble(bundle, members=args.bundle_members)
-        document = evaluate(backend, config, source={"bundle": str(bundle)})
+        document = run(backend, {"bundle": str(bundle)})
     print(format_table(document))
+    for video in document.get("videos", []):
+        print(
+            f"wrote {video['path']} ({video['name']}: return {video['return']:.2f} "
+            f"in {video['steps']} steps)"
+        )
     if args.json:
         print(f"wrote {write_json_atomic(args.json, document)}")
     if args.plot:

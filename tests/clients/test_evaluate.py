@@ -140,3 +140,35 @@ def test_a_run_directory_evaluates_its_bundle_and_one_episode_is_singular(
     assert f"{run} is a run directory; using its bundle {run / 'bundle'}" in err
     title = out.splitlines()[0]
     assert title.endswith(": 1 episode per row, seed 0"), title
+
+
+EMBEDDED = Path(__file__).resolve().parents[2] / "seerl" / "bundles"
+
+
+def test_video_writes_one_mp4_per_strategy(tmp_path: Path, capsys) -> None:
+    import imageio.v3 as iio
+
+    videos, doc_path = tmp_path / "videos", tmp_path / "eval.json"
+    args = ["--bundle", str(EMBEDDED / "cartpole-a2c"), "--episodes", "1", "--no-references"]
+    args += ["--max-episode-steps", "60", "--video", str(videos), "--json", str(doc_path)]
+    assert main(["evaluate", *args, "--quiet"]) == 0
+    doc = json.loads(doc_path.read_text())
+    strategies = [r["name"] for r in doc["results"]]
+    assert strategies == ["majority_vote", "soft_vote"]
+    assert sorted(p.name for p in videos.iterdir()) == [f"{s}-episode-0.mp4" for s in strategies]
+    out = capsys.readouterr().out
+    for row, video in zip(doc["results"], doc["videos"], strict=True):
+        path = Path(video["path"])
+        assert path.parent == videos and path.stat().st_size > 0
+        frames = iio.imread(path, index=None)
+        assert frames.ndim == 4 and frames.shape[1:] == (400, 600, 3) and len(frames) > 1
+        assert frames.std() > 0  # a drawn cart, not a blank screen
+        # The video replays the row's first episode: same start, same request seeds.
+        assert video["return"] == row["returns"][0] and video["steps"] == row["lengths"][0]
+        assert f"wrote {path} ({row['name']}: return" in out
+
+
+def test_video_steps_must_be_positive(tmp_path: Path, capsys) -> None:
+    args = ["--bundle", str(EMBEDDED / "cartpole-a2c"), "--episodes", "1"]
+    assert main(["evaluate", *args, "--video", str(tmp_path), "--video-steps", "0"]) == 2
+    assert "--video-steps must be at least 1" in capsys.readouterr().err

@@ -189,3 +189,16 @@ def test_example_errors_are_one_line(env_bundles, serve, script, case, extra, me
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
     assert lines[0].startswith(f"{script}: error: ") and message in lines[0]
+
+
+def test_video_against_a_server(env_bundles, serve, tmp_path: Path) -> None:
+    url = serve(env_bundles["pendulum"])
+    videos, doc_path = tmp_path / "videos", tmp_path / "eval.json"
+    args = ["--server", url, "--episodes", "1", "--no-references", "--strategies", "density"]
+    args += ["--max-episode-steps", "30", "--video", str(videos), "--json", str(doc_path)]
+    assert main(["evaluate", *args, "--quiet"]) == 0
+    doc = json.loads(doc_path.read_text())
+    (video,) = doc["videos"]
+    assert Path(video["path"]) == videos / "density-episode-0.mp4"
+    assert Path(video["path"]).stat().st_size > 0
+    assert video["return"] == pytest.approx(doc["results"][0]["returns"][0], rel=1e-6)
