@@ -79,7 +79,11 @@ def zero_weight_note(rows: Sequence[MemberRow], selector: str = "qp") -> str | N
     if selector != "qp" or not chosen or len(weighted) == len(chosen):
         return None
     filled = [r.index for r in chosen if r.weight <= ZERO_WEIGHT]
-    uses = f"member {weighted[0]} alone" if len(weighted) == 1 else f"members {weighted} only"
+    uses = (
+        f"member {weighted[0]} alone"
+        if len(weighted) == 1
+        else f"members {_listing(weighted)} only"
+    )
     return (
         f"note: the QP put all its weight on {len(weighted)} of the m = {len(chosen)} chosen "
         f"members ({_listing(weighted)}); {_listing(filled, 'member')} "
