@@ -135,13 +135,19 @@ def env_spec_of(env_id: str):
     import gymnasium as gym
 
     register_envs()
+    module, _, name = env_id.rpartition(":")
+    if module:  # "package.module:Env-v0", as gym.make: the module registers the env
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise ValueError(f"env {env_id!r}: cannot import {module!r} ({exc})") from exc
     try:
-        return gym.spec(env_id)
+        return gym.spec(name)
     except gym.error.Error:
         pass
     known = sorted(gym.registry)
     message = f"unknown env {env_id!r}"
-    suggestion = suggest_env_id(env_id, known)
+    suggestion = suggest_env_id(name, known)
     if suggestion is not None:
         message += f"; did you mean {suggestion!r}?"
     else:

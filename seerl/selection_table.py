@@ -111,7 +111,10 @@ def format_selection_table(manifest: Mapping[str, Any]) -> str:
     selector = str(summary.get("selector", "qp"))
     rows = member_rows(manifest)
     n_chosen = sum(r.chosen for r in rows)
-    title = f"selection: {selector}, m = {n_chosen} of M = {len(rows)} snapshots"
+    title = (
+        f"selection: {selector}, m = {n_chosen} of M = {len(rows)} "
+        f"snapshot{'' if len(rows) == 1 else 's'}"
+    )
     if selector == "qp" and summary.get("beta") is not None:
         title += f", beta = {float(summary['beta']):g}"
     header = ("member", "cycle", "step", "train return", "weight", "chosen", "why")
