@@ -7,6 +7,7 @@ import argparse
 import contextlib
 import errno
 import json
+import shlex
 import shutil
 import sys
 from collections.abc import Iterator
@@ -27,7 +28,13 @@ class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
-        if "default" in text or action.default in (None, False, []):
+        # Identity, not ==: a default of 0 (--seed) is worth showing, unlike None/False/[].
+        if (
+            "default" in text
+            or action.default is None
+            or action.default is False
+            or action.default == []
+        ):
             return text
         return super()._get_help_string(action)
 
@@ -80,6 +87,10 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         return build_presets_parser(command)
     parser = argparse.ArgumentParser(
         prog=f"seerl {command}",
+        usage=(
+            f"seerl {command} ENV_ID --algo ALGO --timesteps T --out RUN_DIR [options]\n"
+            f"       seerl {command} --resume RUN_DIR"
+        ),
         description=(
             "Train one agent with the cyclic cosine learning rate of Eq. 1, save a snapshot at the "
             "end of every cycle, select m members and write RUN_DIR/bundle. --baseline trains "
@@ -99,9 +110,20 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         "env_id",
         nargs="?",
         metavar="ENV_ID",
-        help="gymnasium env id: CartPole-v1, HalfCheetah-v5, ALE/Pong-v5, ...",
+        help="gymnasium env id, e.g. CartPole-v1, HalfCheetah-v5, ALE/Pong-v5, PongNoFrameskip-v4 "
+        "(required unless --resume)",
     )
-    parser.add_argument("--algo", choices=sorted(ALGOS), help="base learner")
+    parser.add_argument(
+        "--algo",
+        choices=sorted(ALGOS),
+        help="base learner (required unless --resume or --baseline mixed)",
+    )
+    parser.add_argument(
+        "--timesteps",
+        type=int,
+        metavar="T",
+        help="T, env steps of the whole run (required unless --resume)",
+    )
     parser.add_argument(
         "--algos",
         default=None,
@@ -110,7 +132,6 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         "a2c:2,acer:2,acktr:1 (T is split evenly over the members; settings of one learner: "
         "--set ALGO.KEY=VALUE)",
     )
-    parser.add_argument("--timesteps", type=int, help="T, env steps of the whole run")
     parser.add_argument(
         "--cycles",
         type=int,
@@ -163,7 +184,13 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         help="match radius of Eq. 4 for the selection at the end: ||a_i - a_e|| < EPSILON on "
         "actions rescaled to [-1, 1] per dimension (kept in the run's config)",
     )
-    parser.add_argument("--out", type=Path, default=None, help="run directory to write")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="RUN_DIR",
+        help="run directory to write (required unless --resume)",
+    )
     parser.add_argument(
         "--resume",
         type=Path,
@@ -253,11 +280,29 @@ def _disk_full_is_a_user_error(run_dir: Path) -> Iterator[None]:
         ) from None
 
 
+@contextlib.contextmanager
+def _interrupt_says_how_to_resume(run_dir: Path) -> Iterator[None]:
+    """Ctrl-C ends ``seerl train`` with the command that continues the run (exit status 130);
+    snapshots are written atomically, so every complete one is kept."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        from trainer.run import list_snapshots
+
+        done = len(list_snapshots(run_dir)) if run_dir.is_dir() else 0
+        kept = f"{done} snapshot{'' if done == 1 else 's'} kept"
+        raise KeyboardInterrupt(
+            f"{kept}; continue with: seerl train --resume {shlex.quote(str(run_dir))}"
+        ) from None
+
+
 def run(command: str, args: argparse.Namespace) -> int:
     if command == "presets":
         return run_presets(args)
     import torch
 
+    from seerl.bundle import read_manifest
+    from seerl.selection_table import format_selection_table
     from trainer.run import load_config
     from trainer.select_run import select_and_export
     from trainer.train import resolve_config, train
@@ -306,7 +351,7 @@ def run(command: str, args: argparse.Namespace) -> int:
             shutil.rmtree(run_dir)
     log_settings(config)
     torch.set_num_threads(args.torch_threads)
-    with _disk_full_is_a_user_error(run_dir):
+    with _disk_full_is_a_user_error(run_dir), _interrupt_says_how_to_resume(run_dir):
         train(config, run_dir, resume=args.resume is not None)
         bundle = select_and_export(
             run_dir,
@@ -317,5 +362,6 @@ def run(command: str, args: argparse.Namespace) -> int:
             out_dir=run_dir / "bundle",
             progress=config.progress_bar,
         )
+    print(format_selection_table(read_manifest(bundle)))
     print(f"run: {run_dir}\nbundle: {bundle}")
     return 0

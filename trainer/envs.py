@@ -13,47 +13,21 @@ from stable_baselines3.common.atari_wrappers import ClipRewardEnv
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
 
-from seerl.envspec import atari_spec, make_env, plain_spec
+from seerl.envspec import atari_spec, env_spec_of, make_env, plain_spec
 from trainer.reservoir import Reservoir
 
 FAMILIES = ("classic", "mujoco", "atari")
 
 
 def env_family(env_id: str) -> str:
-    """'atari', 'mujoco' or 'classic'; a ValueError for an id gymnasium does not know."""
-    import gymnasium as gym
-
-    if env_id.startswith("ALE/"):
-        import ale_py
-
-        gym.register_envs(ale_py)
-    try:
-        spec = gym.spec(env_id)
-    except gym.error.Error as exc:
-        spec = _legacy_atari_spec(env_id)  # PongNoFrameskip-v4 & co. register with ale-py
-        if spec is None:
-            raise ValueError(f"unknown env {env_id!r}: {exc}") from exc
-    entry = str(spec.entry_point)
+    """'atari' (every id ale-py registers), 'mujoco' or 'classic'; a ValueError naming the nearest
+    registered id for one gymnasium does not know."""
+    entry = str(env_spec_of(env_id).entry_point)
     if env_id.startswith("ALE/") or "ale_py" in entry:
         return "atari"
     if "mujoco" in entry:
         return "mujoco"
     return "classic"
-
-
-def _legacy_atari_spec(env_id: str):
-    """gymnasium's spec of ``env_id`` once ale-py's envs are registered; None if still unknown."""
-    import gymnasium as gym
-
-    try:
-        import ale_py
-    except ImportError:
-        return None
-    gym.register_envs(ale_py)
-    try:
-        return gym.spec(env_id)
-    except gym.error.Error:
-        return None
 
 
 def default_env_spec(env_id: str, family: str, *, frame_stack: int | None = None) -> dict:
