@@ -86,7 +86,7 @@ def test_help_marks_the_required_flags(capsys):
     assert "seerl train ENV_ID --algo ALGO --timesteps T --out RUN_DIR [options]" in usage
     assert "seerl train --resume RUN_DIR" in usage
     flat = " ".join(text.split())
-    assert "} base learner (required unless --resume)" in flat
+    assert "} base learner (required unless --resume or --baseline mixed)" in flat
     assert "--timesteps T T, env steps of the whole run (required unless --resume)" in flat
     assert "--out RUN_DIR run directory to write (required unless --resume)" in flat
 
