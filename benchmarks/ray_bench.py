@@ -1,4 +1,4 @@
-"""Ray Serve benchmark (issue 8): ``seerl serve --ray --replicas 2`` against uvicorn on one machine.
+"""Ray Serve benchmark: ``seerl serve --ray --replicas 2`` against uvicorn on one machine.
 
 Same members, requests and load client as ``serve_bench.py`` (5 SAC 256x256 actors on
 Pendulum-v1, one JSON observation per POST /act, keep-alive connections), servers side by side,

@@ -1,4 +1,4 @@
-"""Selection time next to the training time of one cycle (issue 4; target: under 5% of a cycle).
+"""Selection time next to the training time of one cycle (target: under 5% of a cycle).
 
 Two network sizes from the paper's settings:
 - ``sac-halfcheetah``: SAC, obs 17, action 6, 256x256 actor and twin critics (SB3's defaults);

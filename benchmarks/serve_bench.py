@@ -1,4 +1,4 @@
-"""Serving benchmark (issue 5, Performance): real uvicorn servers on 127.0.0.1, a raw load client.
+"""Serving benchmark (Performance): real uvicorn servers on 127.0.0.1, a raw load client.
 
 Measured side by side in one run, every scenario repeated (interleaved) and reported as medians:
 

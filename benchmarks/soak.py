@@ -1,4 +1,4 @@
-"""Reliability soak (issue 7): the scenarios of ``tests/reliability`` at a larger size, by hand.
+"""Reliability soak: the scenarios of ``tests/reliability`` at a larger size, by hand.
 
 Runs, one after another, against real ``seerl serve`` processes on 127.0.0.1:
 

@@ -1,4 +1,4 @@
-"""SEERL clients (DESIGN §2): talk to a server, evaluate ensembles, plot runs.
+"""SEERL clients (docs/architecture.md): talk to a server, evaluate ensembles, plot runs.
 
 - ``clients.client``: ``SeerlClient`` / ``AsyncSeerlClient`` (HTTP, JSON or msgpack) and the
   WebSocket sessions (``clients.session``: sync and asyncio); ``SeerlError`` carries the 4xx message.

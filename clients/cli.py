@@ -1,4 +1,4 @@
-"""``seerl evaluate`` and ``seerl report`` (DESIGN §8); ``seerl.cli`` imports this lazily."""
+"""``seerl evaluate`` and ``seerl report`` (docs/architecture.md); ``seerl.cli`` imports this lazily."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Python clients of the SEERL server (DESIGN §7): sync and async over HTTP, and a WebSocket session.
+"""Python clients of the SEERL server (docs/architecture.md): sync and async over HTTP, and a WebSocket session.
 
 >>> with SeerlClient("http://127.0.0.1:8000", codec="msgpack") as client:
 ...     result = client.act(obs, strategy="average")
@@ -50,7 +50,7 @@ class ActResult:
     action: np.ndarray  # action_shape float32, or a 0-d int64 for discrete actions
     strategy: str
     members: list[int]  # the member indices that were aggregated
-    agreement: float  # in [0, 1], see DESIGN §7
+    agreement: float  # in [0, 1], see docs/architecture.md
     member_actions: np.ndarray | None  # (m, *action_shape) when return_members was asked
     bundle: str  # the bundle id that answered
 

@@ -1,4 +1,4 @@
-"""Request/response bodies for the server's two content types (DESIGN §7): JSON and msgpack.
+"""Request/response bodies for the server's two content types (docs/architecture.md): JSON and msgpack.
 
 JSON carries arrays as nested lists. msgpack carries them as raw bytes with dtype and shape,
 ``{"__ndarray__": true, "dtype": "uint8", "shape": [4, 84, 84], "data": b"..."}`` (C order,

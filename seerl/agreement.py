@@ -1,4 +1,4 @@
-"""How much the members agree with the ensemble's action (DESIGN §7's ``agreement``)."""
+"""How much the members agree with the ensemble's action (``agreement`` in POST /act's answer)."""
 
 from __future__ import annotations
 

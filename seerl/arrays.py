@@ -1,4 +1,4 @@
-"""numpy arrays as msgpack maps: the wire form of DESIGN §7, shared by the server and the clients.
+"""numpy arrays as msgpack maps: the wire form of POST /act's msgpack bodies, shared by the server and the clients.
 
 An array travels as ``{"__ndarray__": true, "dtype": "uint8", "shape": [4, 84, 84], "data": <bin>}``
 (C order, little-endian), which is what makes a 4x84x84 Atari frame cheap to send. Only booleans,

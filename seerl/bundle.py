@@ -1,4 +1,4 @@
-"""The bundle: the trainer ⇄ server contract (DESIGN §6).
+"""The bundle: the trainer ⇄ server contract (docs/bundle-format.md).
 
 A directory::
 

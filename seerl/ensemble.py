@@ -2,7 +2,7 @@
 
 Why stacking: at batch 1 a loop over five 256x256 MLPs costs ~590 µs here, ``torch.func.vmap``
 ~790 µs, while one ``torch.baddbmm`` per layer over weights stacked to (m, in, out) costs ~100 µs,
-about one member's price (DESIGN §7; ``benchmarks/serve_bench.py`` keeps measuring it).
+about one member's price (docs/architecture.md; ``benchmarks/serve_bench.py`` keeps measuring it).
 Conv layers stack the same way: the first conv sees the same image for every member, so its
 filters are concatenated into one conv with m times the channels; later convs are grouped
 (``groups=m``) so member k only sees its own channels.

@@ -1,4 +1,4 @@
-"""Ensemble strategies: combine the m member actions for an observation into one (DESIGN §5).
+"""Ensemble strategies: combine the m member actions for an observation into one (docs/architecture.md).
 
 Each strategy is a pure kernel vectorised over a batch of N observations; ``aggregate_batch``
 checks the inputs, runs the kernel and clips continuous results to the action bounds.

@@ -1,4 +1,4 @@
-"""Bundle round trip and refusal of anything that does not verify (DESIGN §6)."""
+"""Bundle round trip and refusal of anything that does not verify (docs/bundle-format.md)."""
 
 import json
 import os

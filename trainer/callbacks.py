@@ -88,7 +88,7 @@ class SeerlCallback(BaseCallback):
             self.schedule.t = t
             self.schedule.cap = self._cap()
             if self.target_kl is not None:
-                # TRPO: the trust region follows the same cosine shape as the rate (DESIGN §3).
+                # TRPO: the trust region follows the same cosine shape as the rate (docs/architecture.md).
                 s = self.schedule
                 self.model.target_kl = self.target_kl * (
                     cyclic_cosine_lr(s.step(), alpha0=1.0, total=s.total, cycles=s.cycles)

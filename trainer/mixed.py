@@ -1,5 +1,5 @@
 """Baseline B2 (``--baseline mixed --algos a2c:2,acer:2,acktr:1``): independent runs of several
-base learners, one run directory, one bundle (DESIGN §3, paper Sec. 5 baselines).
+base learners, one run directory, one bundle (the paper's Sec. 5 baselines; docs/baselines.md).
 
 The mix ``ALGO:COUNT[,ALGO:COUNT...]`` expands, in the order written, into M = sum of the counts
 members (``a2c:2,acer:1`` -> a2c, a2c, acer). The total budget T is split as for B1: member k

@@ -1,4 +1,4 @@
-"""POST /admin/reload: atomic swap to a verified bundle, token-guarded (DESIGN §7)."""
+"""POST /admin/reload: atomic swap to a verified bundle, token-guarded (docs/architecture.md)."""
 
 from __future__ import annotations
 

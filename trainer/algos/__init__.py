@@ -1,7 +1,7 @@
 """The paper's base learners that Stable-Baselines3 lacks, with SB3's algorithm interface:
 Rainbow DQN (Hessel et al. 2018), ACER (Wang et al. 2017) and ACKTR (Wu et al. 2017).
 
-What the trainer's registries need, for the lead to merge (``trainer.learners.ALGOS``,
+What the trainer's registries need (``trainer.learners.ALGOS``,
 ``trainer.export``, ``trainer.errors``, ``trainer.presets``):
 
 - :data:`EXTRA_ALGOS`: the fields of one ``AlgoSpec`` per learner;

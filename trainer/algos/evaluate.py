@@ -1,4 +1,4 @@
-"""Selection inputs (DESIGN §4) of Rainbow, ACER and ACKTR snapshots: deterministic actions,
+"""Selection inputs (docs/selection.md) of Rainbow, ACER and ACKTR snapshots: deterministic actions,
 action distributions and each learner's total error L'_i(s) on the K logged one-step transitions.
 
 Notation as ``trainer.errors``: a terminal s' (``done``) has no bootstrap; observations and rewards

@@ -1,4 +1,4 @@
-"""Export Rainbow, ACER and ACKTR models to ``seerl.policies`` specs + tensors (DESIGN §6).
+"""Export Rainbow, ACER and ACKTR models to ``seerl.policies`` specs + tensors (docs/bundle-format.md).
 
 Mapping (module -> seerl tensor names):
 
