@@ -25,10 +25,11 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
+from loadgen import Server  # noqa: E402
+
 from clients.client import SeerlClient  # noqa: E402
 from clients.envs import make_checked_env  # noqa: E402
 from clients.local import LocalEnsemble  # noqa: E402
-from loadgen import Server  # noqa: E402
 
 
 def _loop(act, env, steps: int, seed: int) -> tuple[float, float]:
@@ -57,18 +58,18 @@ def run(bundle: Path, steps: int, repeats: int, strategy: str | None) -> dict:
             info = client.info()
             env = make_checked_env(info)
             opts = {"strategy": strategy} if strategy else {}
-            samples: dict[str, list[tuple[float, float]]] = {"http": [], "websocket": [], "local": []}
+            samples: dict[str, list[tuple[float, float]]] = {
+                "http": [],
+                "websocket": [],
+                "local": [],
+            }
             for r in range(repeats):
-                samples["http"].append(
-                    _loop(lambda o: client.act(o, **opts).action, env, steps, r)
-                )
+                samples["http"].append(_loop(lambda o: client.act(o, **opts).action, env, steps, r))
                 with client.session() as session:
                     samples["websocket"].append(
                         _loop(lambda o, s=session: s.act(o, **opts).action, env, steps, r)
                     )
-                samples["local"].append(
-                    _loop(lambda o: local.act(o, **opts).action, env, steps, r)
-                )
+                samples["local"].append(_loop(lambda o: local.act(o, **opts).action, env, steps, r))
             env.close()
     finally:
         server.stop()
