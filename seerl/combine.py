@@ -16,6 +16,7 @@ import torch
 
 from seerl.agreement import agreement_checked
 from seerl.ensemble import StackedEnsemble
+from seerl.policies import DISCRETE_HEADS
 from seerl.strategies import STRATEGIES, aggregate_checked
 from seerl.strategy_checks import check_bounds, check_weights, resolve_params
 
@@ -75,7 +76,7 @@ def sample_members(
     std, tanh-squashed and rescaled for SAC, clipped to the bounds otherwise (deterministic
     actors use their exploration sigma in the tanh space, clipped to [-1, 1], then rescaled).
     """
-    if out.logits is not None and head in ("categorical", "qvalues"):
+    if out.logits is not None and head in DISCRETE_HEADS:  # c51's logits are its Q too
         cdf = np.cumsum(softmax(out.logits), axis=-1)  # (m, N, n)
         u = rng.random((*cdf.shape[:-1], 1)) * cdf[..., -1:]
         return np.minimum((cdf < u).sum(axis=-1), cdf.shape[-1] - 1).astype(np.int64)

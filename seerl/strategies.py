@@ -157,18 +157,21 @@ def _binning(actions: np.ndarray, ctx: Context) -> np.ndarray:
     where a bound is not finite. A value equal to high (or beyond the range) falls in the edge bin;
     bins tied for most members pool their members.
     """
-    bins: int = ctx.params["bins"]
+    # Past 2**53 bins a bin is narrower than a float's resolution of the range: the same bins.
+    bins = float(min(ctx.params["bins"], 2**53))
     lo = np.where(np.isfinite(ctx.low), ctx.low, actions.min(axis=0))  # (N, D)
     hi = np.where(np.isfinite(ctx.high), ctx.high, actions.max(axis=0))
     span = hi - lo
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         pos = np.floor((actions - lo) / span * bins)  # (m, N, D)
     # A zero (or inverted) range puts every member in one bin: the result is their mean.
-    idx = np.clip(np.where(span > 0, pos, 0.0), 0, bins - 1).astype(np.intp)
-    in_bin = idx[..., None] == np.arange(bins)  # (m, N, D, bins)
-    counts = in_bin.sum(axis=0)  # (N, D, bins)
-    top = counts == counts.max(axis=-1, keepdims=True)
-    in_top = (in_bin & top).any(axis=-1)  # (m, N, D): member lies in a most populated bin
+    idx = np.clip(np.where(span > 0, pos, 0.0), 0.0, bins - 1.0)  # (m, N, D) bin of each member
+    # Only occupied bins can be the most populated, so count each member's bin-mates instead of
+    # every bin: memory and time stay (m, N, D) whatever `bins` a request asks for.
+    counts = np.zeros(idx.shape, dtype=np.int64)
+    for j in range(idx.shape[0]):
+        counts += idx == idx[j]
+    in_top = counts == counts.max(axis=0)  # (m, N, D): member lies in a most populated bin
     return _member_mean(actions, in_top.astype(np.float64))
 
 

@@ -6,6 +6,7 @@ Each check turns user input into a numpy array of the expected shape and dtype, 
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, Literal
@@ -54,6 +55,23 @@ def integer_actions(value: Any, what: str, context: str) -> np.ndarray:
     return array.astype(np.int64)
 
 
+# What :func:`resolve_params` accepts for each strategy parameter, as JSON Schema (the server's
+# OpenAPI document reads it, so the published contract and the check below are one rule).
+PARAM_SCHEMAS: dict[str, dict[str, Any]] = {
+    "bins": {
+        "type": "integer",
+        "minimum": 1,
+        "description": "number of equal bins per action dimension",
+    },
+    "h": {
+        "type": "number",
+        "exclusiveMinimum": 0,
+        "maximum": float(np.finfo(np.float64).max),
+        "description": "kernel width of the density exp(-||a_i - a_j||^2 / h^2) (Eq. 12)",
+    },
+}
+
+
 def resolve_params(strategy: Strategy, params: Mapping[str, Any] | None) -> dict[str, Any]:
     if params is None:
         return dict(strategy.params)
@@ -66,15 +84,24 @@ def resolve_params(strategy: Strategy, params: Mapping[str, Any] | None) -> dict
     resolved = {**strategy.params, **params}
     if "bins" in resolved:
         bins = resolved["bins"]
+        if isinstance(bins, float) and bins.is_integer():  # JSON's 5.0 is the integer 5
+            bins = int(bins)
         if isinstance(bins, bool) or not isinstance(bins, numbers.Integral) or bins < 1:
             raise ValueError(f"bins must be an int >= 1; got {bins!r}")
         resolved["bins"] = int(bins)
     if "h" in resolved:
         h = resolved["h"]
-        if isinstance(h, bool) or not isinstance(h, numbers.Real) or not np.isfinite(h) or h <= 0:
-            raise ValueError(f"h must be a finite float > 0; got {h!r}")
+        if isinstance(h, bool) or not isinstance(h, numbers.Real) or not _finite_float(h) or h <= 0:
+            raise ValueError(f"h must be a finite float > 0; got {h!r}"[:200])
         resolved["h"] = float(h)
     return resolved
+
+
+def _finite_float(value: numbers.Real) -> bool:
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:  # an int beyond the float range (JSON integers have no bound)
+        return False
 
 
 def check_probs(probs: Any, m: int, n_obs: int) -> np.ndarray:

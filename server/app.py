@@ -18,6 +18,7 @@ from server.codecs import CodecError
 from server.inference import ApiError
 from server.limits import InFlight, LimitsMiddleware
 from server.metrics import ServerMetrics
+from server.openapi import install_openapi
 from server.routes import act, admin, health, info
 from server.runtime import Runtime, resolve_bundle_path
 from server.settings import ServerSettings
@@ -115,12 +116,15 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
     if settings.token_bytes():
         app.include_router(admin.router)
     install_error_handlers(app)
+    install_openapi(app)  # /openapi.json describes the loaded bundle
     app.add_middleware(act.ActFastPath, state=app.state.seerl)  # inside the limits (added first)
     app.add_middleware(
         LimitsMiddleware,
         max_body_bytes=settings.max_body_bytes,
         max_concurrency=settings.max_concurrency,
         retry_after_s=settings.retry_after_s,
+        linger_s=settings.linger_s,
+        linger_max_bytes=settings.linger_max_bytes,
         in_flight=in_flight,
         metrics=metrics,
     )

@@ -8,6 +8,7 @@ turns the members' outputs into the response payload. Every failure the client c
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,7 +62,20 @@ def validation_message(exc: ValidationError) -> str:
     return "; ".join(parts)
 
 
-def _observations(value: Any, loaded: LoadedBundle, *, batched: bool, max_batch: int) -> np.ndarray:
+def _holds_bool(value: Any) -> bool:
+    """Whether nested lists hold a true/false (numpy would read it silently as 1/0)."""
+    if type(value) is bool:
+        return True
+    if isinstance(value, (list, tuple)) and value:
+        if isinstance(value[0], (list, tuple)):
+            return any(_holds_bool(v) for v in value)
+        return bool in set(map(type, value))  # the innermost axis, at C speed
+    return False
+
+
+def _observations(
+    value: Any, loaded: LoadedBundle, *, batched: bool, max_batch: int, max_abs: float
+) -> np.ndarray:
     space = loaded.observation_space
     key = "observations" if batched else "observation"
     shape = tuple(space.shape) if isinstance(space, BoxSpace) else ()
@@ -72,6 +86,10 @@ def _observations(value: Any, loaded: LoadedBundle, *, batched: bool, max_batch:
             422,
             f"{key} must be an array of shape {want} and dtype {dtype} (nested lists, or an "
             f"__ndarray__ map in msgpack); got {type(value).__name__}",
+        )
+    if _holds_bool(value):  # an explicit msgpack array of dtype bool is still accepted
+        raise ApiError(
+            422, f"{key} must hold numbers of dtype {dtype} (shape {want}); got true/false"
         )
     try:
         arr = np.asarray(value)
@@ -91,11 +109,17 @@ def _observations(value: Any, loaded: LoadedBundle, *, batched: bool, max_batch:
                 "split it into several requests",
             )
     try:
-        return check_observations(arr, space, batched=batched)
+        checked = check_observations(arr, space, batched=batched)
     except (ValueError, TypeError) as exc:
         message = str(exc)
         prefix = "" if message.startswith("observation") else f"{key}: "
         raise ApiError(422, f"{prefix}{message} (expected dtype {dtype})") from None
+    # On the values as sent (before the float32 cast rounds them), as the OpenAPI bounds say.
+    if arr.dtype.kind in "iuf" and not (np.abs(arr) <= max_abs).all():
+        raise ApiError(
+            422, f"{key} values must lie in [-{max_abs:g}, {max_abs:g}] (this server's limit)"
+        )
+    return checked
 
 
 def _strategy(name: str | None, loaded: LoadedBundle) -> str:
@@ -144,8 +168,17 @@ def _members(members: list[int] | None, loaded: LoadedBundle) -> tuple[np.ndarra
     return np.array([loaded.position[i] for i in members]), list(members)
 
 
-def parse_act(payload: dict[str, Any], loaded: LoadedBundle, *, max_batch: int) -> ActQuery:
-    """A decoded body -> ActQuery; ApiError(422) naming what was expected otherwise."""
+def parse_act(
+    payload: dict[str, Any],
+    loaded: LoadedBundle,
+    *,
+    max_batch: int,
+    max_observation_abs: float = math.inf,
+) -> ActQuery:
+    """A decoded body -> ActQuery; ApiError(422) naming what was expected otherwise.
+
+    ``max_batch`` and ``max_observation_abs`` are the server's limits (its settings).
+    """
     try:
         request = ActRequest.model_validate(payload)
     except ValidationError as exc:
@@ -162,6 +195,7 @@ def parse_act(payload: dict[str, Any], loaded: LoadedBundle, *, max_batch: int) 
         loaded,
         batched=has_batch,
         max_batch=max_batch,
+        max_abs=max_observation_abs,
     )
     strategy = _strategy(request.strategy, loaded)
     rows, members = _members(request.members, loaded)

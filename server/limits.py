@@ -3,6 +3,14 @@
 FastAPI ignores Starlette's body size setting, so the body is read here, counted chunk by chunk
 (a chunked body without Content-Length included), and replayed to the app only when it fits.
 The same middleware counts in-flight requests, which graceful shutdown waits for.
+
+An answer sent before the request body was read (413, 400 on a bad Content-Length, 503) closes the
+connection lingeringly (RFC 9112 section 9.6): closing a socket with unread data makes the kernel
+send a reset, and a client that writes its whole body before it reads (Python's http.client and
+urllib) would get "connection reset" instead of the answer. So the answer goes out whole first
+(a client that reads while it writes has it at once), then the rest of the body is read and
+discarded for a bounded time and size, and only then does the response end and the connection
+close.
 """
 
 from __future__ import annotations
@@ -67,17 +75,71 @@ async def send_error(
     await send_response(send, status, error_body(status, detail), "application/json", headers)
 
 
-async def send_response(
-    send: Send, status: int, body: bytes, content_type: str, headers: dict[str, str] | None = None
-) -> None:
-    """A whole response straight over ASGI: start (type, length, extra headers), then the body."""
+def response_start(
+    status: int, body: bytes, content_type: str, headers: dict[str, str] | None = None
+) -> Message:
+    """The ASGI start message of a whole response: type, length and the extra headers."""
     raw_headers = [
         (b"content-type", content_type.encode()),
         (b"content-length", str(len(body)).encode()),
     ]
     raw_headers += [(k.lower().encode(), v.encode()) for k, v in (headers or {}).items()]
-    await send({"type": "http.response.start", "status": status, "headers": raw_headers})
+    return {"type": "http.response.start", "status": status, "headers": raw_headers}
+
+
+async def send_response(
+    send: Send, status: int, body: bytes, content_type: str, headers: dict[str, str] | None = None
+) -> None:
+    """A whole response straight over ASGI: start (type, length, extra headers), then the body."""
+    await send(response_start(status, body, content_type, headers))
     await send({"type": "http.response.body", "body": body})
+
+
+async def discard_body(receive: Receive, *, seconds: float, max_bytes: int) -> bool:
+    """Read and drop the rest of a request body, for at most ``seconds`` and ``max_bytes``.
+
+    True when the body ended (or the client went away) within the bound, False when cut off.
+    """
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + seconds
+    left = max_bytes
+    while left >= 0:
+        remaining = deadline - loop.time()
+        if remaining <= 0:
+            return False
+        try:
+            message = await asyncio.wait_for(receive(), remaining)
+        except TimeoutError:
+            return False
+        if message["type"] != "http.request" or not message.get("more_body", False):
+            return True  # the body ended, or the client disconnected
+        left -= len(message.get("body", b""))
+    return False
+
+
+async def send_early_error(
+    receive: Receive,
+    send: Send,
+    status: int,
+    detail: str,
+    headers: dict[str, str] | None = None,
+    *,
+    linger_s: float,
+    linger_max_bytes: int,
+) -> None:
+    """An error answered before the request body was read, then a lingering close (see above).
+
+    The whole answer is written with ``Connection: close``, but the response is ended only after
+    the unread body was discarded (``discard_body``): the server closes the connection when the
+    response ends, and ASGI servers stop delivering the body from that moment.
+    """
+    body = error_body(status, detail)
+    await send(
+        response_start(status, body, "application/json", {**(headers or {}), "Connection": "close"})
+    )
+    await send({"type": "http.response.body", "body": body, "more_body": True})
+    await discard_body(receive, seconds=linger_s, max_bytes=linger_max_bytes)
+    await send({"type": "http.response.body", "body": b"", "more_body": False})
 
 
 class LimitsMiddleware:
@@ -92,6 +154,8 @@ class LimitsMiddleware:
         retry_after_s: int,
         in_flight: InFlight,
         metrics: ServerMetrics,
+        linger_s: float = 2.0,
+        linger_max_bytes: int = 64 * 1024 * 1024,
         limited: frozenset[str] = frozenset({"/act"}),
     ) -> None:
         self.app = app
@@ -100,7 +164,27 @@ class LimitsMiddleware:
         self.retry_after_s = retry_after_s
         self.in_flight = in_flight
         self.metrics = metrics
+        self.linger_s = linger_s
+        self.linger_max_bytes = linger_max_bytes
         self.limited = limited
+
+    async def _early_error(
+        self,
+        receive: Receive,
+        send: Send,
+        status: int,
+        detail: str,
+        headers: dict[str, str] | None = None,
+    ) -> None:
+        await send_early_error(
+            receive,
+            send,
+            status,
+            detail,
+            headers,
+            linger_s=self.linger_s,
+            linger_max_bytes=self.linger_max_bytes,
+        )
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -110,7 +194,8 @@ class LimitsMiddleware:
         limited = path in self.limited
         if limited and self.in_flight.act >= self.max_concurrency:
             self.metrics.errors.labels(route=route_label(path), status="503").inc()
-            await send_error(
+            await self._early_error(
+                receive,
                 send,
                 503,
                 f"server busy: {self.max_concurrency} requests in flight; retry after "
@@ -147,11 +232,11 @@ class LimitsMiddleware:
                 try:
                     declared = int(value)
                 except ValueError:
-                    await send_error(send, 400, "Content-Length must be an integer")
+                    await self._early_error(receive, send, 400, "Content-Length must be an integer")
                     return None
                 if declared > limit:
                     self.metrics.errors.labels(route=route_label(path), status="413").inc()
-                    await send_error(send, 413, too_large)
+                    await self._early_error(receive, send, 413, too_large)
                     return None
         chunks: list[bytes] = []
         size = 0
@@ -163,7 +248,10 @@ class LimitsMiddleware:
             size += len(chunk)
             if size > limit:  # a chunked body (no Content-Length) that keeps coming
                 self.metrics.errors.labels(route=route_label(path), status="413").inc()
-                await send_error(send, 413, too_large)
+                if message.get("more_body", False):
+                    await self._early_error(receive, send, 413, too_large)
+                else:  # the whole body is in: nothing left to linger for
+                    await send_error(send, 413, too_large)
                 return None
             chunks.append(chunk)
             if not message.get("more_body", False):

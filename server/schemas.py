@@ -2,11 +2,22 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictBool, StrictInt
 
 MAX_SEED = 2**64 - 1
+
+
+def _whole_number(value: Any) -> Any:
+    # JSON has one number type: 5.0 is the integer 5 (JSON Schema's "integer" says so too), so a
+    # client's serializer may write either; true/false and strings stay refused (StrictInt).
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+WholeInt = Annotated[StrictInt, BeforeValidator(_whole_number)]
 _ARRAY_DOC = (
     "nested lists (JSON) or, in msgpack, a map {__ndarray__: true, dtype, shape, data: bin}"
 )
@@ -29,7 +40,7 @@ class ActRequest(BaseModel):
     params: dict[str, Any] | None = Field(
         default=None, description="strategy parameters, e.g. {'bins': 5} or {'h': 1e-4}"
     )
-    members: list[StrictInt] | None = Field(
+    members: list[WholeInt] | None = Field(
         default=None, description="subset of the loaded members (their snapshot indices)"
     )
     deterministic: StrictBool = Field(
@@ -37,7 +48,7 @@ class ActRequest(BaseModel):
         description="true: each member's deterministic action; false: sample each member's "
         "action from its distribution with the request seed",
     )
-    seed: StrictInt | None = Field(
+    seed: WholeInt | None = Field(
         default=None,
         ge=0,
         le=MAX_SEED,

@@ -13,6 +13,7 @@ from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 MiB = 1024 * 1024
+FLOAT32_MAX = 3.4028234663852886e38  # observations are served as float32
 
 
 class ServerSettings(BaseSettings):
@@ -43,7 +44,25 @@ class ServerSettings(BaseSettings):
         ge=1024,
         description="largest request body (or WebSocket message); 413 beyond",
     )
+    linger_s: float = Field(
+        default=2.0,
+        ge=0.0,
+        le=60.0,
+        description="after an answer sent before the body was read (413, 400, 503): keep reading "
+        "and discarding the body this long before closing, so clients that write it all first "
+        "still read the answer (RFC 9112 section 9.6)",
+    )
+    linger_max_bytes: int = Field(
+        default=64 * MiB, ge=0, description="most body bytes discarded in such a lingering close"
+    )
     max_batch: int = Field(default=1024, ge=1, description="most observations in one request")
+    max_observation_abs: float = Field(
+        default=1e12,
+        gt=0.0,
+        le=FLOAT32_MAX,
+        description="largest magnitude of an observation value; 422 beyond (a float32 forward "
+        "overflows to NaN long before float32's own limit)",
+    )
     max_concurrency: int = Field(
         default=64, ge=1, description="requests processed at once; 503 + Retry-After beyond"
     )

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from seerl.combine import MemberOutputs, combine, sample_members, softmax
+from seerl.policies import DISCRETE_HEADS
 from seerl.strategies import STRATEGIES, aggregate_batch, agreement_batch, strategies_for
 
 M, N = 5, 7
@@ -68,6 +69,21 @@ def test_discrete_matches_public_api(strategy: str, seed: int | None, determinis
         np.testing.assert_array_equal(got.actions, want)
     assert got.actions.dtype == np.int64 and got.actions.shape == (N,)
     np.testing.assert_array_equal(got.agreement, agreement_batch("discrete", members, got.actions))
+
+
+@pytest.mark.parametrize("head", DISCRETE_HEADS)
+def test_sampling_draws_from_every_discrete_head(head: str) -> None:
+    # Q-learners' logits are their Q-values: sampling is a softmax over them, as for categorical.
+    out = discrete_outputs(np.random.default_rng(0), n_actions=4)
+    sampled = sample_members(
+        out, head=head, low=None, high=None, action_shape=(), rng=np.random.default_rng(1)
+    )
+    assert sampled.shape == (M, N) and sampled.dtype == np.int64
+    assert ((sampled >= 0) & (sampled < 4)).all()
+    again = sample_members(
+        out, head="categorical", low=None, high=None, action_shape=(), rng=np.random.default_rng(1)
+    )
+    np.testing.assert_array_equal(sampled, again)
 
 
 @pytest.mark.parametrize("shape", [(1,), (3,), (2, 2)])

@@ -152,6 +152,20 @@ def test_binning_bins_param() -> None:
     assert aggregate("binning", SPREAD, **BOX, params={"bins": 2}) == pytest.approx([0.5 / 3])
 
 
+@pytest.mark.parametrize(
+    "bins", [10**6, 10**12, 2**70, 10**400], ids=["1e6", "1e12", "2^70", "1e400"]
+)
+def test_binning_with_huge_bins_pools_only_equal_actions(bins: int) -> None:
+    # Bins far narrower than the members' spacing put each member in a bin of its own, unless two
+    # members are equal; the bins are never materialised (10**12 of them would need terabytes).
+    members = col(0.05, 0.3, 0.3, 0.9)
+    assert aggregate("binning", members, **BOX, params={"bins": bins}) == pytest.approx([0.3])
+    spread = aggregate_batch(
+        "binning", np.stack([SPREAD] * 3, axis=1), **BOX, params={"bins": bins}
+    )
+    np.testing.assert_allclose(spread, np.full((3, 1), 0.46))  # all tie: the plain mean
+
+
 def test_density_follows_eq_12() -> None:
     members = col(0.0, 0.5, 3.0)
     h = 1.0
@@ -483,6 +497,7 @@ P2 = np.full((3, 2, 4), 0.25)  # probs for D2 with 4 actions
         ("density", C2, {"params": {"h": np.inf}}, "h must be a finite float > 0"),
         ("density", C2, {"params": {"h": np.nan}}, "h must be a finite float > 0"),
         ("density", C2, {"params": {"h": "0.1"}}, "h must be a finite float > 0"),
+        ("density", C2, {"params": {"h": 10**400}}, "h must be a finite float > 0"),
         ("average", C2, {"params": [("bins", 3)]}, "params must be a mapping"),
         ("average", C2, {"probs": P2}, "probs apply to discrete strategies"),
         ("majority_vote", D2, {"low": [0]}, "low/high apply to continuous strategies"),

@@ -58,7 +58,12 @@ async def run_act(state: ServerState, payload: dict[str, Any], transport: str) -
             label = loaded.default_strategy
         state.in_flight.before_forward += 1  # the micro-batcher waits for these
         try:
-            query = parse_act(payload, loaded, max_batch=state.settings.max_batch)
+            query = parse_act(
+                payload,
+                loaded,
+                max_batch=state.settings.max_batch,
+                max_observation_abs=state.settings.max_observation_abs,
+            )
             out = await state.forwarder.forward(loaded, query.observations)
         finally:
             state.in_flight.before_forward -= 1

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 from fastapi import APIRouter, Request
 from pydantic import ValidationError
 
-from seerl.bundle import BundleError
+from seerl.bundle import MANIFEST, BundleError
 from server.codecs import decode, media_type
 from server.inference import ApiError
 from server.schemas import ErrorResponse, ReloadRequest, ReloadResponse
@@ -17,6 +18,13 @@ log = logging.getLogger("seerl.server")
 router = APIRouter(prefix="/admin", tags=["admin"])
 
 _BODY = ReloadRequest.model_json_schema(ref_template="#/components/schemas/{model}")
+
+
+def _holds_a_manifest(path: str) -> bool:
+    try:
+        return (Path(path) / MANIFEST).is_file()
+    except (OSError, ValueError):  # a name too long, a NUL byte: no bundle there either
+        return False
 
 
 def _check_token(request: Request, expected: bytes) -> None:
@@ -41,6 +49,7 @@ def _check_token(request: Request, expected: bytes) -> None:
             400: "malformed body",
             401: "no bearer token",
             403: "wrong token",
+            404: "no bundle at that path (no manifest.json); the old one still serves",
             422: "the bundle failed verification; the old one still serves",
         }.items()
     },
@@ -61,6 +70,13 @@ async def reload(request: Request, state: State) -> ReloadResponse:
         raise ApiError(422, f"expected {{'bundle': '<path on the server>'}}: {msg}") from None
     previous = state.runtime.current
     previous_id = previous.id if previous is not None else ""
+    if not _holds_a_manifest(body.bundle):
+        state.metrics.reloads.labels(outcome="refused").inc()
+        raise ApiError(
+            404,
+            f"no bundle at {body.bundle!r}: expected a directory holding {MANIFEST}; still "
+            f"serving {previous_id or 'nothing'}"[:1000],
+        )
     try:
         loaded = await state.runtime.load(body.bundle)
     except (BundleError, OSError, ValueError) as exc:

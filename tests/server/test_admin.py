@@ -79,20 +79,24 @@ def test_a_corrupt_bundle_is_refused_and_the_old_one_serves(admin_client, bundle
 
 
 @pytest.mark.parametrize(
-    ("body", "message"),
+    ("body", "status", "message"),
     [
-        ({"bundle": "/does/not/exist"}, "not a bundle directory"),
-        ({"bundle": "/"}, "manifest.json: missing"),
-        ({"bundle": ""}, "bundle"),
-        ({}, "bundle"),
-        ({"bundle": 3}, "bundle"),
-        ({"bundle": "/tmp", "extra": 1}, "extra"),
+        ({"bundle": "/does/not/exist"}, 404, "no bundle at '/does/not/exist'"),
+        ({"bundle": "/"}, 404, "expected a directory holding manifest.json"),
+        ({"bundle": "a\u0000b"}, 404, "no bundle at"),
+        ({"bundle": "x" * 5000}, 404, "no bundle at"),
+        ({"bundle": ""}, 422, "bundle"),
+        ({}, 422, "bundle"),
+        ({"bundle": 3}, 422, "bundle"),
+        ({"bundle": "/tmp", "extra": 1}, 422, "extra"),
     ],
 )
-def test_bad_reload_bodies_are_4xx(admin_client, body, message):
+def test_bad_reload_bodies_are_4xx(admin_client, body, status, message):
+    before = admin_client.get("/readyz").json()["bundle"]
     r = admin_client.post("/admin/reload", json=body, headers=AUTH)
-    assert r.status_code == 422, r.text
+    assert r.status_code == status, r.text
     assert message in r.json()["detail"]
+    assert admin_client.get("/readyz").json()["bundle"] == before
 
 
 def test_reload_refuses_a_bundle_the_configured_strategy_does_not_fit(bundles):

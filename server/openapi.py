@@ -1,0 +1,248 @@
+"""``GET /openapi.json`` generated from the loaded bundle, so clients and fuzzers see the real contract.
+
+FastAPI's schema of ``POST /act`` only knows the pydantic model (``observation: Any``). This module
+replaces the request body with one built from the bundle being served: the observation space's
+shape as nested arrays (``minItems == maxItems`` per axis) with its number type and bounds, the
+strategies of its action kind as an enum, each strategy's params, the loaded member indices, and
+"exactly one of observation / observations" as a ``oneOf`` of required sets. Every constraint is
+one the server enforces (:func:`server.inference.parse_act`), no more and no less, so a schema-valid
+body is accepted and a schema-invalid one refused. The document is rebuilt when the bundle changes
+(``POST /admin/reload``); the pydantic model's generic schema stands in before a bundle is loaded.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from fastapi import FastAPI
+
+from seerl.spaces import BoxSpace, Space
+from seerl.strategies import STRATEGIES
+from seerl.strategy_checks import PARAM_SCHEMAS
+from server.codecs import JSON, MSGPACK
+from server.runtime import LoadedBundle
+from server.schemas import MAX_SEED
+from server.settings import ServerSettings
+from server.state import ServerState
+
+Schema = dict[str, Any]
+
+_NULL: Schema = {"type": "null"}
+
+
+def _nullable(schema: Schema) -> Schema:
+    return {"anyOf": [schema, _NULL]}
+
+
+def _element_schema(dtype: str, low: float, high: float, max_abs: float) -> Schema:
+    """One number of an observation: its JSON type and the bounds the server checks."""
+    if np.issubdtype(np.dtype(dtype), np.integer):
+        info = np.iinfo(np.dtype(dtype))  # integer boxes (images): values checked in [low, high]
+        lowest = max(low, float(info.min), -max_abs)
+        highest = min(high, float(info.max), max_abs)
+        return {"type": "integer", "minimum": math.ceil(lowest), "maximum": math.floor(highest)}
+    # Float boxes: any value within the server's limit is served (observations a little outside
+    # an env's declared box are common, e.g. LunarLander's), so the box is documented, not enforced.
+    schema: Schema = {"type": "number", "minimum": -max_abs, "maximum": max_abs}
+    if np.isfinite(low) or np.isfinite(high):
+        schema["description"] = f"declared box [{low:g}, {high:g}] (not enforced)"
+    return schema
+
+
+def _array_schema(dtype: str, low: np.ndarray, high: np.ndarray, max_abs: float) -> Schema:
+    """Nested arrays of ``low.shape``; equal bounds along an axis share one ``items`` schema."""
+    if low.ndim == 0:
+        return _element_schema(dtype, float(low), float(high), max_abs)
+    n = int(low.shape[0])
+    array: Schema = {"type": "array", "minItems": n, "maxItems": n}
+    if (low == low[:1]).all() and (high == high[:1]).all():
+        array["items"] = _array_schema(dtype, low[0], high[0], max_abs)
+    else:
+        array["prefixItems"] = [_array_schema(dtype, low[i], high[i], max_abs) for i in range(n)]
+        array["items"] = False
+    return array
+
+
+def observation_schema(space: Space, *, max_abs: float) -> Schema:
+    """JSON Schema of one observation of ``space`` (nested lists; a discrete one is an integer).
+
+    ``max_abs`` is the server's limit on an observation value's magnitude.
+    """
+    if not isinstance(space, BoxSpace):
+        return {"type": "integer", "minimum": 0, "maximum": space.n - 1}
+    schema = _array_schema(space.dtype, np.asarray(space.low), np.asarray(space.high), max_abs)
+    shape = ", ".join(map(str, space.shape))
+    schema["description"] = f"shape ({shape}), dtype {space.dtype}" + (
+        f"; {schema['description']}" if "description" in schema else ""
+    )
+    return schema
+
+
+def params_schema(strategy: str) -> Schema:
+    """The ``params`` a strategy accepts: its parameters (with defaults), ``{}`` or null."""
+    defaults = STRATEGIES[strategy].params
+    if not defaults:
+        return _nullable({"type": "object", "maxProperties": 0, "description": "no params"})
+    properties = {
+        name: {**PARAM_SCHEMAS[name], "default": default} for name, default in defaults.items()
+    }
+    return _nullable({"type": "object", "properties": properties, "additionalProperties": False})
+
+
+def _ref(name: str) -> Schema:
+    return {"$ref": f"#/components/schemas/{name}"}
+
+
+def act_schemas(loaded: LoadedBundle, settings: ServerSettings) -> dict[str, Schema]:
+    """The body of ``POST /act`` for ``loaded`` within the server's limits (``settings``).
+
+    Named schemas for ``components.schemas``: ``ActRequest``, ``Observation`` (one) and
+    ``ObservationBatch``.
+    """
+    max_batch = settings.max_batch
+    one, batch = _ref("Observation"), _ref("ObservationBatch")
+    members = list(loaded.member_indices)
+    strategies = list(loaded.strategies)
+    # `params` follows the strategy in force: the one named, else the server's default.
+    by_strategy: list[Schema] = [
+        {
+            "properties": {"strategy": {"const": name}, "params": params_schema(name)},
+            "required": ["strategy"],
+        }
+        for name in strategies
+    ]
+    by_strategy.append(
+        {
+            "properties": {"strategy": _NULL, "params": params_schema(loaded.default_strategy)},
+        }
+    )
+    request = {
+        "title": "ActRequest",
+        "description": "Exactly one of `observation` (one) or `observations` (a batch). In "
+        "msgpack an array may also be a map {__ndarray__: true, dtype, shape, data: bin}.",
+        "type": "object",
+        "additionalProperties": False,
+        "properties": {
+            "observation": _nullable(one),
+            "observations": _nullable(batch),
+            "strategy": _nullable(
+                {
+                    "type": "string",
+                    "enum": strategies,
+                    "description": f"valid for this {loaded.kind} action space; null or "
+                    f"absent: {loaded.default_strategy!r}",
+                }
+            ),
+            "params": {
+                "anyOf": [{"type": "object"}, _NULL],
+                "description": "parameters of the strategy in force: "
+                + "; ".join(
+                    f"{name}: {dict(STRATEGIES[name].params) or '{}'}" for name in strategies
+                ),
+            },
+            "members": _nullable(
+                {
+                    "type": "array",
+                    "items": {"type": "integer", "enum": members},
+                    "minItems": 1,
+                    "maxItems": len(members),
+                    "uniqueItems": True,
+                    "description": "a subset of the loaded members (snapshot indices); null or "
+                    "absent: all of them",
+                }
+            ),
+            "deterministic": {"type": "boolean", "default": True},
+            "seed": _nullable({"type": "integer", "minimum": 0, "maximum": MAX_SEED}),
+            "return_members": {"type": "boolean", "default": False},
+        },
+        "allOf": [
+            {
+                "oneOf": [
+                    {
+                        "required": ["observation"],
+                        "properties": {"observation": one, "observations": _NULL},
+                    },
+                    {
+                        "required": ["observations"],
+                        "properties": {"observations": batch, "observation": _NULL},
+                    },
+                ]
+            },
+            {"anyOf": by_strategy},
+        ],
+    }
+    return {
+        "ActRequest": request,
+        "Observation": observation_schema(
+            loaded.observation_space, max_abs=settings.max_observation_abs
+        ),
+        "ObservationBatch": {
+            "type": "array",
+            "minItems": 1,
+            "maxItems": max_batch,
+            "items": one,
+            "description": f"a batch of 1..{max_batch} observations (leading axis N)",
+        },
+    }
+
+
+def bundle_openapi(base: Schema, loaded: LoadedBundle, settings: ServerSettings) -> Schema:
+    """``base`` (FastAPI's document) with ``POST /act`` described for ``loaded``."""
+    document = copy.deepcopy(base)
+    document["components"].setdefault("schemas", {}).update(act_schemas(loaded, settings))
+    operation = document["paths"]["/act"]["post"]
+    body = {"schema": _ref("ActRequest")}
+    operation["requestBody"]["content"] = {JSON: body, MSGPACK: copy.deepcopy(body)}
+    ok = operation["responses"]["200"]["content"]
+    ok[MSGPACK] = copy.deepcopy(ok[JSON])  # the answer uses the request's type
+    members = list(loaded.member_indices)
+    document["info"]["description"] += (
+        f"\n\nServing bundle `{loaded.id}` ({loaded.kind} actions, members {members}). Bodies "
+        f"over {settings.max_body_bytes} bytes are refused with 413."
+    )
+    _declare_security(document, settings)
+    return document
+
+
+def _declare_security(document: Schema, settings: ServerSettings) -> None:
+    """The API key (/act, /info) and the admin bearer token, where this server requires them."""
+    schemes: Schema = {}
+    if settings.api_key_bytes():
+        schemes["ApiKey"] = {"type": "apiKey", "in": "header", "name": "X-API-Key"}
+        for path, method in (("/act", "post"), ("/info", "get")):
+            operation = document["paths"][path][method]
+            operation["security"] = [{"ApiKey": []}]
+            operation["responses"].setdefault(
+                "401",
+                {
+                    "description": "missing or wrong API key",
+                    "content": {JSON: {"schema": _ref("ErrorResponse")}},
+                },
+            )
+    if settings.token_bytes() and "/admin/reload" in document["paths"]:
+        schemes["AdminToken"] = {"type": "http", "scheme": "bearer"}
+        document["paths"]["/admin/reload"]["post"]["security"] = [{"AdminToken": []}]
+    if schemes:
+        document["components"]["securitySchemes"] = schemes
+
+
+def install_openapi(app: FastAPI) -> None:
+    """Serve the bundle's document at ``/openapi.json`` (and ``/docs``), rebuilt per bundle."""
+    generic: Callable[[], Schema] = app.openapi  # FastAPI's own, cached on first use
+    cached: tuple[LoadedBundle, Schema] | None = None
+
+    def openapi() -> Schema:
+        nonlocal cached
+        state: ServerState = app.state.seerl
+        loaded = state.runtime.current
+        if loaded is None:
+            return generic()
+        if cached is None or cached[0] is not loaded:
+            cached = (loaded, bundle_openapi(generic(), loaded, state.settings))
+        return cached[1]
+
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented override
