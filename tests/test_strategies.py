@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import jsonschema
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -18,6 +19,7 @@ from seerl.strategies import (
     agreement_batch,
     strategies_for,
 )
+from seerl.strategy_checks import PARAM_SCHEMAS, resolve_params
 
 DISCRETE = strategies_for("discrete")
 CONTINUOUS = strategies_for("continuous")
@@ -51,6 +53,26 @@ def test_registry_entries_describe_themselves(name: str) -> None:
     assert strategy.needs_probs == (name == "soft_vote")
     with pytest.raises(AttributeError):
         strategy.name = "other"  # type: ignore[misc]
+
+
+PARAM_VALUES = [0, 1, 3, 2.0, 2.5, -1e-4, 1e-4, 1e308, 10**400, True, "5", None, float("inf")]
+
+
+@pytest.mark.parametrize("name", [n for n, s in STRATEGIES.items() if s.params])
+def test_param_schemas_say_what_resolve_params_accepts(name: str) -> None:
+    # The server publishes PARAM_SCHEMAS in its OpenAPI document: a value the schema allows must
+    # resolve, one it forbids must be refused.
+    strategy = STRATEGIES[name]
+    for param, default in strategy.params.items():
+        validator = jsonschema.Draft202012Validator(PARAM_SCHEMAS[param])
+        assert validator.is_valid(default)
+        for value in PARAM_VALUES:
+            try:
+                resolve_params(strategy, {param: value})
+                accepted = True
+            except ValueError:
+                accepted = False
+            assert accepted == validator.is_valid(value), (param, value)
 
 
 def test_strategies_for_rejects_unknown_kind() -> None:

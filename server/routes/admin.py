@@ -74,8 +74,8 @@ async def reload(request: Request, state: State) -> ReloadResponse:
         state.metrics.reloads.labels(outcome="refused").inc()
         raise ApiError(
             404,
-            f"no bundle at {body.bundle!r}: expected a directory holding {MANIFEST}; still "
-            f"serving {previous_id or 'nothing'}"[:1000],
+            f"no bundle at {body.bundle[:300]!r}: {MANIFEST}: missing (a bundle is a directory "
+            f"holding one); still serving {previous_id or 'nothing'}",
         )
     try:
         loaded = await state.runtime.load(body.bundle)

@@ -22,6 +22,8 @@ from tests.reliability.scenarios import AUTH
 
 # Refused only when the weights are parsed (after verification), i.e. in the server's lifespan.
 REFUSED_AT_LOAD = {"wrong_shapes"}
+# No bundle there at all (no manifest.json): a reload answers 404, the others 422.
+NOT_A_BUNDLE = {"missing_manifest"}
 
 
 @pytest.fixture
@@ -32,11 +34,12 @@ def bad(pair, tmp_path, request) -> tuple[Path, str, Path]:
 
 
 @pytest.mark.parametrize("bad", sorted(BAD_BUNDLES), indirect=True)
-def test_refused_by_reload_and_by_the_loader(bad, server):
+def test_refused_by_reload_and_by_the_loader(bad, server, request):
     path, reason, marker = bad
+    status = 404 if request.node.callspec.params["bad"] in NOT_A_BUNDLE else 422
     before = httpx.get(f"{server.url}/readyz").json()["bundle"]
     r = httpx.post(f"{server.url}/admin/reload", json={"bundle": str(path)}, headers=AUTH)
-    assert r.status_code == 422 and reason in r.json()["detail"], r.text
+    assert r.status_code == status and reason in r.json()["detail"], r.text
     act = httpx.post(f"{server.url}/act", json={"observation": [0.1, 0.2, 0.3]})
     assert act.status_code == 200 and act.json()["bundle"] == before
     with pytest.raises(BundleError) as refused:

@@ -82,7 +82,7 @@ def test_a_corrupt_bundle_is_refused_and_the_old_one_serves(admin_client, bundle
     ("body", "status", "message"),
     [
         ({"bundle": "/does/not/exist"}, 404, "no bundle at '/does/not/exist'"),
-        ({"bundle": "/"}, 404, "expected a directory holding manifest.json"),
+        ({"bundle": "/"}, 404, "manifest.json: missing"),
         ({"bundle": "a\u0000b"}, 404, "no bundle at"),
         ({"bundle": "x" * 5000}, 404, "no bundle at"),
         ({"bundle": ""}, 422, "bundle"),

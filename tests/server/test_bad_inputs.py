@@ -547,7 +547,7 @@ BAD = [
         "members-floats",
         "squashed_gaussian",
         "application/json",
-        j({"observation": OK3, "members": [2.0]}),
+        j({"observation": OK3, "members": [2.5]}),  # 2.0 is the member 2
         422,
         "members.0",
     ),
@@ -616,6 +616,58 @@ BAD = [
         422,
         "unknown field 'obs'",
     ),
+    # --- what the OpenAPI schema says an observation is: numbers, within the server's limit
+    (
+        "bool-in-observation",
+        "squashed_gaussian",
+        "application/json",
+        j({"observation": [False, 0.0, 0.0]}),
+        422,
+        "must hold numbers of dtype float32 (shape (3,)); got true/false",
+    ),
+    (
+        "bool-in-batch",
+        "squashed_gaussian",
+        MP,
+        mp({"observations": [OK3, [0.1, True, 0.3]]}),
+        422,
+        "got true/false",
+    ),
+    ("bool-discrete", "qvalues", "application/json", j({"observation": True}), 422, "true/false"),
+    (
+        "beyond-max-observation-abs",
+        "squashed_gaussian",
+        "application/json",
+        j({"observation": [0.1, 1e13, 0.3]}),
+        422,
+        "observation values must lie in [-1e+12, 1e+12]",
+    ),
+    (
+        "big-json-integer",
+        "squashed_gaussian",
+        "application/json",
+        b'{"observation": [0.1, 100000000000000000000000000000000000000000, 0.3]}',
+        422,
+        "observation",
+    ),
+    (
+        "h-beyond-float",
+        "squashed_gaussian",
+        "application/json",
+        b'{"observation": [0.1, 0.2, 0.3], "strategy": "density", "params": {"h": 1'
+        + b"0" * 400
+        + b"}}",
+        422,
+        "h must be a finite float > 0",
+    ),
+    (
+        "seed-fractional",
+        "squashed_gaussian",
+        "application/json",
+        j({"observation": OK3, "seed": 1.5}),
+        422,
+        "seed",
+    ),
 ]
 
 
@@ -648,6 +700,28 @@ def test_wrong_routes_are_json_4xx(clients, method, path, status):
     r = clients["squashed_gaussian"].request(method, path)
     assert r.status_code == status
     assert r.json()["status"] == status
+
+
+@pytest.mark.parametrize(
+    ("whole", "integral"),
+    [
+        ({"seed": 7.0}, {"seed": 7}),
+        ({"members": [3.0, 2.0]}, {"members": [3, 2]}),
+        (
+            {"strategy": "binning", "params": {"bins": 3.0}},
+            {"strategy": "binning", "params": {"bins": 3}},
+        ),
+    ],
+)
+def test_whole_floats_are_the_integers_json_schema_says_they_are(clients, whole, integral):
+    # JSON has one number type: a client's serializer may write 7 as 7.0, and the OpenAPI
+    # schema's "integer" accepts both, so the server must too (and answer the same).
+    client = clients["squashed_gaussian"]
+    base = {"observations": [OK3, [0.3, -0.2, 0.1]], "deterministic": False}
+    as_float = client.post("/act", json={**base, "seed": 1, **whole})
+    as_int = client.post("/act", json={**base, "seed": 1, **integral})
+    assert as_float.status_code == 200, as_float.text
+    assert as_float.json() == as_int.json()
 
 
 def test_a_valid_request_still_works_after_the_bad_ones(clients):

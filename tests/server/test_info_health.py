@@ -119,9 +119,9 @@ def test_docs_and_openapi(clients):
     schema = client.get("/openapi.json").json()
     act = schema["paths"]["/act"]["post"]
     assert set(act["requestBody"]["content"]) == {"application/json", "application/msgpack"}
-    assert (
-        "observations" in act["requestBody"]["content"]["application/json"]["schema"]["properties"]
-    )
+    body = act["requestBody"]["content"]["application/json"]["schema"]
+    assert body == {"$ref": "#/components/schemas/ActRequest"}
+    assert "observations" in schema["components"]["schemas"]["ActRequest"]["properties"]
     assert {"/info", "/healthz", "/readyz", "/metrics"} <= set(schema["paths"])
 
 
