@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,7 @@ from server.runtime import LoadedBundle, MemberOutputs
 from server.schemas import ActRequest
 
 _OBS_TYPES = (list, tuple, int, float, bool, np.ndarray, np.generic)
+_NESTING = frozenset({list, tuple})
 
 
 class ApiError(Exception):
@@ -63,14 +65,23 @@ def validation_message(exc: ValidationError) -> str:
 
 
 def _holds_bool(value: Any) -> bool:
-    """Whether nested lists hold a true/false (numpy would read it silently as 1/0)."""
-    if type(value) is bool:
-        return True
-    if isinstance(value, (list, tuple)) and value:
-        if isinstance(value[0], (list, tuple)):
-            return any(_holds_bool(v) for v in value)
-        return bool in set(map(type, value))  # the innermost axis, at C speed
-    return False
+    """Whether nested lists hold a true/false (numpy would read it silently as 1/0).
+
+    One axis at a time, with C-level iteration (map, chain): a Python loop over the rows of a
+    batch would cost more than the rest of the request's validation.
+    """
+    level = value
+    while True:
+        if type(level) is bool:
+            return True
+        if not isinstance(level, (list, tuple)):
+            return False
+        types = set(map(type, level))
+        if bool in types:
+            return True
+        if not types or not types <= _NESTING:  # empty, numbers reached, or a ragged mix
+            return False
+        level = list(chain.from_iterable(level))
 
 
 def _observations(
