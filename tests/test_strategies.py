@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import jsonschema
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -18,6 +19,7 @@ from seerl.strategies import (
     agreement_batch,
     strategies_for,
 )
+from seerl.strategy_checks import PARAM_SCHEMAS, resolve_params
 
 DISCRETE = strategies_for("discrete")
 CONTINUOUS = strategies_for("continuous")
@@ -51,6 +53,26 @@ def test_registry_entries_describe_themselves(name: str) -> None:
     assert strategy.needs_probs == (name == "soft_vote")
     with pytest.raises(AttributeError):
         strategy.name = "other"  # type: ignore[misc]
+
+
+PARAM_VALUES = [0, 1, 3, 2.0, 2.5, -1e-4, 1e-4, 1e308, 10**400, True, "5", None, float("inf")]
+
+
+@pytest.mark.parametrize("name", [n for n, s in STRATEGIES.items() if s.params])
+def test_param_schemas_say_what_resolve_params_accepts(name: str) -> None:
+    # The server publishes PARAM_SCHEMAS in its OpenAPI document: a value the schema allows must
+    # resolve, one it forbids must be refused.
+    strategy = STRATEGIES[name]
+    for param, default in strategy.params.items():
+        validator = jsonschema.Draft202012Validator(PARAM_SCHEMAS[param])
+        assert validator.is_valid(default)
+        for value in PARAM_VALUES:
+            try:
+                resolve_params(strategy, {param: value})
+                accepted = True
+            except ValueError:
+                accepted = False
+            assert accepted == validator.is_valid(value), (param, value)
 
 
 def test_strategies_for_rejects_unknown_kind() -> None:
@@ -150,6 +172,20 @@ def test_binning_bins_param() -> None:
     assert aggregate("binning", SPREAD, **BOX, params={"bins": 1}) == pytest.approx([0.46])
     # Two bins: [0, 0.5) holds three members.
     assert aggregate("binning", SPREAD, **BOX, params={"bins": 2}) == pytest.approx([0.5 / 3])
+
+
+@pytest.mark.parametrize(
+    "bins", [10**6, 10**12, 2**70, 10**400], ids=["1e6", "1e12", "2^70", "1e400"]
+)
+def test_binning_with_huge_bins_pools_only_equal_actions(bins: int) -> None:
+    # Bins far narrower than the members' spacing put each member in a bin of its own, unless two
+    # members are equal; the bins are never materialised (10**12 of them would need terabytes).
+    members = col(0.05, 0.3, 0.3, 0.9)
+    assert aggregate("binning", members, **BOX, params={"bins": bins}) == pytest.approx([0.3])
+    spread = aggregate_batch(
+        "binning", np.stack([SPREAD] * 3, axis=1), **BOX, params={"bins": bins}
+    )
+    np.testing.assert_allclose(spread, np.full((3, 1), 0.46))  # all tie: the plain mean
 
 
 def test_density_follows_eq_12() -> None:
@@ -483,6 +519,7 @@ P2 = np.full((3, 2, 4), 0.25)  # probs for D2 with 4 actions
         ("density", C2, {"params": {"h": np.inf}}, "h must be a finite float > 0"),
         ("density", C2, {"params": {"h": np.nan}}, "h must be a finite float > 0"),
         ("density", C2, {"params": {"h": "0.1"}}, "h must be a finite float > 0"),
+        ("density", C2, {"params": {"h": 10**400}}, "h must be a finite float > 0"),
         ("average", C2, {"params": [("bins", 3)]}, "params must be a mapping"),
         ("average", C2, {"probs": P2}, "probs apply to discrete strategies"),
         ("majority_vote", D2, {"low": [0]}, "low/high apply to continuous strategies"),
