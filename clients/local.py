@@ -50,6 +50,7 @@ class LocalEnsemble:
                     **{k: r.get(k) for k in ("index", "cycle", "step", "weight", "selected")},
                     "algorithm": algorithm,
                     "policy": spec.to_json(),
+                    "source": r.get("source") if isinstance(r.get("source"), dict) else None,
                 }
                 for r, algorithm, spec in zip(
                     self.bundle.members, self.bundle.algorithms, specs, strict=True

@@ -347,7 +347,7 @@ def read_manifest(path: str | os.PathLike) -> dict:
 
 def _check_member_record(manifest: dict, record: Any) -> None:
     """A member record: an object with an integer index; in format 2 its own ``algorithm``
-    (a string) and ``policy`` (a spec), where present, must be valid."""
+    (a string), ``policy`` (a spec) and ``source`` (an object), where present, must be valid."""
     if not isinstance(record, dict) or isinstance(record.get("index"), bool):
         raise BundleError(f"{MANIFEST}: every member must be an object with an integer 'index'")
     try:
@@ -361,6 +361,8 @@ def _check_member_record(manifest: dict, record: Any) -> None:
             raise BundleError(f"{label}: 'algorithm' must be a string, got {algorithm!r}")
         if "normalized" in record and not isinstance(record["normalized"], bool):
             raise BundleError(f"{label}: 'normalized' must be true or false")
+        if "source" in record and not isinstance(record["source"], dict):
+            raise BundleError(f"{label}: 'source' must be an object (file, sha256, algorithm)")
     spec = member_policy_json(manifest, record)
     if spec is None:
         raise BundleError(f"{label}: no policy spec (neither its own 'policy' nor a top-level one)")

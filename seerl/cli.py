@@ -29,6 +29,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "trainer.select_run",
         "re-run policy selection on a run directory and write a new bundle",
     ),
+    "import": (
+        "trainer.importer",
+        "bundle Stable-Baselines3 models trained elsewhere (.zip) into one ensemble",
+    ),
     "serve": ("server.cli", "serve a bundle over HTTP (POST /act) with a per-request strategy"),
     "evaluate": ("clients.cli", "step an environment against a server or a bundle, per strategy"),
     "report": ("clients.cli", "plots of a run: LR schedule, training curve, KL heatmap, weights"),

@@ -226,12 +226,16 @@ def summary_html(manifest: Mapping[str, Any], default_strategy: str) -> str:
 
 
 def members_table(manifest: Mapping[str, Any], loaded: Sequence[int]) -> str:
-    """One row per member of the manifest: cycle, step, weight, training return, selected, loaded."""
+    """One row per member of the manifest: cycle, step, weight, training return, selected, loaded
+    (and its learner in a mixed bundle, its file in an imported one)."""
     members = _members(manifest)
     own_algo = any("algorithm" in m for m in members)
+    imported = any(isinstance(m.get("source"), Mapping) for m in members)  # seerl import
     head = ["member", "cycle", "step", "weight w", "training return", "selected", "serving"]
     if own_algo:
         head.insert(1, "algorithm")
+    if imported:
+        head.append("source")
     rows = []
     for m in members:
         index = m.get("index")
@@ -247,6 +251,9 @@ def members_table(manifest: Mapping[str, Any], loaded: Sequence[int]) -> str:
         if own_algo:
             algo = m.get("algorithm")
             cells.insert(1, fmt(algo.get("name") if isinstance(algo, Mapping) else algo))
+        if imported:
+            source = m.get("source")
+            cells.append(fmt(source.get("file")) if isinstance(source, Mapping) else "")
         css = ' class="selected"' if m.get("selected") else ""
         rows.append(
             f'<tr data-member="{_e(index)}"{css}>'

@@ -94,6 +94,11 @@ class MemberInfo(BaseModel):
     policy: dict[str, Any] = Field(
         description="the member's policy architecture spec (its own in a mixed bundle)"
     )
+    source: dict[str, Any] | None = Field(
+        default=None,
+        description="where an imported member came from (seerl import): its file, sha256, "
+        "algorithm; null for a member trained by seerl train",
+    )
 
 
 class InfoResponse(BaseModel):

@@ -16,6 +16,9 @@ from seerl import __version__
 # cyclic-gradient-noise: ablation, SEERL's cyclic rate with random gradients at each cycle start.
 # (trainer/train.py and trainer/perturbation.py describe each.)
 BASELINES = ("none", "independent", "mixed", "random-perturbation", "cyclic-gradient-noise")
+# The baseline of a run directory `seerl import` writes (trainer/importer.py): one snapshot per SB3
+# model trained elsewhere, nothing trained here; not a choice of `seerl train`.
+IMPORTED = "imported"
 CONFIG_FILE = "config.json"
 
 
@@ -32,7 +35,7 @@ class TrainConfig:
     members: int = 3  # m, members the selection keeps
     seed: int = 0  # seeds learner, envs, reservoir; B1 derives member seeds (trainer.seeds)
     n_envs: int | None = None  # parallel envs (DummyVecEnv); None: the preset's
-    baseline: str = "none"  # one of BASELINES above ("none": SEERL itself)
+    baseline: str = "none"  # one of BASELINES above ("none": SEERL itself), or IMPORTED
     selector: str = "qp"  # selection run at the end (trainer.selection)
     epsilon: float = 0.01  # Eq. 4's match radius on actions rescaled to [-1, 1] (selection)
     env: dict = field(default_factory=dict)  # env spec (seerl.envspec) the manifest records

@@ -26,6 +26,7 @@ from torch import Tensor, nn
 from seerl.bundle import write_bundle
 from seerl.lr_schedule import BASELINE_SCHEDULES, LrSchedule
 from seerl.spaces import space_to_json
+from trainer.config import IMPORTED
 from trainer.learners import action_space_kind, exploration_sigma, get_algo
 from trainer.run import list_snapshots, load_config, load_snapshot_model, snapshot_algo
 
@@ -170,9 +171,14 @@ def default_strategy_for(action_space) -> str:
 
 
 def _algorithm_manifest(config) -> dict:
-    """The manifest's ``algorithm``: the learner and its settings (a mixed run: the mix)."""
+    """The manifest's ``algorithm``: the learner and its settings (a mixed run: the mix; an
+    imported one: the mix and the rollout)."""
     if config.baseline == "mixed":
         from trainer.mixed import algorithm_manifest
+
+        return algorithm_manifest(config)
+    if config.baseline == IMPORTED:
+        from trainer.import_run import algorithm_manifest
 
         return algorithm_manifest(config)
     return {
@@ -206,9 +212,10 @@ def write_run_bundle(
     the chosen ones. ``selection`` is written as selection.json; its scalar entries (and chosen,
     weights, the per-member ``SUMMARY_PER_MEMBER``) form the manifest's selection summary.
 
-    Every member record names its learner (``algorithm``); a mixed run's (B2) also carries its
-    own ``policy`` spec (bundle format 2), and the top-level ``policy`` is the spec they share,
-    or None when they differ.
+    Every member record names its learner (``algorithm``); a mixed run's (B2) and an imported
+    one's (``seerl import``) also carries its own ``policy`` spec (bundle format 2), and the
+    top-level ``policy`` is the spec they share, or None when they differ. A snapshot record's
+    ``source`` (an imported model's file, sha256, learner) is copied into its member record.
     """
     config = load_config(run_dir)
     schedule = run_schedule(config)
@@ -234,7 +241,7 @@ def write_run_bundle(
         raise ValueError(f"members must be 'all' or 'selected', got {members!r}")
     exported = records if members == "all" else [r for r in records if r["index"] in chosen]
 
-    mixed = config.baseline == "mixed"
+    own_specs = config.baseline in ("mixed", IMPORTED)  # members of several architectures
     specs: dict[int, dict] = {}
     algos: dict[int, str] = {}
     tensors: dict[int, dict[str, Tensor]] = {}
@@ -245,7 +252,7 @@ def write_run_bundle(
         algos[index] = snapshot_algo(config, record)
         model, stats = load_snapshot_model(run_dir, int(record["cycle"]))
         specs[index], tensors[index] = export_policy(model, algos[index])
-        if not mixed and specs[index] != next(iter(specs.values())):
+        if not own_specs and specs[index] != next(iter(specs.values())):
             raise ValueError(f"snapshot {record['cycle']} has another architecture than the rest")
         if stats is not None:
             norm[index] = (torch.tensor(stats["mean"]), torch.tensor(stats["var"]))
@@ -281,7 +288,8 @@ def write_run_bundle(
                 "weight": weight_of[int(r["index"])],
                 "selected": int(r["index"]) in chosen,
                 "algorithm": algos[int(r["index"])],
-                **({"policy": specs[int(r["index"])]} if mixed else {}),
+                **({"policy": specs[int(r["index"])]} if own_specs else {}),
+                **({"source": r["source"]} if isinstance(r.get("source"), dict) else {}),
             }
             for r in exported
         ],

@@ -29,6 +29,10 @@ class AlgoSpec:
     on_policy: bool  # rollouts (A2C/PPO/TRPO) rather than a replay buffer
     head: str  # seerl.policies head type of its exported policy
     cycles_trust_region: bool = False  # TRPO: also cycle target_kl with the cosine shape
+    # `seerl import` (trainer/sb3_zip.py): entries of an SB3 zip's ``data`` that tell this learner
+    # from the others saving the same policy class: "key" present, "key=JSON" equal to the value,
+    # "a.b" looks inside the entry a (A2C, PPO, TRPO and ACKTR all save an ActorCriticPolicy)
+    zip_markers: tuple[str, ...] = ()
 
     @property
     def off_policy(self) -> bool:
@@ -37,14 +41,24 @@ class AlgoSpec:
 
 ALGOS: dict[str, AlgoSpec] = {
     "a2c": AlgoSpec("a2c", A2C, True, True, 7e-4, True, "categorical|gaussian"),
-    "ppo": AlgoSpec("ppo", PPO, True, True, 3e-4, True, "categorical|gaussian"),
-    "trpo": AlgoSpec("trpo", TRPO, True, True, 1e-3, True, "categorical|gaussian", True),
+    "ppo": AlgoSpec(
+        "ppo", PPO, True, True, 3e-4, True, "categorical|gaussian",
+        zip_markers=("n_epochs", "clip_range"),
+    ),
+    "trpo": AlgoSpec(
+        "trpo", TRPO, True, True, 1e-3, True, "categorical|gaussian", True,
+        zip_markers=("cg_max_steps", "line_search_shrinking_factor"),
+    ),
     "sac": AlgoSpec("sac", SAC, False, True, 3e-4, False, "squashed_gaussian"),
     "td3": AlgoSpec("td3", TD3, False, True, 1e-3, False, "deterministic"),
-    "ddpg": AlgoSpec("ddpg", DDPG, False, True, 1e-3, False, "deterministic"),
+    # DDPG saves what TD3 saves; its constructor fixes these three (SB3's ddpg.py)
+    "ddpg": AlgoSpec(
+        "ddpg", DDPG, False, True, 1e-3, False, "deterministic",
+        zip_markers=("policy_delay=1", "target_noise_clip=0.0", "policy_kwargs.n_critics=1"),
+    ),
     "dqn": AlgoSpec("dqn", DQN, True, False, 1e-4, False, "qvalues"),
     "qrdqn": AlgoSpec("qrdqn", QRDQN, True, False, 5e-5, False, "qvalues"),
-}
+}  # fmt: skip
 ALGOS.update({name: AlgoSpec(**fields) for name, fields in EXTRA_ALGOS.items()})
 
 

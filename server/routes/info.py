@@ -63,6 +63,7 @@ async def info(state: State, _: ApiKey) -> InfoResponse:
                 selected=bool(r.get("selected", False)),
                 algorithm=member_algorithm(manifest, r),
                 policy=spec.to_json(),
+                source=r.get("source") if isinstance(r.get("source"), dict) else None,
             )
             for r, spec in zip(loaded.bundle.members, loaded.bundle.specs, strict=True)
         ],

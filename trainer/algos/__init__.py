@@ -35,7 +35,7 @@ EXTRA_ALGOS: dict[str, dict] = {
     # lr_max is K-FAC's eta_max (Wu et al. 2017 / Baselines: 0.25)
     "acktr": dict(
         name="acktr", cls=ACKTR, discrete=True, box=True, lr_max=0.25,
-        on_policy=True, head="categorical|gaussian",
+        on_policy=True, head="categorical|gaussian", zip_markers=("vf_fisher_coef",),
     ),
 }  # fmt: skip
 

@@ -1,0 +1,322 @@
+"""``seerl import``: a bundle from Stable-Baselines3 models trained elsewhere (docs/import.md).
+
+Every argument and every model is checked before anything is written (``trainer.sb3_load``:
+the learner of each zip, its spaces against ``ENV_ID``, what the trainer's exporter can write).
+The models are then rolled out for K states and written as a run directory
+(``trainer.import_run``), on which ``trainer.select_run.select_and_export`` runs exactly as
+``seerl select`` does: the QP of Eq. 2-10 and the trainer's export. With ``--selector all`` (all
+members, equal weights) no state is needed: the rollout is skipped unless ``--rollout-steps``
+asks for it (selection.json then holds the QP's diagnostics, w, B, KL, and the weights stay
+equal).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from trainer.config import TrainConfig
+from trainer.import_run import ROLLOUT_SWITCHES, import_config, rollout, write_import_run
+from trainer.learners import ALGOS
+from trainer.sb3_load import ImportedModel, load_models, parse_model_arg
+from trainer.selection import BETA_RANGE, SELECTORS
+
+DEFAULT_ROLLOUT_STEPS = 10_000  # K, as the trainer's reservoir
+DEFAULT_MEMBERS = 3  # m, as a training run's
+NO_STATES_SELECTORS = ("all",)  # selectors that need no sampled state
+
+
+def _check_out(out: Path, run_dir: Path | None) -> None:
+    """The bundle target: a new path or an existing bundle, never the kept run directory."""
+    from trainer.select_run import _check_out_dir
+
+    if run_dir is not None:
+        _check_out_dir(run_dir, out)
+    elif out.exists() and (
+        not out.is_dir() or (any(out.iterdir()) and not (out / "manifest.json").is_file())
+    ):
+        raise FileExistsError(f"--out {out} exists and is not a bundle; choose another path")
+
+
+def _check_run_dir(run_dir: Path) -> None:
+    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+        raise FileExistsError(f"--run-dir {run_dir} exists and is not empty; choose another path")
+
+
+def import_models(
+    env_id: str,
+    model_paths: Sequence[str],
+    *,
+    out_dir: str | os.PathLike,
+    algo: str | None = None,
+    members: int | None = None,
+    selector: str = "qp",
+    rollout_steps: int | None = None,
+    rollout_switch: str = "episode",
+    vecnormalize: Sequence[str | os.PathLike] = (),
+    seed: int = 0,
+    strategy: str | None = None,
+    beta: float = 1.0,
+    run_dir: str | os.PathLike | None = None,
+    progress: bool = True,
+    note: Callable[[str], None] | None = None,
+) -> Path:
+    """Bundle SB3 models: load and check them, roll them out, select, export; returns the bundle.
+
+    Args:
+        env_id: the gymnasium id the models act in (built as ``seerl train`` builds it).
+        model_paths: ``PATH`` or ``ALGO:PATH`` per model (SB3 zips).
+        out_dir: the bundle directory (replaced atomically).
+        algo: the learner of every model, instead of reading it from each zip.
+        members: m, members to select (default min(3, models)).
+        selector: a key of ``trainer.selection.SELECTORS``.
+        rollout_steps: K, transitions to collect (default 10,000; 0, the default with
+            ``--selector all``, skips the rollout).
+        rollout_switch: the acting model changes every ``episode`` or every ``step``.
+        vecnormalize: SB3 VecNormalize files: one for every model, or one per model.
+        seed: seeds the rollout (env, sampled actions) and selection (vote ties, SAC samples).
+        strategy, beta: as ``seerl select``.
+        run_dir: keep the run directory there (``seerl select RUN_DIR`` then selects again);
+            default a temporary one, removed at the end.
+        note: receives advice that is not an error (an RL Zoo VecNormalize file left unused).
+    """
+    from trainer.envs import default_env_spec, env_family
+    from trainer.seeds import check_run_seed
+
+    # --- every argument first, before a model is loaded
+    seed = check_run_seed(seed)
+    if selector not in SELECTORS:
+        raise ValueError(f"unknown selector {selector!r}; choose from {sorted(SELECTORS)}")
+    if algo is not None and algo.lower() not in ALGOS:
+        raise ValueError(f"unknown algorithm {algo!r}; choose from {sorted(ALGOS)}")
+    if rollout_switch not in ROLLOUT_SWITCHES:
+        raise ValueError(
+            f"--rollout-switch must be one of {list(ROLLOUT_SWITCHES)}, got {rollout_switch!r}"
+        )
+    if not (BETA_RANGE[0] <= float(beta) <= BETA_RANGE[1]):
+        raise ValueError(f"beta must be in [{BETA_RANGE[0]:g}, {BETA_RANGE[1]:g}]; got {beta}")
+    if rollout_steps is None:
+        rollout_steps = 0 if selector in NO_STATES_SELECTORS else DEFAULT_ROLLOUT_STEPS
+    if isinstance(rollout_steps, bool) or not isinstance(rollout_steps, int) or rollout_steps < 0:
+        raise ValueError(f"--rollout-steps must be an integer >= 0, got {rollout_steps!r}")
+    if rollout_steps == 0 and selector not in NO_STATES_SELECTORS:
+        raise ValueError(
+            f"--selector {selector} selects on sampled states: --rollout-steps must be >= 1 "
+            f"(0 skips the rollout, which only {list(NO_STATES_SELECTORS)} can do without)"
+        )
+    args = [parse_model_arg(p, algo) for p in model_paths]
+    n_models = len(args)
+    if n_models == 0:
+        raise ValueError("give at least one MODEL.zip")
+    m = min(DEFAULT_MEMBERS, n_models) if members is None else int(members)
+    if not 1 <= m <= n_models:
+        raise ValueError(f"--members must be in [1, {n_models}] (the models given), got {m}")
+    out = Path(out_dir)
+    kept = None if run_dir is None else Path(run_dir)
+    if kept is not None:
+        _check_run_dir(kept)
+    _check_out(out, kept)
+    family = env_family(env_id)  # an unknown env id: ValueError naming it
+    env_spec = default_env_spec(env_id, family)
+
+    models = load_models(env_id, args, env_spec=env_spec, vecnormalize=vecnormalize, note=note)
+    from trainer.learners import action_space_kind
+    from trainer.select_run import _check_strategy
+
+    _check_strategy(strategy, action_space_kind(models[0].model.action_space) == "discrete")
+    config = import_config(
+        env_id,
+        models,
+        env_spec=env_spec,
+        family=family,
+        members=m,
+        selector=selector,
+        seed=seed,
+        rollout_steps=rollout_steps,
+        switch=rollout_switch,
+    )
+
+    # --- the rollout, the run directory, selection and export
+    reservoir, returns = None, [None] * n_models
+    if rollout_steps > 0:
+        reservoir, returns = rollout(
+            models,
+            env_spec,
+            steps=rollout_steps,
+            seed=seed,
+            switch=rollout_switch,
+            progress=progress,
+        )
+    work = kept or Path(tempfile.mkdtemp(prefix="seerl-import-"))
+    try:
+        write_import_run(work, config, models, reservoir=reservoir, returns=returns)
+        if reservoir is None:
+            return _export_all(work, config, models, out, strategy=strategy, seed=seed)
+        from trainer.select_run import select_and_export
+
+        return select_and_export(
+            work,
+            members=m,
+            selector=selector,
+            beta=beta,
+            out_dir=out,
+            strategy=strategy,
+            seed=seed,
+            progress=progress,
+        )
+    finally:
+        if kept is None:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def _export_all(
+    run_dir: Path,
+    config: TrainConfig,
+    models: Sequence[ImportedModel],
+    out: Path,
+    *,
+    strategy: str | None,
+    seed: int,
+) -> Path:
+    """``--selector all`` without states: every member, equal weights, no QP."""
+    from trainer.export import default_strategy_for, write_run_bundle
+
+    indices = list(range(len(models)))
+    weights = [1.0 / len(models)] * len(models)
+    strategy = strategy or default_strategy_for(models[0].model.action_space)
+    selection = {
+        "selector": "all",
+        "strategy": strategy,
+        "m": len(models),
+        "beta": None,
+        "chosen": indices,
+        "weights": weights,
+        "n_states": 0,  # no rollout: nothing was evaluated
+        "algo": config.algo,
+        "member_algorithms": [m.algo for m in models],
+        "env_id": config.env_id,
+        "snapshots": indices,
+        "seed": seed,
+    }
+    return write_run_bundle(
+        run_dir,
+        chosen=indices,
+        weights=weights,
+        selection=selection,
+        out_dir=out,
+        default_strategy=strategy,
+    )
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Appends "(default: X)" unless the help already says what the default is."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        default = action.default
+        if default is None or default is False or default == [] or "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
+EPILOG = """examples:
+  seerl import CartPole-v1 ppo_seed1.zip ppo_seed2.zip a2c.zip dqn.zip --members 3 --out bundle
+  seerl import HalfCheetah-v5 logs/sac/HalfCheetah-v5_1/HalfCheetah-v5.zip td3:runs/td3.zip \\
+      --vecnormalize logs/sac/HalfCheetah-v5_1/HalfCheetah-v5/vecnormalize.pkl \\
+      --vecnormalize runs/td3_vecnormalize.pkl --out bundle
+  seerl serve bundle
+
+The learner of each zip is read from the zip (its policy class and data); name it as ALGO:PATH
+or with --algo when it cannot be told (docs/import.md)."""
+
+
+def build_parser(command: str = "import") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=f"seerl {command}",
+        description="Bundle Stable-Baselines3 models trained elsewhere (several seeds or "
+        "algorithms) into one SEERL ensemble: roll them out for states, run SEERL's policy "
+        "selection (the QP of Eq. 2-10), export them as a bundle that seerl serve, seerl "
+        "evaluate and the clients read.",
+        epilog=EPILOG,
+        formatter_class=_HelpFormatter,
+    )
+    parser.add_argument("env_id", metavar="ENV_ID", help="gymnasium env id the models act in")
+    parser.add_argument(
+        "models", nargs="+", metavar="MODEL.zip",
+        help="SB3 model files (model.save), each PATH or ALGO:PATH (e.g. sac:runs/sac.zip)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--algo", choices=sorted(ALGOS), default=None,
+        help="the learner of every model (default: read from each zip)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--members", "-m", type=int, default=None, metavar="m",
+        help=f"m, members to select (default: min({DEFAULT_MEMBERS}, number of models))",
+    )  # fmt: skip
+    parser.add_argument(
+        "--selector", choices=sorted(SELECTORS), default="qp",
+        help="how members are chosen: qp = the paper's QP (Eq. 8), qp-diverse its convex "
+        "variant, all = every model at equal weight (needs no rollout), or a baseline",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rollout-steps", type=int, default=None, metavar="K",
+        help=f"transitions to collect by rolling the models out (default: {DEFAULT_ROLLOUT_STEPS}; "
+        "with --selector all 0, no rollout; give K to get the QP's diagnostics too)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rollout-switch", choices=ROLLOUT_SWITCHES, default="episode",
+        help="the models take turns acting per episode or per step",
+    )  # fmt: skip
+    parser.add_argument(
+        "--vecnormalize", action="append", default=[], metavar="PATH",
+        help="SB3 VecNormalize statistics (.pkl from VecNormalize.save): once for every model, "
+        "or once per model in the models' order (default: raw observations)",
+    )  # fmt: skip
+    parser.add_argument("--seed", type=int, default=0, help="seeds the rollout and selection")
+    parser.add_argument(
+        "--strategy", default=None,
+        help="ensemble strategy for a_e and the bundle default (default: majority_vote for "
+        "discrete, average for continuous actions)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--beta", type=float, default=1.0, help="diversity weight beta of Eq. 10, in [0, 10]"
+    )
+    parser.add_argument(
+        "--run-dir", default=None, metavar="RUN_DIR",
+        help="keep the run directory written for selection there (seerl select RUN_DIR selects "
+        "again with other settings; default: a temporary directory, removed)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--out", required=True, metavar="BUNDLE_DIR", help="bundle directory to write"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def run(command: str, args: argparse.Namespace) -> int:
+    path = import_models(
+        args.env_id,
+        args.models,
+        out_dir=args.out,
+        algo=args.algo,
+        members=args.members,
+        selector=args.selector,
+        rollout_steps=args.rollout_steps,
+        rollout_switch=args.rollout_switch,
+        vecnormalize=args.vecnormalize,
+        seed=args.seed,
+        strategy=args.strategy,
+        beta=args.beta,
+        run_dir=args.run_dir,
+        progress=not args.quiet,
+        note=lambda text: print(f"seerl {command}: note: {text}", file=sys.stderr),
+    )
+    print(f"bundle written to {path}")
+    return 0
