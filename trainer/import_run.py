@@ -13,11 +13,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+from stable_baselines3.common.utils import set_random_seed
+from tqdm import tqdm
 
 from trainer.config import IMPORTED, TrainConfig
+from trainer.envs import build_vec_env, normalization_state
+from trainer.reservoir import Reservoir
+from trainer.run import save_snapshot
 from trainer.sb3_load import ImportedModel
 
 ROLLOUT_SWITCHES = ("episode", "step")  # when the acting model changes during the rollout
@@ -31,19 +35,13 @@ def rollout(
     seed: int,
     switch: str = "episode",
     progress: bool = True,
-) -> tuple[Any, list[float | None]]:
+) -> tuple[Reservoir, list[float | None]]:
     """Roll the models out in the env for ``steps`` steps, taking turns per episode or per step.
 
     Returns (the trainer's Reservoir holding all ``steps`` transitions, per model the mean
     return of the complete episodes it played, None where it completed none or turns were per
     step). Actions are sampled (``deterministic=False``), as the models acted while training.
     """
-    from stable_baselines3.common.utils import set_random_seed
-    from tqdm import tqdm
-
-    from trainer.envs import build_vec_env
-    from trainer.reservoir import Reservoir
-
     if switch not in ROLLOUT_SWITCHES:
         raise ValueError(f"unknown rollout switch {switch!r}; choose from {list(ROLLOUT_SWITCHES)}")
     set_random_seed(seed)  # Python, NumPy and torch: SAC's and PPO's sampled actions, DQN's epsilon
@@ -120,13 +118,10 @@ def write_import_run(
     config: TrainConfig,
     models: Sequence[ImportedModel],
     *,
-    reservoir: Any | None,
+    reservoir: Reservoir | None,
     returns: Sequence[float | None],
 ) -> Path:
     """The run directory ``seerl select`` reads, written with the trainer's writers."""
-    from trainer.envs import normalization_state
-    from trainer.run import save_snapshot
-
     run_dir.mkdir(parents=True, exist_ok=True)
     config.save(run_dir)
     for i, m in enumerate(models):

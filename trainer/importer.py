@@ -21,9 +21,13 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from trainer.config import TrainConfig
+from trainer.envs import default_env_spec, env_family
+from trainer.export import default_strategy_for, write_run_bundle
 from trainer.import_run import ROLLOUT_SWITCHES, import_config, rollout, write_import_run
-from trainer.learners import ALGOS
+from trainer.learners import ALGOS, action_space_kind
 from trainer.sb3_load import ImportedModel, load_models, parse_model_arg
+from trainer.seeds import check_run_seed
+from trainer.select_run import _check_out_dir, _check_strategy, select_and_export
 from trainer.selection import BETA_RANGE, SELECTORS
 
 DEFAULT_ROLLOUT_STEPS = 10_000  # K, as the trainer's reservoir
@@ -33,8 +37,6 @@ NO_STATES_SELECTORS = ("all",)  # selectors that need no sampled state
 
 def _check_out(out: Path, run_dir: Path | None) -> None:
     """The bundle target: a new path or an existing bundle, never the kept run directory."""
-    from trainer.select_run import _check_out_dir
-
     if run_dir is not None:
         _check_out_dir(run_dir, out)
     elif out.exists() and (
@@ -85,9 +87,6 @@ def import_models(
             default a temporary one, removed at the end.
         note: receives advice that is not an error (an RL Zoo VecNormalize file left unused).
     """
-    from trainer.envs import default_env_spec, env_family
-    from trainer.seeds import check_run_seed
-
     # --- every argument first, before a model is loaded
     seed = check_run_seed(seed)
     if selector not in SELECTORS:
@@ -125,9 +124,6 @@ def import_models(
     env_spec = default_env_spec(env_id, family)
 
     models = load_models(env_id, args, env_spec=env_spec, vecnormalize=vecnormalize, note=note)
-    from trainer.learners import action_space_kind
-    from trainer.select_run import _check_strategy
-
     _check_strategy(strategy, action_space_kind(models[0].model.action_space) == "discrete")
     config = import_config(
         env_id,
@@ -157,8 +153,6 @@ def import_models(
         write_import_run(work, config, models, reservoir=reservoir, returns=returns)
         if reservoir is None:
             return _export_all(work, config, models, out, strategy=strategy, seed=seed)
-        from trainer.select_run import select_and_export
-
         return select_and_export(
             work,
             members=m,
@@ -184,8 +178,6 @@ def _export_all(
     seed: int,
 ) -> Path:
     """``--selector all`` without states: every member, equal weights, no QP."""
-    from trainer.export import default_strategy_for, write_run_bundle
-
     indices = list(range(len(models)))
     weights = [1.0 / len(models)] * len(models)
     strategy = strategy or default_strategy_for(models[0].model.action_space)

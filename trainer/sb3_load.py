@@ -18,8 +18,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import stable_baselines3
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from trainer.learners import ALGOS
+from seerl.bundle import sha256_file
+from seerl.envspec import make_env
+from trainer.export import export_policy
+from trainer.learners import ALGOS, check_algo_fits, get_algo
 from trainer.sb3_zip import (
     ZipModel,
     check_named_algorithm,
@@ -116,10 +121,6 @@ def zoo_vecnormalize(model_path: Path) -> Path | None:
 
 
 def _load_model(zip_model: ZipModel, algo: str) -> Any:
-    import stable_baselines3
-
-    from trainer.learners import get_algo
-
     # Off-policy learners allocate their replay buffer on load; acting needs none (RL Zoo's
     # enjoy.py loads with buffer_size=1 too).
     extra = {"buffer_size": 1} if "buffer_size" in zip_model.data else {}
@@ -150,9 +151,8 @@ def _check_spaces(name: str, model: Any, env: Any, env_id: str) -> None:
         if own != env_space:  # gymnasium's equality: type, shape, dtype, bounds
             raise ValueError(
                 f"{name}: its {what} space {_describe(own, env_space)} differs from {env_id}'s "
-                f"{_describe(env_space, own)}; every "
-                "member must act in the env's spaces (was it trained on another env, or with "
-                "other wrappers?)"
+                f"{_describe(env_space, own)}; every member must act in the env's spaces (was "
+                "it trained on another env, or with other wrappers?)"
             )
 
 
@@ -161,11 +161,6 @@ def load_vecnormalize(path: str | os.PathLike, env_spec: dict, env_id: str) -> t
 
     Returns (VecNormalize or None when it does not normalise observations, file record).
     """
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
-    from seerl.bundle import sha256_file
-    from seerl.envspec import make_env
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"--vecnormalize {path}: no such file")
@@ -180,6 +175,7 @@ def load_vecnormalize(path: str | os.PathLike, env_spec: dict, env_id: str) -> t
         ) from exc
     if not isinstance(vn, VecNormalize):
         raise ValueError(f"--vecnormalize {path}: holds a {type(vn).__name__}, not a VecNormalize")
+    venv.close()  # normalize_obs needs the statistics only
     vn.training = False  # statistics stay as saved
     vn.norm_reward = False
     record = {"file": path.name, "sha256": sha256_file(path)}
@@ -196,10 +192,6 @@ def load_models(
 ) -> list[ImportedModel]:
     """Read, load and check every model; nothing is written. ``vecnormalize``: none, one file
     for every model, or one per model in order."""
-    from seerl.envspec import make_env
-    from trainer.export import export_policy
-    from trainer.learners import check_algo_fits
-
     if not model_args:
         raise ValueError("give at least one MODEL.zip")
     if len(vecnormalize) not in (0, 1, len(model_args)):
