@@ -45,6 +45,21 @@ RECIPES: dict[str, list[str]] = {
         "--seed",
         "0",
     ],
+    # 100k SAC steps: ~50 min on one core here (run in the background, or adopt a finished run of
+    # the same recipe with --from-run, e.g. experiments/e2's seerl seed-0 run)
+    "hopper-sac": [
+        "Hopper-v5",
+        "--algo",
+        "sac",
+        "--timesteps",
+        "100000",
+        "--cycles",
+        "5",
+        "--members",
+        "3",
+        "--seed",
+        "0",
+    ],
     "cartpole-a2c": [
         "CartPole-v1",
         "--algo",
@@ -63,11 +78,41 @@ RECIPES: dict[str, list[str]] = {
 }
 
 
-def build(name: str) -> Path:
-    run_dir = ROOT / "runs" / "embedded" / name
-    code = seerl_main(["train", *RECIPES[name], "--out", str(run_dir), "--force"])
-    if code:
-        raise SystemExit(f"training {name} failed with exit status {code}")
+RECIPE_KEYS = {"--timesteps": "timesteps", "--cycles": "cycles", "--seed": "seed", "--algo": "algo"}
+
+
+def check_run_matches(name: str, run_dir: Path) -> None:
+    """Refuse to adopt a run that is not the recipe's: env, learner, T, M and seed must match."""
+    config = json.loads((run_dir / "config.json").read_text())
+    recipe = RECIPES[name]
+    want = {"env_id": recipe[0]}
+    want |= {
+        RECIPE_KEYS[k]: v
+        for k, v in zip(recipe[1::2], recipe[2::2], strict=True)
+        if k in RECIPE_KEYS
+    }
+    for key, value in want.items():
+        if str(config.get(key)) != str(value):
+            raise SystemExit(
+                f"{run_dir} is not the {name} recipe: {key} = {config.get(key)!r}, want {value!r}"
+            )
+
+
+def build(name: str, from_run: Path | None = None) -> Path:
+    if from_run is None:
+        run_dir = ROOT / "runs" / "embedded" / name
+        code = seerl_main(["train", *RECIPES[name], "--out", str(run_dir), "--force"])
+        if code:
+            raise SystemExit(f"training {name} failed with exit status {code}")
+    else:  # a finished run of the same recipe: selection again with this code, then copy
+        run_dir = from_run
+        check_run_matches(name, run_dir)
+        members = RECIPES[name][RECIPES[name].index("--members") + 1]
+        code = seerl_main(
+            ["select", str(run_dir), "--members", members, "--out", str(run_dir / "bundle")]
+        )
+        if code:
+            raise SystemExit(f"selection on {run_dir} failed with exit status {code}")
     verify_bundle(run_dir / "bundle")
     target = ROOT / "seerl" / "bundles" / name
     tmp = target.with_name(f".{name}.tmp")
@@ -109,6 +154,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", default=sorted(RECIPES), help=f"of {sorted(RECIPES)}")
     parser.add_argument(
+        "--from-run",
+        type=Path,
+        default=None,
+        help="adopt this finished run of the recipe (selection is run again) instead of training",
+    )
+    parser.add_argument(
         "--refresh-manifests",
         action="store_true",
         help="add derivable newer manifest fields (schedule) without retraining",
@@ -120,7 +171,7 @@ def main() -> None:
         if args.refresh_manifests:
             print(f"embedded bundle {name}: manifest refreshed: {refresh_manifest(name)}")
         else:
-            print(f"embedded bundle {name}: {build(name)}")
+            print(f"embedded bundle {name}: {build(name, args.from_run)}")
 
 
 if __name__ == "__main__":

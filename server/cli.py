@@ -38,7 +38,8 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         nargs="?",
         default=None,
         metavar="BUNDLE_DIR",
-        help="bundle directory (default: the embedded default bundle shipped with the package)",
+        help="bundle directory, or the name of a bundle shipped with the package (pendulum-sac, "
+        "cartpole-a2c, hopper-sac); default: the embedded default bundle",
     )
     parser.add_argument("--host", default=None, help=f"interface (default {_default('host')})")
     parser.add_argument("--port", type=int, default=None, help=f"port (default {_default('port')})")

@@ -17,7 +17,7 @@ import numpy as np
 
 from seerl.bundle import Bundle, BundleError, load_bundle
 from seerl.combine import MemberOutputs, member_outputs
-from seerl.embedded import embedded_bundle
+from seerl.embedded import embedded_bundle, embedded_bundles
 from seerl.ensemble import StackedEnsemble, action_kind
 from seerl.spaces import BoxSpace, DiscreteSpace, Space
 from seerl.strategies import strategies_for
@@ -74,10 +74,14 @@ def zero_observation(space: Space, n: int = 1) -> np.ndarray:
 
 
 def resolve_bundle_path(path: str | Path | None) -> Path:
-    """The bundle directory to serve: the given one, or the embedded default (clear error if none)."""
+    """The bundle directory to serve: the given one, the embedded bundle of that name when no such
+    path exists (``seerl serve hopper-sac``), or the embedded default (clear error if none)."""
     if path is None or str(path) == "":
         return embedded_bundle()
-    return Path(path)
+    given = Path(path)
+    if not given.exists() and given.name == str(path) and str(path) in embedded_bundles():
+        return embedded_bundle(str(path))
+    return given
 
 
 def load(path: str | Path, members: str = "selected", strategy: str | None = None) -> LoadedBundle:
