@@ -101,6 +101,7 @@ def evaluate_policies(
     weights = np.asarray(bundle.weights, dtype=np.float64)  # (M,)
     returns: dict[str, list[float | None]] = {p.label: [] for p in policies}
     slots: dict[str, dict[int, float]] = {p.label: {} for p in policies}
+    lengths: dict[str, int] = {p.label: 0 for p in policies}  # env steps spent on each policy
     n_sub = episodes if subset_episodes is None else min(subset_episodes, episodes)
     queue = [
         (p, k)
@@ -162,6 +163,7 @@ def evaluate_policies(
             e.total += float(reward)
             e.steps += 1
             steps_total += 1
+            lengths[policies[e.policy].label] += 1
             limit = max_episode_steps is not None and e.steps >= max_episode_steps
             if terminated or truncated or limit:
                 slots[policies[e.policy].label][e.k] = e.total
@@ -187,6 +189,7 @@ def evaluate_policies(
         "subset_episodes": n_sub,
         "seed": seed,
         "env_steps": steps_total,
+        "env_steps_per_policy": lengths,
         "returns": returns,
         "mean": {k: float(np.mean(v)) for k, v in returns.items()},
     }
