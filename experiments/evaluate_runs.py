@@ -263,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
         selection = json.loads((run_dir / "bundle" / "selection.json").read_text())
         doc["selection"] = {k: selection.get(k) for k in ("selector", "chosen", "weights", "w")}
         doc["kl_mean"] = selection.get("kl_mean")
-        if args.selectors:
+        if args.selectors and len(doc["members"]) > 1:  # a single policy has nothing to select
             doc["selectors"] = selector_choices(run_dir, args.selectors.split(","))
         doc["eval_seconds"] = time.monotonic() - start
         tmp = target.with_name(f".{target.name}.tmp")
