@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from seerl.bundle import load_bundle
+from seerl.policies import build_member
 from server.codecs import JSON, MSGPACK, decode, encode, pack_array
 
 PENDULUM_OBS = [0.6, -0.8, 0.3]
@@ -49,7 +50,10 @@ def stacked_forward_micro(bundle: Path) -> dict:
     torch.set_num_threads(1)
     b = load_bundle(bundle)
     ensemble = b.ensemble()
-    members = [ensemble.member_policy(k) for k in range(ensemble.m)]
+    members = [
+        build_member(spec, b.observation_space, b.action_space, tensors)
+        for spec, tensors in zip(b.specs, b.tensors, strict=True)
+    ]
     obs = torch.as_tensor([PENDULUM_OBS], dtype=torch.float32)
     params, buffers = stack_module_state(members)
     base = members[0]

@@ -254,8 +254,10 @@ class StackedEnsemble(torch.nn.Module):
                 f"normalization has {normalization.mean.shape[0]} members, expected {self.m}"
             )
         self.normalization = normalization
-        # Build (and so validate) each member first: names and shapes must fit its spec.
-        self._reference = [
+        # Build (and so validate) each member first: names and shapes must fit its spec. The built
+        # networks are only the source of the stacked weights and are not kept (the stack is the
+        # one copy a server holds); tests compare against ``build_member`` themselves.
+        references = [
             build_member(s, obs_space, action_space, t)
             for s, t in zip(self.specs, members, strict=True)
         ]
@@ -267,7 +269,7 @@ class StackedEnsemble(torch.nn.Module):
         for (_, normalized), positions in groups.items():
             index = torch.as_tensor(positions)
             norm = normalization.select(index) if normalized else None  # type: ignore[union-attr]
-            refs = [self._reference[k] for k in positions]
+            refs = [references[k] for k in positions]
             group = _StackedGroup(self.specs[positions[0]], obs_space, action_space, refs, norm)
             self.groups.append((tuple(positions), group))
         order = [k for positions, _ in self.groups for k in positions]
@@ -280,10 +282,6 @@ class StackedEnsemble(torch.nn.Module):
     def group_members(self) -> tuple[tuple[int, ...], ...]:
         """The members (positions in the stack) of each fused group, in group order."""
         return tuple(positions for positions, _ in self.groups)
-
-    def member_policy(self, k: int) -> MemberPolicy:
-        """Member k as a plain network (the reference the fused forward is tested against)."""
-        return self._reference[k]
 
     def forward(self, obs: Tensor) -> PolicyOutput:
         """obs (N, *obs_shape), raw (unnormalised) -> PolicyOutput with (m, N, ...) fields."""

@@ -21,8 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from seerl.combine import MemberOutputs
 from server.metrics import ServerMetrics
-from server.runtime import LoadedBundle, MemberOutputs
+from server.runtime import LoadedBundle
 
 
 def _timed_forward(

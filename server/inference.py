@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from seerl.combine import combine
+from seerl.combine import MemberOutputs
 from seerl.spaces import BoxSpace, check_observations
 from seerl.strategies import STRATEGIES
-from server.runtime import LoadedBundle, MemberOutputs
+from server.runtime import LoadedBundle
 from server.schemas import ActRequest
 
 _OBS_TYPES = (list, tuple, int, float, bool, np.ndarray, np.generic)
@@ -134,20 +134,10 @@ def _observations(
 
 
 def _strategy(name: str | None, loaded: LoadedBundle) -> str:
-    if name is None:
-        return loaded.default_strategy
-    valid = list(loaded.strategies)
-    if name not in STRATEGIES:
-        raise ApiError(
-            422, f"unknown strategy {name!r}; valid for this {loaded.kind} action space: {valid}"
-        )
-    if name not in loaded.strategies:
-        raise ApiError(
-            422,
-            f"strategy {name!r} does not fit this bundle's {loaded.kind} action space; "
-            f"choose from {valid}",
-        )
-    return name
+    try:
+        return loaded.strategy(name)
+    except ValueError as exc:  # unknown, or not of this action kind: the valid ones are named
+        raise ApiError(422, str(exc)) from None
 
 
 def _params(strategy: str, params: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -164,19 +154,10 @@ def _params(strategy: str, params: dict[str, Any] | None) -> dict[str, Any] | No
 
 
 def _members(members: list[int] | None, loaded: LoadedBundle) -> tuple[np.ndarray, list[int]]:
-    loaded_indices = list(loaded.member_indices)
-    if members is None:
-        return np.arange(len(loaded_indices)), loaded_indices
-    if not members:
-        raise ApiError(422, f"members must not be empty; loaded members: {loaded_indices}")
-    if len(set(members)) != len(members):
-        raise ApiError(422, f"members must not repeat, got {members}; loaded: {loaded_indices}")
-    unknown = [i for i in members if i not in loaded.position]
-    if unknown:
-        raise ApiError(
-            422, f"unknown members {unknown}; this server has loaded members {loaded_indices}"
-        )
-    return np.array([loaded.position[i] for i in members]), list(members)
+    try:
+        return loaded.rows(members)
+    except ValueError as exc:  # empty, repeated or not loaded: the loaded ones are named
+        raise ApiError(422, str(exc)) from None
 
 
 def parse_act(
@@ -226,20 +207,13 @@ def parse_act(
 def answer(loaded: LoadedBundle, query: ActQuery, out: MemberOutputs) -> dict[str, Any]:
     """Aggregate the members' outputs for ``query`` into the /act response payload."""
     try:
-        combined = combine(
+        combined = loaded.combine(
             out,
-            kind=loaded.kind,
-            head=loaded.ensemble.heads,
-            action_shape=tuple(loaded.action_space.shape),
-            rows=query.rows,
             strategy=query.strategy,
-            weights=loaded.weights[query.rows],
-            low=loaded.low,
-            high=loaded.high,
+            rows=query.rows,
             params=query.params,
             deterministic=query.deterministic,
             seed=query.seed,
-            checked_bounds=loaded.flat_bounds,
         )
     except ValueError as exc:  # bad params values: the core's message says what it accepts
         raise ApiError(422, f"strategy {query.strategy!r}: {exc}") from None

@@ -10,53 +10,21 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from seerl.bundle import Bundle, BundleError, load_bundle
-from seerl.combine import MemberOutputs, member_outputs
+from seerl.bundle import BundleError, load_bundle
 from seerl.embedded import embedded_bundle, embedded_bundles
-from seerl.ensemble import StackedEnsemble, action_kind
+from seerl.served import ServedEnsemble
 from seerl.spaces import BoxSpace, DiscreteSpace, Space
-from seerl.strategies import strategies_for
-from seerl.strategy_checks import check_bounds
 
 log = logging.getLogger("seerl.server")
 
 
-@dataclass(frozen=True, eq=False)
-class LoadedBundle:
-    """A verified bundle with its stacked ensemble and everything a request needs precomputed."""
-
-    bundle: Bundle
-    ensemble: StackedEnsemble
-    kind: str  # "discrete" | "continuous"
-    member_indices: tuple[int, ...]  # snapshot indices, in stack order
-    position: dict[int, int]  # snapshot index -> row of the stack
-    weights: np.ndarray  # (m,) selection weights from the manifest
-    low: np.ndarray | None  # action bounds (action_shape), continuous only
-    high: np.ndarray | None
-    strategies: tuple[str, ...]  # strategies valid for the action space
-    default_strategy: str
-    flat_bounds: tuple[np.ndarray, np.ndarray] | None = None  # check_bounds(low, high), once
-
-    @property
-    def id(self) -> str:
-        return self.bundle.id
-
-    @property
-    def observation_space(self) -> Space:
-        return self.bundle.observation_space
-
-    @property
-    def action_space(self) -> Space:
-        return self.bundle.action_space
-
-    def forward(self, obs: np.ndarray) -> MemberOutputs:
-        """obs (N, *obs_shape), validated -> the members' outputs. Thread-safe (no grad, no state)."""
-        return member_outputs(self.ensemble, obs)
+# The server's loaded bundle is the core's served ensemble: the forward, the strategy and member
+# checks and the aggregation are one implementation for the server, the clients and the trainer.
+LoadedBundle = ServedEnsemble
 
 
 def zero_observation(space: Space, n: int = 1) -> np.ndarray:
@@ -96,36 +64,13 @@ def load(path: str | Path, members: str = "selected", strategy: str | None = Non
     except (KeyError, TypeError, ValueError, OSError) as exc:  # a manifest of the wrong shape
         raise BundleError(f"{path}: cannot load the bundle: {type(exc).__name__}: {exc}") from exc
     try:
-        kind = action_kind(bundle.action_space)
-    except ValueError as exc:
+        loaded = ServedEnsemble.from_bundle(bundle, strategy=strategy)
+    except BundleError:
+        raise
+    except ValueError as exc:  # an unsupported action space, a strategy that does not fit
         raise BundleError(str(exc)) from exc
-    valid = tuple(strategies_for(kind))
-    if strategy is not None and strategy not in valid:
-        raise BundleError(
-            f"strategy {strategy!r} does not fit this bundle's {kind} action space; "
-            f"valid: {list(valid)}"
-        )
-    default = strategy or bundle.manifest.get("default_strategy")
-    if default not in valid:
-        if default is not None:
-            log.warning("bundle default_strategy %r does not fit; using %r", default, valid[0])
-        default = valid[0]
-    low = high = None
-    if isinstance(bundle.action_space, BoxSpace):
-        low, high = bundle.action_space.low, bundle.action_space.high
-    loaded = LoadedBundle(
-        bundle=bundle,
-        ensemble=bundle.ensemble(),
-        kind=kind,
-        member_indices=tuple(bundle.member_indices),
-        position={idx: k for k, idx in enumerate(bundle.member_indices)},
-        weights=np.asarray(bundle.weights, dtype=np.float64),
-        low=low,
-        high=high,
-        strategies=valid,
-        default_strategy=str(default),
-        flat_bounds=None if low is None else check_bounds(low, high, tuple(low.shape)),
-    )
+    if loaded.default_strategy_note is not None:
+        log.warning("%s", loaded.default_strategy_note)
     try:
         warm = loaded.forward(zero_observation(bundle.observation_space))
     except Exception as exc:  # a bundle whose forward fails must not replace a working one

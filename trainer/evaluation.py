@@ -1,7 +1,7 @@
 """Episode returns of a bundle, in-process: the served ensemble stepped through its own env.
 
-What ``seerl experiment`` reports per run. It drives the same core as ``POST /act`` (the bundle's
-fused forward, ``seerl.combine``), so a run's number is the number the server would score; the
+What ``seerl experiment`` reports per run. It drives the same object as ``POST /act``
+(``seerl.served.ServedEnsemble``), so a run's number is the number the server would score; the
 trainer cannot use ``clients.evaluate`` (the trainer depends on ``seerl`` only), and this loop is
 deliberately small: one env, one episode after another, deterministic actions.
 """
@@ -12,12 +12,8 @@ import os
 
 import numpy as np
 
-from seerl.bundle import load_bundle
-from seerl.combine import combine, member_outputs
-from seerl.ensemble import action_kind
 from seerl.envspec import make_env
-from seerl.spaces import BoxSpace, check_observations
-from seerl.strategies import strategies_for
+from seerl.served import ServedEnsemble
 
 
 def evaluate_bundle(
@@ -34,49 +30,23 @@ def evaluate_bundle(
         bundle_dir: a bundle written by the trainer (its manifest names the env).
         episodes: how many episodes; episode k resets the env with ``seed + k``.
         seed: first reset seed (vote ties use the step number as their seed, as a client does).
-        strategy: ensemble strategy; default the bundle's ``default_strategy``.
+        strategy: ensemble strategy; default the bundle's ``default_strategy`` (the rule of
+            ``seerl.served``; one that does not fit the action kind is a ValueError).
         max_episode_steps: stop an episode after this many steps (default: the env's own limit).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    bundle = load_bundle(bundle_dir)
-    ensemble = bundle.ensemble()
-    kind = action_kind(bundle.action_space)
-    valid = strategies_for(kind)
-    name = strategy or bundle.manifest.get("default_strategy")
-    if name not in valid:
-        if strategy is not None:
-            raise ValueError(
-                f"strategy {strategy!r} does not fit {kind} actions; choose from {valid}"
-            )
-        name = valid[0]
-    space = bundle.action_space
-    box = isinstance(space, BoxSpace)
-    rows = np.arange(len(bundle.members))
-    weights = np.asarray(bundle.weights, dtype=np.float64)
-    env = make_env(bundle.manifest["env"])
+    served = ServedEnsemble.load(bundle_dir, strategy=strategy)
+    box = served.kind == "continuous"
+    env = make_env(served.bundle.manifest["env"])
     returns = []
     try:
         for k in range(episodes):
             obs, _ = env.reset(seed=seed + k)
             total, step, done = 0.0, 0, False
             while not done:
-                batch = check_observations(
-                    np.asarray(obs)[None], bundle.observation_space, batched=True
-                )
-                combined = combine(
-                    member_outputs(ensemble, batch),
-                    kind=kind,
-                    head=ensemble.heads,
-                    action_shape=tuple(space.shape),
-                    rows=rows,
-                    strategy=name,
-                    weights=weights,
-                    low=space.low if box else None,
-                    high=space.high if box else None,
-                    seed=step,
-                )
-                action = combined.actions[0]  # () int64 or (*action_shape,) float32
+                answer = served.act_batch(np.asarray(obs)[None], seed=step)
+                action = answer.actions[0]  # () int64 or (*action_shape,) float32
                 obs, reward, terminated, truncated, _ = env.step(int(action) if not box else action)
                 total += float(reward)
                 step += 1

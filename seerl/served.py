@@ -1,0 +1,311 @@
+"""The served ensemble: a verified bundle, its stacked forward and everything a request needs.
+
+One object answers ``POST /act`` in the server (``server.runtime``), in the clients' in-process
+mode (``clients.local.LocalEnsemble``) and in the trainer's evaluation
+(``trainer.evaluation.evaluate_bundle``), so the three give the same actions on the same seeds.
+
+The forward and the aggregation are separate steps (:meth:`ServedEnsemble.forward`,
+:meth:`ServedEnsemble.combine`): the server's micro-batcher runs ONE forward over the
+observations of many requests, splits the rows back (``MemberOutputs.rows``) and combines each
+request with its own strategy, members and seed. :meth:`ServedEnsemble.act_batch` does both for
+one caller.
+
+The default strategy follows one rule (:func:`resolve_default_strategy`):
+
+1. an explicit ``strategy`` given at load time must fit the action kind, or the load fails with a
+   ``ValueError`` naming the valid ones;
+2. otherwise the manifest's ``default_strategy`` when it fits the action kind;
+3. otherwise the first strategy of the action kind, with the reason in
+   ``ServedEnsemble.default_strategy_note`` (the server logs it).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from seerl.bundle import FORMAT_VERSION, Bundle, load_bundle, member_algorithm
+from seerl.combine import Combined, MemberOutputs, combine, member_outputs
+from seerl.ensemble import StackedEnsemble, action_kind
+from seerl.spaces import BoxSpace, Space, check_observations
+from seerl.strategies import STRATEGIES, strategies_for
+from seerl.strategy_checks import check_bounds
+
+_RECORD_KEYS = ("index", "cycle", "step", "weight", "selected")
+
+
+@dataclass(frozen=True)
+class ServedAnswer:
+    """The ensemble's answer to a batch of N observations (what ``POST /act`` returns)."""
+
+    actions: np.ndarray  # (N,) int64 or (N, *action_shape) float32
+    strategy: str
+    members: list[int]  # snapshot indices that were aggregated
+    agreement: np.ndarray  # (N,) float64 in [0, 1]
+    member_actions: np.ndarray | None  # (m, N, ...) when asked
+    bundle: str  # the bundle id that answered
+
+
+def resolve_default_strategy(
+    kind: str, manifest_default: Any, strategy: str | None
+) -> tuple[str, str | None]:
+    """(default strategy, note) by the module's rule; ValueError for an explicit misfit."""
+    valid = tuple(strategies_for(kind))
+    if strategy is not None:
+        if strategy not in valid:
+            raise ValueError(
+                f"strategy {strategy!r} does not fit this bundle's {kind} action space; "
+                f"valid: {list(valid)}"
+            )
+        return strategy, None
+    if manifest_default in valid:
+        return str(manifest_default), None
+    if manifest_default is None:
+        return valid[0], f"the bundle names no default_strategy; using {valid[0]!r}"
+    return valid[0], (
+        f"bundle default_strategy {manifest_default!r} does not fit its {kind} action space; "
+        f"using {valid[0]!r}"
+    )
+
+
+def compact_space(space: dict) -> dict:
+    """A space's JSON; more than 64 equal bounds (an image's 28k) become one number.
+
+    ``seerl.spaces.space_from_json`` broadcasts a single bound to the shape, so it reads both forms.
+    """
+    out = dict(space)
+    for key in ("low", "high"):
+        values = out.get(key)
+        if isinstance(values, list) and len(values) > 64 and all(v == values[0] for v in values):
+            out[key] = values[0]
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class ServedEnsemble:
+    """A verified bundle with its stacked ensemble; immutable once built, safe to share."""
+
+    bundle: Bundle
+    ensemble: StackedEnsemble
+    kind: str  # "discrete" | "continuous"
+    member_indices: tuple[int, ...]  # snapshot indices, in stack order
+    position: dict[int, int]  # snapshot index -> row of the stack
+    weights: np.ndarray  # (m,) selection weights from the manifest
+    low: np.ndarray | None  # action bounds (action_shape), continuous only
+    high: np.ndarray | None
+    strategies: tuple[str, ...]  # strategies valid for the action space
+    default_strategy: str
+    default_strategy_note: str | None = None  # why the manifest's default was not used
+    flat_bounds: tuple[np.ndarray, np.ndarray] | None = None  # check_bounds(low, high), once
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike,
+        members: str | Iterable[int] = "selected",
+        strategy: str | None = None,
+    ) -> ServedEnsemble:
+        """Load and verify the bundle at ``path`` (``seerl.bundle.load_bundle``) and serve it.
+
+        ``members``: "selected", "all" or snapshot indices. ``strategy``: the default strategy
+        (see the module's rule). Raises ``BundleError``/``ValueError`` saying what is wrong.
+        """
+        return cls.from_bundle(load_bundle(path, members), strategy=strategy)
+
+    @classmethod
+    def from_bundle(cls, bundle: Bundle, strategy: str | None = None) -> ServedEnsemble:
+        """Serve an already loaded bundle (builds its stacked ensemble)."""
+        kind = action_kind(bundle.action_space)
+        default, note = resolve_default_strategy(
+            kind, bundle.manifest.get("default_strategy"), strategy
+        )
+        low = high = None
+        if isinstance(bundle.action_space, BoxSpace):
+            low, high = bundle.action_space.low, bundle.action_space.high
+        return cls(
+            bundle=bundle,
+            ensemble=bundle.ensemble(),
+            kind=kind,
+            member_indices=tuple(bundle.member_indices),
+            position={idx: k for k, idx in enumerate(bundle.member_indices)},
+            weights=np.asarray(bundle.weights, dtype=np.float64),
+            low=low,
+            high=high,
+            strategies=tuple(strategies_for(kind)),
+            default_strategy=default,
+            default_strategy_note=note,
+            flat_bounds=None if low is None else check_bounds(low, high, tuple(low.shape)),
+        )
+
+    @property
+    def id(self) -> str:
+        return self.bundle.id
+
+    @property
+    def observation_space(self) -> Space:
+        return self.bundle.observation_space
+
+    @property
+    def action_space(self) -> Space:
+        return self.bundle.action_space
+
+    @property
+    def heads(self) -> tuple[str, ...]:
+        """Each loaded member's head type (a format-2 bundle may mix them)."""
+        return self.ensemble.heads
+
+    def forward(self, obs: np.ndarray) -> MemberOutputs:
+        """obs (N, *obs_shape), validated -> the members' outputs. Thread-safe (no grad, no state)."""
+        return member_outputs(self.ensemble, obs)
+
+    def strategy(self, name: str | None) -> str:
+        """The strategy to use: ``name``, or the default when None; ValueError naming valid ones."""
+        if name is None:
+            return self.default_strategy
+        valid = list(self.strategies)
+        if name not in STRATEGIES:
+            raise ValueError(
+                f"unknown strategy {name!r}; valid for this {self.kind} action space: {valid}"
+            )
+        if name not in self.strategies:
+            raise ValueError(
+                f"strategy {name!r} does not fit this bundle's {self.kind} action space; "
+                f"choose from {valid}"
+            )
+        return name
+
+    def rows(self, members: Sequence[int] | None) -> tuple[np.ndarray, list[int]]:
+        """Snapshot indices (None: every loaded member) -> (rows of the stack, the indices)."""
+        loaded = list(self.member_indices)
+        if members is None:
+            return np.arange(len(loaded)), loaded
+        members = list(members)
+        if not members:
+            raise ValueError(f"members must not be empty; loaded members: {loaded}")
+        if len(set(members)) != len(members):
+            raise ValueError(f"members must not repeat, got {members}; loaded: {loaded}")
+        unknown = [i for i in members if i not in self.position]
+        if unknown:
+            raise ValueError(f"unknown members {unknown}; this server has loaded members {loaded}")
+        return np.array([self.position[i] for i in members]), [int(i) for i in members]
+
+    def combine(
+        self,
+        out: MemberOutputs,
+        *,
+        strategy: str,
+        rows: np.ndarray,
+        params: dict[str, Any] | None = None,
+        deterministic: bool = True,
+        seed: int | None = None,
+    ) -> Combined:
+        """Aggregate rows ``rows`` of one forward with ``strategy`` (``seerl.combine.combine``).
+
+        ``strategy`` must be one of :attr:`strategies` (see :meth:`strategy`); ValueError for
+        params the strategy does not accept.
+        """
+        return combine(
+            out,
+            kind=self.kind,
+            head=self.ensemble.heads,
+            action_shape=tuple(self.action_space.shape),
+            rows=rows,
+            strategy=strategy,
+            weights=self.weights[rows],
+            low=self.low,
+            high=self.high,
+            params=params,
+            deterministic=deterministic,
+            seed=seed,
+            checked_bounds=self.flat_bounds,
+        )
+
+    def act_batch(
+        self,
+        observations: Any,
+        *,
+        strategy: str | None = None,
+        params: dict | None = None,
+        members: Sequence[int] | None = None,
+        deterministic: bool = True,
+        seed: int | None = None,
+        return_members: bool = False,
+    ) -> ServedAnswer:
+        """The ensemble's actions for a batch (N, *obs_shape); arguments as ``POST /act``.
+
+        Raises ``ValueError`` saying what was expected for anything that does not fit.
+        """
+        name = self.strategy(strategy)
+        obs = check_observations(observations, self.observation_space, batched=True)
+        rows, used = self.rows(members)
+        actions, agreement, member_actions = self.combine(
+            self.forward(obs),
+            strategy=name,
+            rows=rows,
+            params=params,
+            deterministic=deterministic,
+            seed=seed,
+        )
+        return ServedAnswer(
+            actions=actions.astype(np.int64 if self.kind == "discrete" else np.float32),
+            strategy=name,
+            members=used,
+            agreement=np.asarray(agreement, dtype=np.float64),
+            member_actions=member_actions if return_members else None,
+            bundle=self.id,
+        )
+
+    def act(self, observation: Any, **opts: Any) -> ServedAnswer:
+        """One observation; the options of :meth:`act_batch`; fields keep the batch axis N=1."""
+        # Checked as one observation first, so a batch passed here is told to use act_batch.
+        check_observations(observation, self.observation_space, batched=False)
+        return self.act_batch(np.asarray(observation)[None], **opts)
+
+    def info(self) -> dict[str, Any]:
+        """What ``GET /info`` answers (less the server's limits), plus ``all_members``: every
+        member record of the manifest, loaded or not (the last snapshot is one of them)."""
+        manifest = self.bundle.manifest
+        env = manifest.get("env", {})
+        specs = self.bundle.specs
+        return {
+            "bundle": self.id,
+            "format_version": int(manifest.get("format_version", FORMAT_VERSION)),
+            "env": {
+                "id": env.get("id"),
+                "kwargs": env.get("kwargs", {}),
+                "wrappers": env.get("wrappers", []),
+            },
+            "observation_space": compact_space(manifest["observation_space"]),
+            "action_space": compact_space(manifest["action_space"]),
+            "algorithm": manifest.get("algorithm", {}),
+            # the spec the loaded members share; None for a mixed bundle
+            "policy": specs[0].to_json() if all(s == specs[0] for s in specs) else None,
+            "members": [
+                {
+                    "index": int(r["index"]),
+                    "cycle": r.get("cycle"),
+                    "step": r.get("step"),
+                    "weight": float(r.get("weight", 0.0)),
+                    "train_return": r.get("train_return"),
+                    "selected": bool(r.get("selected", False)),
+                    "algorithm": member_algorithm(manifest, r),
+                    "policy": spec.to_json(),
+                    "source": r.get("source") if isinstance(r.get("source"), dict) else None,
+                }
+                for r, spec in zip(self.bundle.members, specs, strict=True)
+            ],
+            "all_members": [{k: r.get(k) for k in _RECORD_KEYS} for r in manifest["members"]],
+            "strategies": [
+                {
+                    "name": name,
+                    "description": STRATEGIES[name].description,
+                    "params": dict(STRATEGIES[name].params),
+                }
+                for name in self.strategies
+            ],
+            "default_strategy": self.default_strategy,
+        }
