@@ -1,7 +1,7 @@
 """``seerl select``: policy selection on a finished run, written as a new bundle (docs/selection.md).
 
 Reads RUN_DIR's config, snapshots and sampled transitions (never writes them), evaluates every
-snapshot with its own networks and its own learner's formulas (``trainer.errors``; in a mixed
+snapshot with its own networks and its own learner's formulas (``trainer.error_terms``; in a mixed
 run, B2, each snapshot loads with its own learner class, ``trainer.run.snapshot_algo``), selects
 m members (``trainer.selection``) and writes the bundle with ``trainer.export.write_run_bundle``,
 which builds it in a temporary directory and renames it into place. Every check runs before
@@ -67,7 +67,7 @@ def run_selection(
     progress: bool = True,
 ) -> tuple[SelectionResult, list[dict], Any]:
     """Evaluate every snapshot of a run and select; returns (result, snapshot records, config)."""
-    from trainer.errors import evaluate_snapshot  # torch + SB3: only when selection runs
+    from trainer.error_terms import evaluate_snapshot  # torch + SB3: only when selection runs
     from trainer.run import (
         TRANSITIONS,
         list_snapshots,

@@ -190,7 +190,7 @@ def test_acer_trust_region_without_binding_is_the_plain_gradient(tmp_path):
 
 @pytest.mark.parametrize("kind", ["rainbow", "acer", "acktr"])
 def test_trainer_selection_hook_matches_own_evaluator(kind):
-    from trainer.errors import evaluate_snapshot
+    from trainer.error_terms import evaluate_snapshot
 
     model = tiny_model(kind, steps=200)
     obs = observations(30)

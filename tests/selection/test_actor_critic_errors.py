@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.errors import (
+from trainer.error_terms import (
     ACTOR_CRITIC_C_V,
     SAC_VALUE_SAMPLES,
     evaluate_snapshot,

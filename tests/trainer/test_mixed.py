@@ -19,7 +19,7 @@ from tests.trainer.mixed_runs import (
     train_mixed_pendulum,
 )
 from trainer.divergence import pairwise_kl
-from trainer.errors import evaluate_snapshot
+from trainer.error_terms import evaluate_snapshot
 from trainer.export import export_policy
 from trainer.mixed import format_algos, member_algos, member_seeds, parse_algos
 from trainer.reservoir import Reservoir

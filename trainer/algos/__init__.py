@@ -2,7 +2,7 @@
 Rainbow DQN (Hessel et al. 2018), ACER (Wang et al. 2017) and ACKTR (Wu et al. 2017).
 
 What the trainer's registries need (``trainer.learners.ALGOS``,
-``trainer.export``, ``trainer.errors``, ``trainer.presets``):
+``trainer.export``, ``trainer.error_terms``, ``trainer.presets``):
 
 - :data:`EXTRA_ALGOS`: the fields of one ``AlgoSpec`` per learner;
 - ``EXTRA_EXPORTERS`` (``trainer.algos.export``): ``model -> (policy spec, tensors)`` in

@@ -139,6 +139,6 @@ class ACKTR(A2C):
 
     def selection_terms(self, batch, gamma: float, seed: int):
         """A2C's L' (Eq. 5-7): ACKTR only changes the optimiser."""
-        from trainer.errors import _on_policy
+        from trainer.error_terms import _on_policy
 
         return _on_policy(self, batch, gamma, seed)

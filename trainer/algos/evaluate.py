@@ -1,7 +1,7 @@
 """Selection inputs (docs/selection.md) of Rainbow, ACER and ACKTR snapshots: deterministic actions,
 action distributions and each learner's total error L'_i(s) on the K logged one-step transitions.
 
-Notation as ``trainer.errors``: a terminal s' (``done``) has no bootstrap; observations and rewards
+Notation as ``trainer.error_terms``: a terminal s' (``done``) has no bootstrap; observations and rewards
 are normalised with the snapshot's statistics when training normalised them. All three evaluate
 with the snapshot's own networks, noise-free (Rainbow's mean weights), in chunks.
 """
@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from trainer.errors import (
+from trainer.error_terms import (
     DEFAULT_CHUNK,
     _concat,
     evaluate_snapshot,
@@ -83,7 +83,7 @@ def acer_terms(model, obs, next_obs, actions, rewards, not_done, gamma) -> Snaps
 
 
 def batch_terms(model, batch, gamma: float, terms: Callable) -> SnapshotEvaluation:
-    """``terms`` on a ``trainer.errors.TransitionBatch`` (the trainer's ``selection_terms`` hook)."""
+    """``terms`` on a ``trainer.error_terms.TransitionBatch`` (the trainer's ``selection_terms`` hook)."""
     actions = torch.as_tensor(batch.actions_np.astype(np.int64), device=batch.device).reshape(-1, 1)
     return terms(model, batch.obs, batch.next_obs, actions, batch.rewards, batch.not_done, gamma)
 
@@ -105,7 +105,7 @@ def evaluate_acer(
 def evaluate_acktr(
     model, transitions: Transitions, normalization: Mapping[str, Any] | None = None
 ) -> SnapshotEvaluation:
-    """ACKTR is A2C with another optimiser: the A2C formula of Eq. 5-7 (``trainer.errors``)."""
+    """ACKTR is A2C with another optimiser: the A2C formula of Eq. 5-7 (``trainer.error_terms``)."""
     return evaluate_snapshot(model, "a2c", transitions, normalization)
 
 

@@ -1,4 +1,4 @@
-"""L'_i(s), action distributions and deterministic actions on real SB3 models (trainer.errors)."""
+"""L'_i(s), action distributions and deterministic actions on real SB3 models (trainer.error_terms)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import torch
 from stable_baselines3 import A2C
 from stable_baselines3.common.noise import NormalActionNoise
 
-from trainer.errors import EVALUATORS, evaluate_snapshot, normalize_observations
+from trainer.error_terms import EVALUATORS, evaluate_snapshot, normalize_observations
 from trainer.learners import ALGOS, DEFAULT_EXPLORATION_SIGMA, exploration_sigma
 from trainer.types import Transitions
 
@@ -198,7 +198,7 @@ def test_on_policy_with_separate_feature_extractors() -> None:
 
 
 def test_rewards_rescaled_like_vec_normalize() -> None:
-    from trainer.errors import normalize_rewards
+    from trainer.error_terms import normalize_rewards
 
     rewards = np.array([1.0, -50.0, 3.0])
     np.testing.assert_array_equal(normalize_rewards(rewards, None), rewards.astype(np.float32))
