@@ -15,11 +15,11 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from seerl.agreement import agreement_checked
 from seerl.ensemble import StackedEnsemble
 from seerl.policies import DISCRETE_HEADS
 from seerl.strategies import STRATEGIES, aggregate_checked
-from seerl.strategy_checks import check_bounds, check_weights, resolve_params
+from seerl.strategies.agreement import agreement_checked
+from seerl.strategies.checks import check_bounds, check_weights, resolve_params
 
 SAMPLING_STREAM = 1
 

@@ -22,7 +22,7 @@ from fastapi import FastAPI
 
 from seerl.spaces import BoxSpace, Space
 from seerl.strategies import STRATEGIES
-from seerl.strategy_checks import PARAM_SCHEMAS
+from seerl.strategies.checks import PARAM_SCHEMAS
 from server.codecs import JSON, MSGPACK
 from server.runtime import LoadedBundle
 from server.schemas import MAX_SEED

@@ -21,7 +21,7 @@ from seerl.embedded import embedded_bundle, embedded_bundles
 from seerl.ensemble import StackedEnsemble, action_kind
 from seerl.spaces import BoxSpace, DiscreteSpace, Space
 from seerl.strategies import strategies_for
-from seerl.strategy_checks import check_bounds
+from seerl.strategies.checks import check_bounds
 
 log = logging.getLogger("seerl.server")
 

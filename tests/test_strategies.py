@@ -19,7 +19,7 @@ from seerl.strategies import (
     agreement_batch,
     strategies_for,
 )
-from seerl.strategy_checks import PARAM_SCHEMAS, resolve_params
+from seerl.strategies.checks import PARAM_SCHEMAS, resolve_params
 
 DISCRETE = strategies_for("discrete")
 CONTINUOUS = strategies_for("continuous")

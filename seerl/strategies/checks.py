@@ -9,14 +9,11 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from seerl.strategies import Strategy
-
-Kind = Literal["discrete", "continuous"]
+from seerl.strategies.strategy import Kind, Strategy
 
 
 def normalise_kind(kind: str) -> Kind:

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from seerl.strategy_checks import (
+from seerl.strategies.checks import (
     check_bounds,
     check_members,
     integer_actions,

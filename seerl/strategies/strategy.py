@@ -1,0 +1,50 @@
+"""What a strategy is: its record (``Strategy``), what its kernel may use (``Context``), its kind.
+
+The bottom of ``seerl.strategies``: it imports nothing of the package, and the checks, the kernels
+and the aggregation all import it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any, Literal
+
+import numpy as np
+
+Kind = Literal["discrete", "continuous"]
+
+
+@dataclass(frozen=True)
+class Context:
+    """What a kernel may use besides the member actions; built and checked by aggregate_batch."""
+
+    low: np.ndarray  # (D,) float64, -inf where unbounded; empty for discrete strategies
+    high: np.ndarray  # (D,) float64, +inf where unbounded; empty for discrete strategies
+    probs: np.ndarray | None  # (m, N, n_actions) float64, discrete strategies only
+    weights: np.ndarray | None  # (m,) float64 >= 0: the members' selection weights
+    params: Mapping[str, Any]  # the strategy's defaults updated with the caller's params
+    seed: int | None = None  # seeds ``rng``
+
+    @cached_property
+    def rng(self) -> np.random.Generator:
+        """np.random.default_rng(seed), built on first use (only vote tie breaks draw from it)."""
+        return np.random.default_rng(self.seed)
+
+
+# A kernel gets checked actions, (m, N) int64 (discrete) or (m, N, D) float64 (continuous), and
+# returns (N,) int64 or (N, D) float64 (unclipped).
+Kernel = Callable[[np.ndarray, Context], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Strategy:
+    """A registered ensemble strategy: its name, the action kind it fits, and its kernel."""
+
+    name: str
+    kind: Kind
+    params: dict[str, Any] = field(hash=False)  # defaults; callers override them per request
+    description: str
+    fn: Kernel = field(repr=False)  # the batched kernel; call it through aggregate_batch
+    needs_probs: bool = False  # True when the members' action probabilities are required
