@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import socket
 import subprocess
@@ -37,26 +36,11 @@ def free_port() -> int:
 
 
 def _serve_command(bundle: Path, port: int) -> tuple[list[str], dict[str, str]]:
-    """`seerl serve` once server/ provides it; until then uvicorn on server.app's factory."""
+    """`seerl serve BUNDLE` on 127.0.0.1:port (the console script, else ``python -m seerl.cli``)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    if importlib.util.find_spec("server.cli") is not None:
-        script = Path(sys.executable).with_name("seerl")
-        base = [str(script)] if script.exists() else [sys.executable, "-m", "seerl.cli"]
-        return [*base, "serve", str(bundle), "--host", "127.0.0.1", "--port", str(port)], env
-    env.update({"SEERL_BUNDLE": str(bundle), "SEERL_ACCESS_LOG": "false"})
-    return [
-        sys.executable,
-        "-m",
-        "uvicorn",
-        "--factory",
-        "server.app:create_app",
-        "--host",
-        "127.0.0.1",
-        "--port",
-        str(port),
-        "--log-level",
-        "warning",
-    ], env
+    script = Path(sys.executable).with_name("seerl")
+    base = [str(script)] if script.exists() else [sys.executable, "-m", "seerl.cli"]
+    return [*base, "serve", str(bundle), "--host", "127.0.0.1", "--port", str(port)], env
 
 
 def _wait_ready(url: str, process: subprocess.Popen, log: Path) -> None:
@@ -77,8 +61,6 @@ def _wait_ready(url: str, process: subprocess.Popen, log: Path) -> None:
 @pytest.fixture(scope="session")
 def serve(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Callable[[Path], str]]:
     """serve(bundle) -> URL of a real server process on 127.0.0.1 (one per bundle, reused)."""
-    if importlib.util.find_spec("server.app") is None:
-        pytest.skip("server/ has no app yet: the real-server client tests need `seerl serve`")
     logs = tmp_path_factory.mktemp("server-logs")
     running: dict[Path, tuple[str, subprocess.Popen]] = {}
 

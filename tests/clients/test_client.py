@@ -16,6 +16,7 @@ import pytest
 from clients import codec
 from clients.client import AsyncSeerlClient, SeerlClient, SeerlError, SeerlUnavailable
 from clients.local import LocalEnsemble
+from server import codecs as server_codecs
 
 URL = "http://seerl.test"
 
@@ -39,7 +40,6 @@ def test_msgpack_arrays_round_trip_with_dtype_and_shape(array: np.ndarray) -> No
 
 
 def test_msgpack_matches_the_server_codec() -> None:
-    server_codecs = pytest.importorskip("server.codecs")
     frame = np.random.default_rng(0).integers(0, 256, (4, 84, 84), dtype=np.uint8)
     decoded = server_codecs.decode(
         codec.encode({"observation": frame}, "msgpack"), server_codecs.MSGPACK

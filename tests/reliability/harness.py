@@ -229,6 +229,7 @@ class LoadReport:
             "duration_s": round(self.duration_s, 2),
             "connections": self.connections,
             "requests": self.requests,
+            "answered": len(self.latencies_s),  # requests whose answer was read to its end
             "failed": self.failed,
             "throughput_rps": round(self.throughput, 1),
             "p50_ms": round(self.percentile_ms(50), 3),

@@ -11,7 +11,10 @@ def test_bounded_load_loses_nothing_and_memory_stays_flat(pair, work):
     assert problems == [], problems
     assert figures["failed"] == 0 and figures["requests"] > 100
     assert figures["rss_growth_pct"] < 5.0
-    assert figures["p99_ms"] > 0
+    # Every request sent was answered and timed; the latency figures are order statistics of
+    # those answers, so they must be ordered.
+    assert figures["answered"] == figures["requests"]
+    assert 0 < figures["p50_ms"] <= figures["p99_ms"] <= figures["max_ms"]
 
 
 def test_reload_under_load_answers_only_from_live_bundles(pair, work):

@@ -125,7 +125,7 @@ def test_full_disk_bundle_write_is_a_clear_error(tmp_path, monkeypatch):
             make_bundle(target, "cnn_categorical", m_total=3, selected=(0, 1, 2))
         assert verify_bundle(target)["bundle_id"] == before
         left = sorted(p.name for p in (tmp_path / "disk").iterdir())
-        assert left == ["bundle", "filler"] if mounted else ["bundle"]
+        assert left == (["bundle", "filler"] if mounted else ["bundle"])
 
 
 def test_full_disk_during_training_is_a_clear_error(tmp_path, monkeypatch, capsys):
@@ -149,4 +149,7 @@ def test_full_disk_during_training_is_a_clear_error(tmp_path, monkeypatch, capsy
         assert "no space left on device" in err and "--resume" in err and "Traceback" not in err
         # Whatever was written is whole: complete snapshots only, no temporaries.
         snapshots = run_dir / "snapshots"
-        assert not list(snapshots.glob(".*")) if snapshots.is_dir() else True
+        written = sorted(snapshots.iterdir()) if snapshots.is_dir() else []
+        assert [p.name for p in written if p.name.startswith(".")] == []
+        for snapshot in written:
+            assert (snapshot / "model.zip").is_file() and (snapshot / "snapshot.json").is_file()

@@ -64,26 +64,19 @@ mutated = st.fixed_dictionaries(
 )
 
 
-OUTCOMES: list[int] = []
-
-
 @pytest.fixture(scope="module")
 def client(bundles):
     with serve_in_process(bundles["squashed_gaussian"]) as c:
         yield c
 
 
-@given(payload=valid | mutated)
-@settings(
-    max_examples=150, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True
-)
-def test_near_valid_bodies_never_5xx(client, payload):
+def _post_and_check(client, payload: dict) -> int:
+    """POST /act with `payload`; check a 200 is a well-formed answer and a 422 says why."""
     # NaN/Infinity literals on purpose: Python's json writes them, the server must refuse them
     r = client.post(
         "/act", content=json.dumps(payload), headers={"content-type": "application/json"}
     )
     assert r.status_code in (200, 422), (payload, r.text)
-    OUTCOMES.append(r.status_code)
     if r.status_code == 200:
         data = r.json()
         assert data["bundle"] and ("action" in data) != ("actions" in data)
@@ -92,8 +85,19 @@ def test_near_valid_bodies_never_5xx(client, payload):
         assert all(0.0 <= a <= 1.0 for a in values)
     else:
         assert r.json()["detail"]
+    return r.status_code
 
 
-def test_the_property_test_saw_both_outcomes():
-    """Runs after it (file order): the generator reaches valid bodies as well as invalid ones."""
-    assert OUTCOMES.count(200) >= 10 and OUTCOMES.count(422) >= 10
+def test_near_valid_bodies_never_5xx_and_reach_both_outcomes(client):
+    outcomes: list[int] = []
+
+    @given(payload=valid | mutated)
+    @settings(
+        max_examples=150, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True
+    )
+    def post(payload):
+        outcomes.append(_post_and_check(client, payload))
+
+    post()
+    # The generator reaches valid bodies as well as invalid ones, so both branches were checked.
+    assert outcomes.count(200) >= 10 and outcomes.count(422) >= 10, outcomes
