@@ -122,8 +122,3 @@ def encode(payload: Any, codec: str) -> bytes:
 def pack_array(array: np.ndarray) -> dict[str, Any]:
     """The msgpack map of one array (what a client sends as an observation)."""
     return _to_msgpack(np.asarray(array))
-
-
-def unpack_array(obj: dict[str, Any]) -> np.ndarray:
-    """Inverse of :func:`pack_array`."""
-    return _ndarray_from_map(obj)

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from websockets.sync.client import connect
 
-from server.codecs import pack_array, unpack_array
+from seerl.arrays import array_from_map
+from server.codecs import pack_array
 from tests.factories import make_bundle
 from tests.ray.conftest import RayServer, require_ray
 from tests.server.conftest import core_answer, observations, serve_in_process
@@ -48,7 +49,7 @@ def http(server) -> Iterator[httpx.Client]:
 
 
 def _hook(obj):
-    return unpack_array(obj) if obj.get("__ndarray__") is True else obj
+    return array_from_map(obj) if obj.get("__ndarray__") is True else obj
 
 
 def test_probes_and_metrics(http):

@@ -6,10 +6,11 @@ import msgpack
 import numpy as np
 import pytest
 
+from seerl.arrays import array_from_map
 from seerl.ensemble import action_kind
 from seerl.spaces import space_from_json
 from seerl.strategies import strategies_for
-from server.codecs import pack_array, unpack_array
+from server.codecs import pack_array
 from tests.factories import HEAD_CASES
 from tests.server.conftest import CASES, core_answer, observations
 
@@ -35,7 +36,7 @@ def _msgpack(client, body: dict):
 
 
 def _hook(obj):
-    return unpack_array(obj) if obj.get("__ndarray__") is True else obj
+    return array_from_map(obj) if obj.get("__ndarray__") is True else obj
 
 
 @pytest.mark.parametrize("case", [*CASES, "normalized"])

@@ -8,6 +8,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from seerl.arrays import array_from_map
 from server.codecs import (
     JSON,
     MSGPACK,
@@ -16,7 +17,6 @@ from server.codecs import (
     encode,
     media_type,
     pack_array,
-    unpack_array,
 )
 
 
@@ -36,7 +36,7 @@ def test_ndarray_round_trip(dtype, shape):
 def test_big_endian_input_is_read_and_answers_are_little_endian():
     arr = np.arange(6, dtype=">f4").reshape(2, 3)
     obj = {"__ndarray__": True, "dtype": ">f4", "shape": [2, 3], "data": arr.tobytes()}
-    np.testing.assert_array_equal(unpack_array(obj), arr)
+    np.testing.assert_array_equal(array_from_map(obj), arr)
     out = msgpack.unpackb(encode({"a": arr}, MSGPACK))["a"]
     assert out["dtype"] == "float32"
     np.testing.assert_array_equal(np.frombuffer(out["data"], "<f4").reshape(2, 3), arr)
@@ -55,7 +55,7 @@ def test_encode_json_and_msgpack_payloads():
     }
     back = msgpack.unpackb(
         encode(payload, MSGPACK),
-        object_hook=lambda o: unpack_array(o) if o.get("__ndarray__") else o,
+        object_hook=lambda o: array_from_map(o) if o.get("__ndarray__") else o,
     )
     np.testing.assert_array_equal(back["actions"], payload["actions"])
     assert back["agreement"] == 0.25 and back["members"] == [1, 2]

@@ -13,14 +13,15 @@ import numpy as np
 import pytest
 from websockets.sync.client import connect
 
-from server.codecs import pack_array, unpack_array
+from seerl.arrays import array_from_map
+from server.codecs import pack_array
 from tests.server.conftest import CASES, TOKEN, LiveServer, core_answer, observations
 
 AUTH = {"authorization": f"Bearer {TOKEN}"}
 
 
 def _hook(obj):
-    return unpack_array(obj) if obj.get("__ndarray__") is True else obj
+    return array_from_map(obj) if obj.get("__ndarray__") is True else obj
 
 
 def _reload(live: LiveServer, bundle) -> str:

@@ -7,12 +7,13 @@ import json
 import msgpack
 import numpy as np
 
-from server.codecs import pack_array, unpack_array
+from seerl.arrays import array_from_map
+from server.codecs import pack_array
 from tests.server.conftest import core_answer, observations
 
 
 def _hook(obj):
-    return unpack_array(obj) if obj.get("__ndarray__") is True else obj
+    return array_from_map(obj) if obj.get("__ndarray__") is True else obj
 
 
 def test_episode_loop_on_one_connection(clients, bundles):
