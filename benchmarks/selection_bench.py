@@ -7,12 +7,12 @@ Two network sizes from the paper's settings:
   cycle = 10M steps / 5 cycles.
 
 Selection time for M snapshots = loading each model.zip + evaluating it on K transitions
-(``trainer.error_terms.evaluate_snapshot``) + the selection math (``trainer.selection.select``: a_e, Eq. 4,
-KL, B, QP). Snapshots are evaluated one after another, so the per-snapshot times of the first M
-of 9 are summed; the math is timed for each M. The transitions are drawn from the spaces: the cost
-of a forward pass does not depend on the values. The training time of one cycle is estimated from
-SB3's measured steps/s on the real env (HalfCheetah-v5, ALE/Pong-v5 with the trainer's Atari
-wrappers) times the cycle length.
+(``trainer.error_terms.evaluate_snapshot``) + the selection math (``trainer.selection.select``:
+a_e, Eq. 4, KL, B, QP). Snapshots are evaluated one after another, so the per-snapshot times of the
+first M of 9 are summed; the math is timed for each M. The transitions are drawn from the spaces:
+the cost of a forward pass does not depend on the values. The training time of one cycle is
+estimated from SB3's measured steps/s on the real env (HalfCheetah-v5, ALE/Pong-v5 with the
+trainer's Atari wrappers) times the cycle length.
 
 Run: ``.venv/bin/python benchmarks/selection_bench.py [--k 10000] [--cases sac-halfcheetah]``.
 Writes ``benchmarks/results/selection.json`` and prints a markdown table.

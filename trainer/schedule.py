@@ -18,13 +18,7 @@ from __future__ import annotations
 
 from seerl.lr_schedule import cycle_length, cyclic_cosine_lr
 
-__all__ = ["ConstantRate", "CyclicSchedule", "cycle_length", "cycle_of", "cyclic_cosine_lr"]
-
-
-def cycle_of(t: int, *, total: int, cycles: int) -> int:
-    """The cycle (1..M) env step ``t`` belongs to; steps past ``T`` stay in cycle M."""
-    c = cycle_length(total, cycles)
-    return min((max(int(t), 1) - 1) // c + 1, int(cycles))
+__all__ = ["ConstantRate", "CyclicSchedule", "cycle_length", "cyclic_cosine_lr"]
 
 
 class CyclicSchedule:

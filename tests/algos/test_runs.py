@@ -12,15 +12,16 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from seerl.policies import build_member
 from seerl.spaces import space_from_json, space_to_json
+from tests.algos.chunked_evaluators import EXTRA_EVALUATORS
 from trainer.algos import (
     ACER,
     ACKTR,
     EXTRA_ALGOS,
-    EXTRA_EVALUATORS,
     EXTRA_EXPORTERS,
     EXTRA_PRESETS,
     Rainbow,
 )
+from trainer.error_terms import evaluate_snapshot
 from trainer.learners import ALGOS, AlgoSpec
 from trainer.types import Transitions
 
@@ -93,7 +94,7 @@ def test_selection_inputs(kind):
         next_obs=observations(41)[1:],
         dones=(rng.random(40) < 0.1).astype(np.float32),
     )
-    ev = EXTRA_EVALUATORS[kind](model, transitions)
+    ev = evaluate_snapshot(model, kind, transitions)  # what selection runs
     np.testing.assert_array_equal(ev.actions, model.predict(obs, deterministic=True)[0])
     assert ev.distribution.kind == "categorical" and ev.distribution.logits.shape == (40, 2)
     assert ev.errors.shape == (40,) and np.isfinite(ev.errors).all()
@@ -190,8 +191,6 @@ def test_acer_trust_region_without_binding_is_the_plain_gradient(tmp_path):
 
 @pytest.mark.parametrize("kind", ["rainbow", "acer", "acktr"])
 def test_trainer_selection_hook_matches_own_evaluator(kind):
-    from trainer.error_terms import evaluate_snapshot
-
     model = tiny_model(kind, steps=200)
     obs = observations(30)
     tr = Transitions(obs, np.ones(30, int), np.ones(30, np.float32), obs[::-1].copy(), np.zeros(30))

@@ -1,4 +1,4 @@
-"""L'_i(s), action distributions and deterministic actions on real SB3 models (trainer.error_terms)."""
+"""L'_i(s), action distributions, deterministic actions of real SB3 models (trainer.error_terms)."""
 
 from __future__ import annotations
 

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from trainer.schedule import CyclicSchedule, cycle_length, cycle_of, cyclic_cosine_lr
+from trainer.schedule import CyclicSchedule, cycle_length, cyclic_cosine_lr
 
 
 def test_cycle_length_is_ceil():
@@ -50,7 +50,6 @@ def test_minimum_at_every_cycle_end_and_monotone_within():
         ]
         assert values == sorted(values, reverse=True)
         assert values[-1] < 1e-3
-        assert cycle_of(i * c, total=total, cycles=cycles) == i
 
 
 def test_schedule_follows_counter_and_cap():

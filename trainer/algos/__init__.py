@@ -7,8 +7,8 @@ What the trainer's registries need (``trainer.learners.ALGOS``,
 - :data:`EXTRA_ALGOS`: the fields of one ``AlgoSpec`` per learner;
 - ``EXTRA_EXPORTERS`` (``trainer.algos.export``): ``model -> (policy spec, tensors)`` in
   ``seerl.policies`` naming;
-- ``EXTRA_EVALUATORS`` (``trainer.algos.evaluate``): ``(model, transitions, normalization) ->
-  SnapshotEvaluation``;
+- each learner's ``selection_terms(batch, gamma, seed)`` (formulas in ``trainer.algos.evaluate``):
+  what ``trainer.error_terms.evaluate_snapshot`` calls for selection;
 - :data:`EXTRA_PRESETS`: hyperparameter presets keyed by (algo, env family).
 """
 
@@ -39,17 +39,13 @@ EXTRA_ALGOS: dict[str, dict] = {
     ),
 }  # fmt: skip
 
-# Exporters and evaluators are imported lazily (PEP 562): trainer.algos.export imports
+# Exporters are imported lazily (PEP 562): trainer.algos.export imports
 # trainer.export -> trainer.learners, which imports this package to register the learners.
 _LAZY = {
     "export_rainbow": "export",
     "export_acer": "export",
     "export_acktr": "export",
     "EXTRA_EXPORTERS": "export",
-    "evaluate_rainbow": "evaluate",
-    "evaluate_acer": "evaluate",
-    "evaluate_acktr": "evaluate",
-    "EXTRA_EVALUATORS": "evaluate",
 }
 
 
@@ -130,13 +126,9 @@ __all__ = [
     "ACER",
     "ACKTR",
     "EXTRA_ALGOS",
-    "EXTRA_EVALUATORS",
     "EXTRA_EXPORTERS",
     "EXTRA_PRESETS",
     "Rainbow",
-    "evaluate_acer",
-    "evaluate_acktr",
-    "evaluate_rainbow",
     "export_acer",
     "export_acktr",
     "export_rainbow",

@@ -341,8 +341,8 @@ class ACER(OffPolicyAlgorithm):
             self.logger.record(f"train/{key}", float(np.mean([s[key] for s in stats])))
 
     def selection_terms(self, batch, gamma: float, seed: int):
-        """Selection's L'_i, actions and distribution on a ``trainer.error_terms.TransitionBatch``
-        (formula: ``trainer.algos.evaluate.acer_terms``)."""
+        """Selection's L'_i, actions and distribution on a ``TransitionBatch``
+        (``trainer.error_terms``; formula: ``trainer.algos.evaluate.acer_terms``)."""
         from trainer.algos.evaluate import acer_terms, batch_terms
 
         return batch_terms(self, batch, gamma, acer_terms)

@@ -1,48 +1,21 @@
-"""Selection inputs (docs/selection.md) of Rainbow, ACER and ACKTR snapshots: deterministic actions,
+"""Selection inputs (docs/selection.md) of Rainbow and ACER snapshots: deterministic actions,
 action distributions and each learner's total error L'_i(s) on the K logged one-step transitions.
 
-Notation as ``trainer.error_terms``: a terminal s' (``done``) has no bootstrap; observations and rewards
-are normalised with the snapshot's statistics when training normalised them. All three evaluate
-with the snapshot's own networks, noise-free (Rainbow's mean weights), in chunks.
+Notation as ``trainer.error_terms``: a terminal s' (``done``) has no bootstrap; observations and
+rewards are normalised with the snapshot's statistics when training normalised them. Both evaluate
+with the snapshot's own networks, noise-free (Rainbow's mean weights), on the batches of
+``trainer.error_terms.evaluate_snapshot``: each learner's ``selection_terms`` calls
+``batch_terms`` with its formula. ACKTR is A2C with another optimiser and uses A2C's formula.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
-from typing import Any
+from collections.abc import Callable
 
 import numpy as np
 import torch
 
-from trainer.error_terms import (
-    DEFAULT_CHUNK,
-    _concat,
-    evaluate_snapshot,
-    normalize_observations,
-    normalize_rewards,
-)
-from trainer.types import ActionDistribution, SnapshotEvaluation, Transitions
-
-
-def _chunks(model, tr: Transitions, norm: Mapping | None, chunk_size: int):
-    policy = model.policy
-    for start in range(0, len(tr.rewards), chunk_size):
-        sl = slice(start, start + chunk_size)
-        obs = policy.obs_to_tensor(normalize_observations(tr.obs[sl], norm))[0]
-        next_obs = policy.obs_to_tensor(normalize_observations(tr.next_obs[sl], norm))[0]
-        actions = torch.as_tensor(np.asarray(tr.actions[sl]).astype(np.int64)).reshape(-1, 1)
-        rewards = torch.as_tensor(normalize_rewards(tr.rewards[sl], norm))
-        not_done = 1.0 - torch.as_tensor(np.asarray(tr.dones[sl], np.float32))
-        yield obs, next_obs, actions.to(policy.device), rewards, not_done
-
-
-def _evaluate(model, tr: Transitions, norm, chunk_size: int, fn: Callable) -> SnapshotEvaluation:
-    if len(tr.rewards) == 0:
-        raise ValueError("the run has no sampled transitions to evaluate snapshots on")
-    model.policy.set_training_mode(False)
-    with torch.no_grad():
-        parts = [fn(model, *chunk, model.gamma) for chunk in _chunks(model, tr, norm, chunk_size)]
-    return _concat(parts)
+from trainer.types import ActionDistribution, SnapshotEvaluation
 
 
 def rainbow_terms(model, obs, next_obs, actions, rewards, not_done, gamma) -> SnapshotEvaluation:
@@ -83,30 +56,6 @@ def acer_terms(model, obs, next_obs, actions, rewards, not_done, gamma) -> Snaps
 
 
 def batch_terms(model, batch, gamma: float, terms: Callable) -> SnapshotEvaluation:
-    """``terms`` on a ``trainer.error_terms.TransitionBatch`` (the trainer's ``selection_terms`` hook)."""
+    """``terms`` on a ``trainer.error_terms.TransitionBatch`` (a learner's ``selection_terms``)."""
     actions = torch.as_tensor(batch.actions_np.astype(np.int64), device=batch.device).reshape(-1, 1)
     return terms(model, batch.obs, batch.next_obs, actions, batch.rewards, batch.not_done, gamma)
-
-
-def evaluate_rainbow(
-    model, transitions: Transitions, normalization: Mapping[str, Any] | None = None
-) -> SnapshotEvaluation:
-    """Actions, softmax(Q) distribution and TD errors of a Rainbow snapshot (see ``_rainbow``)."""
-    return _evaluate(model, transitions, normalization, DEFAULT_CHUNK, rainbow_terms)
-
-
-def evaluate_acer(
-    model, transitions: Transitions, normalization: Mapping[str, Any] | None = None
-) -> SnapshotEvaluation:
-    """Actions, categorical distribution and critic + policy error of an ACER snapshot."""
-    return _evaluate(model, transitions, normalization, DEFAULT_CHUNK, acer_terms)
-
-
-def evaluate_acktr(
-    model, transitions: Transitions, normalization: Mapping[str, Any] | None = None
-) -> SnapshotEvaluation:
-    """ACKTR is A2C with another optimiser: the A2C formula of Eq. 5-7 (``trainer.error_terms``)."""
-    return evaluate_snapshot(model, "a2c", transitions, normalization)
-
-
-EXTRA_EVALUATORS = {"rainbow": evaluate_rainbow, "acer": evaluate_acer, "acktr": evaluate_acktr}
