@@ -33,7 +33,7 @@ from seerl.combine import Combined, MemberOutputs, combine, member_outputs
 from seerl.ensemble import StackedEnsemble, action_kind
 from seerl.spaces import BoxSpace, Space, check_observations
 from seerl.strategies import STRATEGIES, strategies_for
-from seerl.strategy_checks import check_bounds
+from seerl.strategies.checks import check_bounds
 
 _RECORD_KEYS = ("index", "cycle", "step", "weight", "selected")
 
