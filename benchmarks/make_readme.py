@@ -119,6 +119,30 @@ def serve_section() -> str:
     return "\n".join(out) + "\n"
 
 
+def client_loop_section() -> str:
+    data = _load("client_loop.json")
+    out = ["## A client stepping an env (`client_loop.py`)", ""]
+    if data is None:
+        return "\n".join(out) + "\n" + _missing("client_loop.json")
+    labels = {"http": "HTTP (msgpack)", "websocket": "WebSocket session", "local": "in-process"}
+    out += [
+        f"One control loop stepping {data['env']} with the ensemble of `{Path(data['bundle']).name}` "
+        f"(members {data['members']}, strategy {data['strategy']}), {data['steps']} steps per "
+        f"round, {data['repeats']} interleaved rounds per transport, medians; a real `seerl serve` "
+        "on 127.0.0.1 for the first two, the same bundle in the client's process for the last "
+        "(one torch thread each).",
+        "",
+        "| transport | env steps/s (with env.step) | ensemble calls/s | vs in-process |",
+        "|---|---:|---:|---:|",
+    ]
+    for name, row in data["rows"].items():
+        out.append(
+            f"| {labels.get(name, name)} | {row['steps_per_s']:.0f} | "
+            f"{row['act_calls_per_s']:.0f} | {row['vs_local']:.2f} |"
+        )
+    return "\n".join(out) + "\n"
+
+
 def training_section() -> str:
     out = ["## Training overhead (`train_overhead.py`, `train_instructions.py`)", ""]
     cyclic = _load("train_overhead_cyclic.json")
@@ -207,6 +231,7 @@ def render() -> str:
         "script.",
         "",
         serve_section(),
+        client_loop_section(),
         training_section(),
         selection_section(),
         ray_section(),
