@@ -143,7 +143,8 @@ def run(command: str, args: argparse.Namespace) -> int:
 
 
 def _run_evaluate(args: argparse.Namespace) -> int:
-    from clients.evaluate import EvalConfig, evaluate, format_table, write_json_atomic
+    from clients.evaluate import EvalConfig, evaluate, format_table
+    from seerl.atomic import write_json_atomic
 
     if args.video is not None:
         from clients.video import check_video_support, prepare_headless_rendering

@@ -9,13 +9,9 @@ tie breaks are reproducible and a server and an in-process bundle give the same 
 from __future__ import annotations
 
 import datetime as dt
-import json
-import os
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -289,19 +285,3 @@ def format_table(document: dict) -> str:
     )
     notes = [f"skipped {s['name']}: {s['reason']}" for s in document.get("skipped", [])]
     return "\n".join([title, *out, *notes])
-
-
-def write_json_atomic(path: str | os.PathLike, document: Any) -> Path:
-    """Write JSON to a temporary sibling, then rename: a reader never sees half a file."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(document, fh, indent=2, allow_nan=False)
-            fh.write("\n")
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return target

@@ -1,16 +1,14 @@
 """``seerl report RUN_DIR --out DIR``: PNG plots of a training run and a markdown page linking them.
 
-Reads the run-dir layout of ``trainer`` (``progress.csv``, ``config.json``,
-``snapshots/cycle-*/snapshot.json``, ``bundle/selection.json`` and ``bundle/manifest.json``) and an
+Reads the run directory through ``seerl.rundir.RunDir`` (``progress.csv``, ``config.json``,
+``snapshots/cycle-*/snapshot.json``, ``bundle/selection.json`` and ``bundle/manifest.json``, by their
+exact keys) and an
 evaluation JSON of ``seerl evaluate`` when one is there. Any missing piece skips only the plots
 that need it, and the page says which and why.
 """
 
 from __future__ import annotations
 
-import csv
-import json
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +17,8 @@ from typing import Any
 import numpy as np
 
 from clients import plots
+from seerl.lr_schedule import LrSchedule
+from seerl.rundir import RunDir, read_json
 from seerl.selection_table import format_selection_table
 
 STEP_COL, LR_COL, RETURN_COL = "time/total_timesteps", "train/learning_rate", "rollout/ep_rew_mean"
@@ -56,74 +56,26 @@ class ReportResult:
     markdown: Path
 
 
-def _read_json(path: Path) -> Any | None:
-    if not path.is_file():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from exc
-
-
-def read_progress(path: Path) -> dict[str, np.ndarray] | None:
-    """SB3's progress.csv as column -> float array (blank cells are NaN)."""
-    if not path.is_file():
-        return None
-
-    def number(cell: str | None) -> float:
-        try:
-            return float(cell) if cell not in (None, "") else math.nan
-        except ValueError:
-            return math.nan
-
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows:
-        return None
-    return {col: np.array([number(r.get(col)) for r in rows]) for col in rows[0]}
-
-
 def load_run(run_dir: str | Path, eval_path: str | Path | None = None) -> RunData:
-    root = Path(run_dir)
-    if not root.is_dir():
-        raise FileNotFoundError(f"run directory {root} does not exist")
-    snapshots = []
-    for file in sorted((root / "snapshots").glob("cycle-*/snapshot.json")):
-        record = _read_json(file)
-        if isinstance(record, dict):
-            snapshots.append(record)
-    snapshots.sort(key=lambda s: (int(s.get("cycle", 0)), int(s.get("index", 0))))
+    run = RunDir(run_dir)
     evaluation = None
     if eval_path is not None:
-        evaluation = _read_json(Path(eval_path))
+        evaluation = read_json(Path(eval_path))
         if evaluation is None:
             raise FileNotFoundError(f"evaluation JSON {eval_path} does not exist")
     else:
         for name in EVAL_NAMES:
-            if (evaluation := _read_json(root / name)) is not None:
+            if (evaluation := read_json(run.path / name)) is not None:
                 break
     return RunData(
-        path=root,
-        progress=read_progress(root / "progress.csv"),
-        config=_read_json(root / "config.json"),
-        snapshots=snapshots,
-        selection=_read_json(root / "bundle" / "selection.json"),
-        manifest=_read_json(root / "bundle" / "manifest.json"),
+        path=run.path,
+        progress=run.progress,
+        config=run.config,
+        snapshots=run.snapshots,
+        selection=run.selection,
+        manifest=run.manifest,
         evaluation=evaluation,
     )
-
-
-def _first(mapping: dict | None, *keys: str) -> Any:
-    """The first of ``keys`` present in ``mapping`` (also looked up one level down)."""
-    if not isinstance(mapping, dict):
-        return None
-    for key in keys:
-        if mapping.get(key) is not None:
-            return mapping[key]
-    for value in mapping.values():
-        if isinstance(value, dict) and (found := _first(value, *keys)) is not None:
-            return found
-    return None
 
 
 def _column(run: RunData, col: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -134,24 +86,22 @@ def _column(run: RunData, col: str) -> tuple[np.ndarray, np.ndarray] | None:
     return (steps[keep], values[keep]) if keep.any() else None
 
 
-def cyclic_lr(t: np.ndarray, alpha0: float, total: int, cycles: int) -> np.ndarray:
-    """Eq. 1: alpha(t) = alpha0/2 * (cos(pi * ((t-1) mod c) / c) + 1), c = ceil(T/M)."""
-    c = math.ceil(total / cycles)
-    return alpha0 / 2 * (np.cos(np.pi * ((t - 1) % c) / c) + 1)
-
-
 def _snapshot_steps(run: RunData) -> list[float]:
     return [float(s["step"]) for s in run.snapshots if s.get("step") is not None]
 
 
 def _eq1_schedule(run: RunData) -> tuple[np.ndarray, np.ndarray] | None:
-    total = _first(run.config, "timesteps", "total_timesteps")
-    cycles = _first(run.config, "cycles", "n_cycles")
-    alpha0 = _first(run.config, "lr_max", "alpha0")
+    """Eq. 1 from config.json's timesteps (T), cycles (M) and lr_max (alpha0), when all are set."""
+    config = run.config or {}
+    total, cycles, alpha0 = (config.get(k) for k in ("timesteps", "cycles", "lr_max"))
     if not all(isinstance(v, int | float) and v > 0 for v in (total, cycles, alpha0)):
         return None
-    t = np.linspace(1, int(total), 2000)
-    return t, cyclic_lr(t, float(alpha0), int(total), int(cycles))
+    try:
+        schedule = LrSchedule("cyclic_cosine", float(alpha0), int(total), int(cycles))
+    except ValueError:
+        return None
+    t, lr = zip(*schedule.curve(), strict=True)
+    return np.asarray(t, dtype=np.float64), np.asarray(lr, dtype=np.float64)
 
 
 def _lr_plot(run: RunData, path: Path) -> Path:
@@ -193,7 +143,7 @@ def _member_labels(run: RunData, n: int) -> list[str]:
 
 
 def _kl_plot(run: RunData, path: Path) -> Path:
-    kl = _first(run.selection, "kl_mean", "mean_kl", "kl", "kl_matrix")
+    kl = (run.selection or {}).get("kl_mean")
     if kl is None:
         raise LookupError("no mean KL matrix in bundle/selection.json")
     matrix = _floats(kl)
@@ -203,8 +153,8 @@ def _kl_plot(run: RunData, path: Path) -> Path:
 
 
 def _weights_plot(run: RunData, path: Path) -> Path:
-    weights = _first(run.selection, "w", "weights")
-    chosen_idx = _first(run.selection, "chosen", "selected")
+    weights = (run.selection or {}).get("w")
+    chosen_idx = (run.selection or {}).get("chosen")
     members = (run.manifest or {}).get("members") or []
     if weights is None and members:
         weights = [float(m.get("weight", 0.0)) for m in members]
@@ -236,8 +186,9 @@ BUILDERS: dict[str, Callable[[RunData, Path], Path]] = {
 
 def _summary_lines(run: RunData) -> list[str]:
     lines = []
-    env = _first(run.config, "env_id") or _first((run.manifest or {}).get("env"), "id")
-    algo = _first(run.config, "algo") or _first((run.manifest or {}).get("algorithm"), "name")
+    manifest = run.manifest or {}
+    env = (run.config or {}).get("env_id") or (manifest.get("env") or {}).get("id")
+    algo = (run.config or {}).get("algo") or (manifest.get("algorithm") or {}).get("name")
     if env or algo:
         lines.append(f"- run: {algo or '?'} on {env or '?'}")
     if run.snapshots:
@@ -252,7 +203,7 @@ def _summary_lines(run: RunData) -> list[str]:
                 f"| {s.get('index', '?')} | {s.get('cycle', '?')} | {s.get('step', '?')} | {ret_text} |"
             )
         lines.append("")
-    chosen = _first(run.selection, "chosen")
+    chosen = (run.selection or {}).get("chosen")
     if chosen is not None:
         lines.append(f"- selected members: {list(chosen)}")
     if run.manifest and run.manifest.get("members"):

@@ -1,16 +1,51 @@
-"""Atomic replacement of a directory: a crash leaves the old one or the new one, never neither."""
+"""Atomic writes: a crash or a failed write leaves the old file (or directory) or the new one,
+never neither and never half of one.
+
+``write_text_atomic`` / ``write_json_atomic`` write a temporary file in the target's directory,
+fsync it, then ``os.replace`` it over the target; ``replace_dir`` does the same for a directory.
+"""
 
 from __future__ import annotations
 
 import ctypes
 import errno
+import json
 import os
 import shutil
 import sys
+import tempfile
 from pathlib import Path
+from typing import Any
 
 _AT_FDCWD = -100
 _RENAME_EXCHANGE = 2  # linux/fs.h
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary sibling: a reader sees the old or the new file."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return target
+
+
+def write_json_atomic(path: str | os.PathLike, document: Any, *, allow_nan: bool = False) -> Path:
+    """``document`` as indented JSON, written atomically.
+
+    The document is serialised before anything is written, so one that is not JSON-able (or holds
+    NaN where ``allow_nan`` is False) raises and leaves the previous file as it was.
+    """
+    text = json.dumps(document, indent=2, allow_nan=allow_nan) + "\n"
+    return write_text_atomic(path, text)
 
 
 def exchange_paths(a: Path, b: Path) -> bool:

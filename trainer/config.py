@@ -9,6 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from seerl import __version__
+from seerl.atomic import write_json_atomic
+from seerl.rundir import CONFIG_FILE
 
 # none: SEERL itself. independent: B1, M learners of T/M steps from SeedSequence-derived seeds.
 # mixed: B2, several learners (--algos) of T/M steps each, one bundle (trainer/mixed.py).
@@ -19,7 +21,6 @@ BASELINES = ("none", "independent", "mixed", "random-perturbation", "cyclic-grad
 # The baseline of a run directory `seerl import` writes (trainer/importer.py): one snapshot per SB3
 # model trained elsewhere, nothing trained here; not a choice of `seerl train`.
 IMPORTED = "imported"
-CONFIG_FILE = "config.json"
 
 
 @dataclass
@@ -73,10 +74,7 @@ class TrainConfig:
         return cls(**data)
 
     def save(self, run_dir: Path) -> None:
-        path = Path(run_dir) / CONFIG_FILE
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(self.to_json(), indent=2) + "\n")
-        tmp.replace(path)
+        write_json_atomic(Path(run_dir) / CONFIG_FILE, self.to_json(), allow_nan=True)
 
 
 def coerce_value(text: str) -> Any:

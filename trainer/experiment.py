@@ -46,6 +46,8 @@ from typing import Any
 
 import tomllib
 
+from seerl.atomic import write_json_atomic
+
 DONE = "done.json"  # the marker of a finished run: its result, written last and atomically
 SUMMARY = "summary"  # summary.json + summary.md in --out
 
@@ -257,12 +259,6 @@ def check_grid(grid: Grid) -> None:
             raise ValueError(f"grid run {spec.name}: {exc}") from exc
 
 
-def _write_json_atomic(path: Path, document: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(document, indent=2) + "\n")
-    os.replace(tmp, path)
-
-
 def read_done(run_dir: Path) -> dict | None:
     """The result of a finished run, or None when it has not finished."""
     marker = run_dir / DONE
@@ -324,7 +320,7 @@ def run_one(spec: RunSpec, run_dir: str) -> dict:
         "node": os.uname().nodename,
         "pid": os.getpid(),
     }
-    _write_json_atomic(root / DONE, result)
+    write_json_atomic(root / DONE, result, allow_nan=True)
     return result
 
 
@@ -466,7 +462,7 @@ def run_grid(
         "rows": rows,
         "results": results,
     }
-    _write_json_atomic(out / f"{SUMMARY}.json", summary)
+    write_json_atomic(out / f"{SUMMARY}.json", summary, allow_nan=True)
     table = markdown_table(rows)
     (out / f"{SUMMARY}.md").write_text(f"# {grid.source}\n\n{table}\n")
     print(table, flush=True)

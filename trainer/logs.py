@@ -7,7 +7,8 @@ from pathlib import Path
 
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, make_output_format
 
-PROGRESS = "progress.csv"
+from seerl.rundir import PROGRESS
+
 STEP_COLUMN = "time/total_timesteps"
 
 

@@ -1,4 +1,4 @@
-"""The run directory (layout in ``trainer/__init__.py``): snapshots written atomically, read back.
+"""The run directory (layout in ``seerl/rundir.py``): snapshots written atomically, read back.
 
 A snapshot directory is written under a temporary name and renamed into place, so a crash never
 leaves a half snapshot; a temporary left by a crash is ignored (and cleaned up on resume). What only
@@ -20,24 +20,26 @@ from typing import Any
 import numpy as np
 import torch
 
-from trainer.config import CONFIG_FILE, TrainConfig
+from seerl.rundir import (
+    CONFIG_FILE,
+    MODEL,
+    NORMALIZATION,
+    RECORD,
+    SNAPSHOTS,
+    TRANSITIONS,
+    snapshot_dir,
+)
+from trainer.config import TrainConfig
 from trainer.learners import get_algo
 from trainer.reservoir import Reservoir, load_transitions_file
 from trainer.types import Transitions
 
-SNAPSHOTS = "snapshots"
-TRANSITIONS = "transitions.npz"
-MODEL = "model.zip"
-NORMALIZATION = "normalization.json"
-RECORD = "snapshot.json"
+# The public layout (config.json, snapshots/cycle-i/{model.zip,snapshot.json,normalization.json},
+# transitions.npz) is defined in seerl.rundir; these files only resume reads.
 RNG = "rng.json"
 REPLAY = "replay_buffer.npz"  # filled part of the replay buffer, latest snapshot only
 RESERVOIR = "reservoir.npz"  # latest snapshot only
 RESUME_ONLY = (REPLAY, RESERVOIR)
-
-
-def snapshot_dir(run_dir: str | os.PathLike, cycle: int) -> Path:
-    return Path(run_dir) / SNAPSHOTS / f"cycle-{int(cycle)}"
 
 
 def load_config(run_dir: str | os.PathLike) -> TrainConfig:

@@ -12,8 +12,9 @@ import pytest
 from PIL import Image
 
 from clients import plots
-from clients.report import PLOTS, cyclic_lr
+from clients.report import PLOTS, _eq1_schedule, load_run
 from seerl.cli import main
+from seerl.lr_schedule import cyclic_cosine_lr
 
 TOTAL, CYCLES, LR_MAX = 10_000, 5, 3e-4
 
@@ -23,7 +24,7 @@ def make_run_dir(root: Path, bundle: Path) -> Path:
     run = root / "run"
     (run / "snapshots").mkdir(parents=True)
     steps = np.arange(100, TOTAL + 1, 100)
-    lrs = cyclic_lr(steps, LR_MAX, TOTAL, CYCLES)
+    lrs = [cyclic_cosine_lr(int(t), alpha0=LR_MAX, total=TOTAL, cycles=CYCLES) for t in steps]
     with open(run / "progress.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(
@@ -102,13 +103,13 @@ def test_report_on_a_missing_run_dir_is_exit_2(tmp_path: Path, capsys) -> None:
     assert "does not exist" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("t", [1, 2000, 2001, 10_000])
-def test_cyclic_lr_follows_eq_1(t: int) -> None:
+def test_the_drawn_schedule_follows_eq_1(env_bundles, tmp_path: Path) -> None:
+    t, lr = _eq1_schedule(load_run(make_run_dir(tmp_path, env_bundles["pendulum"])))
     c = 2000
+    assert t[0] == 1 and t[-1] == TOTAL and {1, 2000, 2001, 10_000} <= set(t.astype(int))
     expected = LR_MAX / 2 * (np.cos(np.pi * ((t - 1) % c) / c) + 1)
-    assert cyclic_lr(np.array([t]), LR_MAX, TOTAL, CYCLES)[0] == pytest.approx(expected)
-    if t in (1, 2001):
-        assert expected == pytest.approx(LR_MAX)
+    np.testing.assert_allclose(lr, expected)
+    assert lr[list(t).index(2001)] == pytest.approx(LR_MAX)  # the restart of cycle 2
 
 
 def test_chosen_members_at_weight_zero_stay_visible_and_labelled() -> None:
