@@ -18,7 +18,7 @@ from clients.envs import make_checked_env
 from clients.local import LocalEnsemble
 from clients.remote import BundlePolicy, RemotePolicy
 from seerl.cli import main
-from tests.clients.conftest import free_port
+from tests.servers import free_port
 
 
 @pytest.mark.parametrize(("case", "transport"), [("pendulum", "ws"), ("cartpole", "http")])

@@ -10,11 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import os
-import signal
 import socket
-import subprocess
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -23,14 +19,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[2]
-HOST = "127.0.0.1"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind((HOST, 0))
-        return s.getsockname()[1]
+from tests.servers import HOST, REPO, ServerProcess, free_port  # noqa: F401 (shared names)
 
 
 def rss_kib(pid: int) -> int:
@@ -68,48 +57,14 @@ def logged_tracebacks(log: str) -> int:
     return log.count("Traceback") - log.count(HANDLED_UPSTREAM)
 
 
-class ServeProcess:
-    """``python -m seerl.cli serve BUNDLE`` on 127.0.0.1 with its log in a file."""
+class ServeProcess(ServerProcess):
+    """``python -m seerl.cli serve BUNDLE`` on 127.0.0.1 with its log in ``log_dir``."""
 
-    def __init__(
-        self,
-        bundle: Path | str,
-        *args: str,
-        log_dir: Path,
-        env: dict[str, str] | None = None,
-        ready_timeout_s: float = 60.0,
-    ) -> None:
-        self.port = free_port()
-        self.url = f"http://{HOST}:{self.port}"
-        self.log_path = Path(log_dir) / f"serve-{self.port}.log"
-        cmd = [sys.executable, "-m", "seerl.cli", "serve", str(bundle), "--port", str(self.port)]
-        cmd += ["--no-access-log", "--log-level", "warning", *args]
-        child_env = {k: v for k, v in os.environ.items() if not k.startswith("SEERL_")}
-        child_env["PYTHONPATH"] = str(REPO)
-        child_env.update(env or {})
-        self._log = open(self.log_path, "wb")  # noqa: SIM115 (closed in stop)
-        self.proc = subprocess.Popen(
-            cmd, cwd=REPO, env=child_env, stdout=self._log, stderr=subprocess.STDOUT
-        )
-        deadline = time.monotonic() + ready_timeout_s
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited {self.proc.returncode}: {self.log()[-2000:]}")
-            with contextlib.suppress(httpx.TransportError):
-                if httpx.get(f"{self.url}/readyz", timeout=1).status_code == 200:
-                    return
-            time.sleep(0.1)
-        self.stop()
-        raise RuntimeError("server did not become ready in time")
-
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
+    def __init__(self, bundle: Path | str, *args: str, log_dir: Path, **kwargs) -> None:
+        super().__init__(bundle, *args, log_dir=log_dir, **kwargs)
 
     def log(self) -> str:
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text(errors="replace")
+        return self.output()
 
     def alive(self) -> bool:
         """The process runs and answers /healthz."""
@@ -129,17 +84,6 @@ class ServeProcess:
             if line.startswith("seerl_errors_total{") and 'status="5' in line and not designed:
                 count += int(float(line.rsplit(" ", 1)[1]))
         return count + logged_tracebacks(self.log())
-
-    def stop(self, timeout_s: float = 30.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=10)
-        self._log.close()
-        return self.proc.returncode
 
 
 # --- the load client ---------------------------------------------------------------------------

@@ -3,16 +3,10 @@
 from __future__ import annotations
 
 import contextlib
-import os
-import socket
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import httpx
 import numpy as np
 import pytest
 import torch
@@ -22,11 +16,10 @@ from seerl.strategies import STRATEGIES, aggregate_batch
 from server.app import create_app
 from server.settings import ServerSettings
 from tests.factories import HEAD_CASES, make_bundle, random_observations
+from tests.servers import REPO, ServerProcess, free_port  # noqa: F401 (shared names)
 
 if TYPE_CHECKING:
     from fastapi.testclient import TestClient
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -121,50 +114,8 @@ def core_answer(
     return result, actions
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class LiveServer:
-    """``seerl serve`` in a subprocess on 127.0.0.1, stopped with SIGTERM (then SIGKILL)."""
-
-    def __init__(self, bundle: Path, *args: str, env: dict[str, str] | None = None) -> None:
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        cmd = [sys.executable, "-m", "seerl.cli", "serve", str(bundle), "--port", str(self.port)]
-        cmd += ["--no-access-log", "--log-level", "warning", *args]
-        child_env = {k: v for k, v in os.environ.items() if not k.startswith("SEERL_")}
-        child_env["PYTHONPATH"] = str(REPO)
-        child_env.update(env or {})
-        self.proc = subprocess.Popen(
-            cmd, cwd=REPO, env=child_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
-        )
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited: {self.proc.stdout.read().decode()[-2000:]}")
-            try:
-                if httpx.get(f"{self.url}/readyz", timeout=1).status_code == 200:
-                    return
-            except httpx.TransportError:
-                pass
-            time.sleep(0.1)
-        self.stop()
-        raise RuntimeError("server did not become ready in 60 s")
-
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=10)
-        if self.proc.stdout is not None:
-            self.proc.stdout.close()
-        return self.proc.returncode
+# the shared launcher (tests/servers.py); the server tests' name for it
+LiveServer = ServerProcess
 
 
 @pytest.fixture(scope="module")

@@ -120,8 +120,7 @@ def test_a_run_directory_serves_its_bundle(bundles, tmp_path):
     server = LiveServer(run)
     try:
         assert httpx.get(f"{server.url}/info", timeout=10).json()["bundle"] == bundle_id
-        server.proc.terminate()
-        output = server.proc.communicate(timeout=20)[0].decode()
     finally:
         server.stop()
+    output = server.output()
     assert f"seerl serve: {run} is a run directory; using its bundle {run / 'bundle'}" in output
