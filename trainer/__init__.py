@@ -1,6 +1,7 @@
 """SEERL training: cyclic cosine learning rate on base learners, snapshots, selection, export.
 
-Run directory layout (the contract between training, selection and export)::
+Run directory layout (the contract between training, selection and export; the names are defined
+in ``seerl/rundir.py``)::
 
     RUN_DIR/
       config.json                 the full TrainConfig (env spec, algo, T, M, lr_max, seed, n_envs,
