@@ -5,16 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from seerl.cli import CommandError
-
-
-class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Shows a default only where there is one worth showing (not None or False)."""
-
-    def _get_help_string(self, action: argparse.Action) -> str:
-        if action.default in (None, False, argparse.SUPPRESS):
-            return action.help or ""
-        return super()._get_help_string(action) or ""
+from seerl.cli import CommandError, HelpFormatter
 
 
 def _int_list(text: str) -> list[int]:
@@ -34,7 +25,7 @@ def _evaluate_parser() -> argparse.ArgumentParser:
         prog="seerl evaluate",
         description="Step the bundle's env against a server or a bundle: N episodes per strategy on "
         "the same seeds, plus each single member and the last snapshot alone as references.",
-        formatter_class=_HelpFormatter,
+        formatter_class=HelpFormatter,
     )
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument(
@@ -108,7 +99,7 @@ def _report_parser() -> argparse.ArgumentParser:
         prog="seerl report",
         description="PNG plots of a run (LR schedule, training curve, KL heatmap, selection "
         "weights, evaluation bars) and a report.md linking them.",
-        formatter_class=_HelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("run_dir", metavar="RUN_DIR", help="a `seerl train` run directory")
     p.add_argument(

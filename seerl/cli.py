@@ -40,6 +40,24 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Every command's help: "(default: X)" after an option, unless its help already says its
+    default or there is none worth showing (None, False, an empty list, suppressed)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            "default" in text
+            or default is None
+            or default is False
+            or default == []
+            or default is argparse.SUPPRESS
+        ):
+            return text
+        return super()._get_help_string(action) or text
+
+
 class CommandError(Exception):
     """Raised by a command for a user error: printed as one line, exit status 2."""
 

@@ -15,29 +15,12 @@ from pathlib import Path
 
 import tomllib
 
-from seerl.cli import CommandError
+from seerl.cli import CommandError, HelpFormatter
 from trainer.config import BASELINES, coerce_value
 from trainer.indicator import check_epsilon
 from trainer.learners import ALGOS
 from trainer.presets import Layer, set_nested
 from trainer.selection import SELECTORS
-
-
-class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Show "(default: X)" unless the help already says its default or the default is None."""
-
-    def _get_help_string(self, action: argparse.Action) -> str:
-        text = action.help or ""
-        # Identity, not ==: a default of 0 (--seed) is worth showing, unlike None/False/[].
-        if (
-            "default" in text
-            or action.default is None
-            or action.default is False
-            or action.default == []
-        ):
-            return text
-        return super()._get_help_string(action)
-
 
 PRESETS_EPILOG = (
     "Sources, later ones winning: project defaults; RL Zoo's tuned entry of ENV_ID "
@@ -73,7 +56,7 @@ def build_presets_parser(command: str = "presets") -> argparse.ArgumentParser:
             "Print the hyperparameters `seerl train ENV_ID --algo ALGO` would use, as JSON: "
             '{"key": {"value": ..., "source": ...}}.'
         ),
-        formatter_class=_DefaultsFormatter,
+        formatter_class=HelpFormatter,
         epilog=PRESETS_EPILOG,
     )
     parser.add_argument("env_id", metavar="ENV_ID", help="gymnasium env id, e.g. LunarLander-v3")
@@ -96,7 +79,7 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
             "end of every cycle, select m members and write RUN_DIR/bundle. --baseline trains "
             "the paper's baselines instead, with the same budget T and M snapshots."
         ),
-        formatter_class=_DefaultsFormatter,
+        formatter_class=HelpFormatter,
         epilog=(
             PRESETS_EPILOG
             + " `seerl presets ENV_ID --algo ALGO` prints them; the run logs them and keeps them "

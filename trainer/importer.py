@@ -20,6 +20,7 @@ import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from seerl.cli import HelpFormatter
 from trainer.config import TrainConfig
 from trainer.envs import default_env_spec, env_family
 from trainer.export import default_strategy_for, write_run_bundle
@@ -208,14 +209,8 @@ def _export_all(
 # --------------------------------------------------------------------------- CLI
 
 
-class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    """Appends "(default: X)" unless the help already says what the default is."""
-
-    def _get_help_string(self, action: argparse.Action) -> str | None:
-        default = action.default
-        if default is None or default is False or default == [] or "default" in (action.help or ""):
-            return action.help
-        return super()._get_help_string(action)
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, HelpFormatter):
+    """The commands' help formatter, keeping the epilog's example lines as written."""
 
 
 EPILOG = """examples:

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from seerl.cli import HelpFormatter
 from seerl.strategies import get_strategy, strategies_for
 from trainer.indicator import DEFAULT_EPSILON, check_epsilon
 from trainer.selection import BETA_RANGE, SELECTORS, SelectionResult, select, validate
@@ -208,25 +209,12 @@ def select_and_export(
 # --------------------------------------------------------------------------- CLI
 
 
-class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Appends "(default: X)" unless the help already says what the default is."""
-
-    def _get_help_string(self, action: argparse.Action) -> str | None:
-        if (
-            action.default is None
-            or isinstance(action.default, bool)
-            or "default" in (action.help or "")
-        ):
-            return action.help
-        return super()._get_help_string(action)
-
-
 def build_parser(command: str = "select") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=f"seerl {command}",
         description="Re-run SEERL's policy selection (the QP of Eq. 2-10) on a finished run and "
         "write a new bundle; the run's snapshots and transitions are not modified.",
-        formatter_class=_HelpFormatter,
+        formatter_class=HelpFormatter,
     )
     parser.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by seerl train")
     parser.add_argument(
