@@ -21,6 +21,7 @@ import time
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
+from server.inference import ApiError
 from server.metrics import ServerMetrics
 
 Scope = MutableMapping[str, Any]
@@ -53,6 +54,50 @@ class InFlight:
                 return False
             await asyncio.sleep(0.01)
         return True
+
+
+class ActLimits:
+    """The body-size and concurrency limits of /act work: one implementation for every transport.
+
+    POST requests meet them in :class:`LimitsMiddleware` before their body is read (so the answer
+    can go out with a lingering close); WebSocket messages meet them per message in
+    :func:`server.routes.act.handle_act`. Each check returns the refusal (an :class:`ApiError`)
+    or None; ``transport`` only words the refusal as each transport always has.
+    """
+
+    def __init__(
+        self, *, max_body_bytes: int, max_concurrency: int, retry_after_s: int, in_flight: InFlight
+    ) -> None:
+        self.max_body_bytes = max_body_bytes
+        self.max_concurrency = max_concurrency
+        self.retry_after_s = retry_after_s
+        self.in_flight = in_flight
+
+    def body_refusal(self, size: int, transport: str = "http") -> ApiError | None:
+        """413 when ``size`` bytes are over the body limit."""
+        limit = self.max_body_bytes
+        if size <= limit:
+            return None
+        if transport == "ws":
+            return ApiError(413, f"message larger than this server's limit of {limit} bytes")
+        return ApiError(
+            413,
+            f"request body larger than this server's limit of {limit} bytes; send smaller "
+            "batches (or msgpack, which is ~5x smaller than JSON for arrays)",
+        )
+
+    def busy_refusal(self, transport: str = "http") -> ApiError | None:
+        """503 when ``max_concurrency`` pieces of /act work are in flight already."""
+        if self.in_flight.act < self.max_concurrency:
+            return None
+        if transport == "ws":
+            return ApiError(503, "server busy: too many requests in flight; retry")
+        return ApiError(
+            503,
+            f"server busy: {self.max_concurrency} requests in flight; retry after "
+            f"{self.retry_after_s} s",
+            {"Retry-After": str(self.retry_after_s)},
+        )
 
 
 def error_body(status: int, detail: str) -> bytes:
@@ -159,9 +204,12 @@ class LimitsMiddleware:
         limited: frozenset[str] = frozenset({"/act"}),
     ) -> None:
         self.app = app
-        self.max_body_bytes = max_body_bytes
-        self.max_concurrency = max_concurrency
-        self.retry_after_s = retry_after_s
+        self.limits = ActLimits(
+            max_body_bytes=max_body_bytes,
+            max_concurrency=max_concurrency,
+            retry_after_s=retry_after_s,
+            in_flight=in_flight,
+        )
         self.in_flight = in_flight
         self.metrics = metrics
         self.linger_s = linger_s
@@ -192,16 +240,10 @@ class LimitsMiddleware:
             return
         path = scope.get("path", "")
         limited = path in self.limited
-        if limited and self.in_flight.act >= self.max_concurrency:
+        busy = self.limits.busy_refusal() if limited else None
+        if busy is not None:
             self.metrics.errors.labels(route=route_label(path), status="503").inc()
-            await self._early_error(
-                receive,
-                send,
-                503,
-                f"server busy: {self.max_concurrency} requests in flight; retry after "
-                f"{self.retry_after_s} s",
-                {"Retry-After": str(self.retry_after_s)},
-            )
+            await self._early_error(receive, send, busy.status, busy.detail, busy.headers)
             return
         self.in_flight.total += 1
         if limited:
@@ -222,11 +264,6 @@ class LimitsMiddleware:
         self, scope: Scope, receive: Receive, send: Send, path: str
     ) -> bytes | None:
         """The whole body, or None after answering 413/400 (or when the client went away)."""
-        limit = self.max_body_bytes
-        too_large = (
-            f"request body larger than this server's limit of {limit} bytes; send smaller "
-            "batches (or msgpack, which is ~5x smaller than JSON for arrays)"
-        )
         for name, value in scope.get("headers", []):
             if name == b"content-length":
                 try:
@@ -234,9 +271,10 @@ class LimitsMiddleware:
                 except ValueError:
                     await self._early_error(receive, send, 400, "Content-Length must be an integer")
                     return None
-                if declared > limit:
+                too_large = self.limits.body_refusal(declared)
+                if too_large is not None:
                     self.metrics.errors.labels(route=route_label(path), status="413").inc()
-                    await self._early_error(receive, send, 413, too_large)
+                    await self._early_error(receive, send, 413, too_large.detail)
                     return None
         chunks: list[bytes] = []
         size = 0
@@ -246,12 +284,13 @@ class LimitsMiddleware:
                 return None
             chunk = message.get("body", b"")
             size += len(chunk)
-            if size > limit:  # a chunked body (no Content-Length) that keeps coming
+            too_large = self.limits.body_refusal(size)
+            if too_large is not None:  # a chunked body (no Content-Length) that keeps coming
                 self.metrics.errors.labels(route=route_label(path), status="413").inc()
                 if message.get("more_body", False):
-                    await self._early_error(receive, send, 413, too_large)
+                    await self._early_error(receive, send, 413, too_large.detail)
                 else:  # the whole body is in: nothing left to linger for
-                    await send_error(send, 413, too_large)
+                    await send_error(send, 413, too_large.detail)
                 return None
             chunks.append(chunk)
             if not message.get("more_body", False):

@@ -4,7 +4,8 @@ POST /act is answered by :class:`ActFastPath`, a plain ASGI layer ahead of FastA
 routing, the Request object and the exception-handler machinery cost more than the ensemble's
 forward does for small MLPs (benchmarks/serve_bench.py). The FastAPI route below stays for
 the OpenAPI schema and docs, and answers /act only if the app is used without the fast path.
-Both call :func:`handle_act`, so they answer byte for byte the same.
+Both call :func:`handle_act`, so they answer byte for byte the same; so does the WebSocket, once
+per message, with the same limits (its errors are messages in the frame's codec).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from fastapi import APIRouter, Request, Response, WebSocket, WebSocketDisconnect
 
 from server.codecs import JSON, MSGPACK, CodecError, decode, encode, media_type
 from server.inference import ApiError, answer, parse_act
-from server.limits import ASGIApp, Receive, Scope, Send, error_body, send_response
+from server.limits import ActLimits, ASGIApp, Receive, Scope, Send, error_body, send_response
 from server.metrics import strategy_label
 from server.schemas import ActRequest, ActResponse, ErrorResponse
 from server.state import API_KEY_HEADER, ServerState, check_api_key, current_bundle
@@ -104,25 +105,61 @@ async def act(request: Request) -> Response:
 
 
 async def handle_act(
-    state: ServerState, api_key: str | None, content_type: str | None, raw: bytes
+    state: ServerState,
+    api_key: str | None,
+    content_type: str | None,
+    raw: bytes,
+    transport: str = "http",
+    limits: ActLimits | None = None,
 ) -> tuple[int, bytes, str, dict[str, str] | None]:
-    """One POST /act: (status, body, content type, extra headers); never raises.
+    """The one /act path: (status, body, content type, extra headers); never raises.
 
-    Errors are JSON {detail, status}, as every other error of the app; an unexpected one is a 500
+    Every entry point calls it: the fast path and the FastAPI route with ``transport="http"``,
+    the WebSocket once per message with ``transport="ws"`` and its ``limits``. HTTP requests met
+    the body-size and concurrency limits in the middleware, before their body was read; a message
+    meets the same checks (:class:`server.limits.ActLimits`) here. The batch-size and value limits
+    are :func:`server.inference.parse_act`'s, the same for all.
+
+    Over HTTP errors are JSON {detail, status}, as every other error of the app; over the
+    WebSocket they are the same map in the message's own codec. An unexpected error is a 500
     without internals (and logged).
     """
     try:
         check_api_key(state, api_key)
         codec = media_type(content_type)
-        result = await run_act(state, decode(raw, codec), "http")
+        if limits is None:  # HTTP: admitted by the middleware
+            result = await run_act(state, decode(raw, codec), transport)
+        else:
+            refusal = limits.body_refusal(len(raw), transport) or limits.busy_refusal(transport)
+            if refusal is not None:
+                raise refusal
+            limits.in_flight.act += 1
+            try:
+                result = await run_act(state, decode(raw, codec), transport)
+            finally:
+                limits.in_flight.act -= 1
         return 200, encode(result, codec), codec, None
     except ApiError as exc:
-        return exc.status, error_body(exc.status, exc.detail), JSON, exc.headers
+        return _error(transport, content_type, exc.status, exc.detail, exc.headers)
     except CodecError as exc:
-        return exc.status, error_body(exc.status, str(exc)), JSON, None
+        return _error(transport, content_type, exc.status, str(exc), None)
     except Exception:
-        log.exception("unexpected error on POST /act")
-        return 500, error_body(500, "internal server error"), JSON, None
+        where = "in /act/ws" if transport == "ws" else "on POST /act"
+        log.exception("unexpected error %s", where)
+        return _error(transport, content_type, 500, "internal server error", None)
+
+
+def _error(
+    transport: str,
+    content_type: str | None,
+    status: int,
+    detail: str,
+    headers: dict[str, str] | None,
+) -> tuple[int, bytes, str, dict[str, str] | None]:
+    if transport == "ws":  # the message's codec (JSON or MSGPACK, set by the frame type)
+        codec = MSGPACK if content_type == MSGPACK else JSON
+        return status, encode({"detail": detail, "status": status}, codec), codec, headers
+    return status, error_body(status, detail), JSON, headers
 
 
 class ActFastPath:
@@ -160,10 +197,6 @@ class ActFastPath:
         await send_response(send, status, body, codec, headers)
 
 
-def _error_payload(status: int, detail: str) -> dict[str, Any]:
-    return {"detail": detail, "status": status}
-
-
 @router.websocket("/act/ws")
 async def act_ws(websocket: WebSocket) -> None:
     """The /act request/response per message: text frames are JSON, binary frames msgpack.
@@ -178,7 +211,13 @@ async def act_ws(websocket: WebSocket) -> None:
         await websocket.close(code=1008, reason="missing or wrong API key (X-API-Key header)")
         return
     await websocket.accept()
-    settings, in_flight = state.settings, state.in_flight
+    settings = state.settings
+    limits = ActLimits(
+        max_body_bytes=settings.max_body_bytes,
+        max_concurrency=settings.max_concurrency,
+        retry_after_s=settings.retry_after_s,
+        in_flight=state.in_flight,
+    )
     try:
         while True:
             message = await websocket.receive()
@@ -187,28 +226,7 @@ async def act_ws(websocket: WebSocket) -> None:
             data, text = message.get("bytes"), message.get("text")
             codec = MSGPACK if data is not None else JSON
             raw = data if data is not None else (text or "").encode()
-            try:
-                if len(raw) > settings.max_body_bytes:
-                    raise ApiError(
-                        413,
-                        f"message larger than this server's limit of {settings.max_body_bytes} bytes",
-                    )
-                if in_flight.act >= settings.max_concurrency:
-                    raise ApiError(503, "server busy: too many requests in flight; retry")
-                in_flight.act += 1
-                try:
-                    reply = await run_act(state, decode(raw, codec), "ws")
-                finally:
-                    in_flight.act -= 1
-            except (ApiError, CodecError) as exc:
-                status = exc.status
-                reply = _error_payload(
-                    status, exc.detail if isinstance(exc, ApiError) else str(exc)
-                )
-            except Exception:
-                log.exception("unexpected error in /act/ws")
-                reply = _error_payload(500, "internal server error")
-            body = encode(reply, codec)
+            _, body, _, _ = await handle_act(state, given, codec, raw, "ws", limits)
             if codec == MSGPACK:
                 await websocket.send_bytes(body)
             else:
