@@ -3,8 +3,8 @@
 
 ``evaluate_snapshot`` runs one SB3 snapshot over the K logged transitions with its *own* networks
 (batched, ``torch.no_grad``) and returns a :class:`~trainer.types.SnapshotEvaluation`. Each
-learner's formula sits next to its code: SB3's learners here (``EVALUATORS``); a learner written in
-this project (Rainbow, ACER, ACKTR) implements ``selection_terms(batch, gamma, seed)`` itself.
+learner's formula is its record's ``error_terms`` (``trainer.learners``): SB3's learners' are here; a
+learner written in this project (Rainbow, ACER) has its own in ``trainer.algos.evaluate``.
 Every policy learner's L' is Eq. 7, L' = pi_loss + C_v * V_loss with pi_loss = -log pi(a|s) A(s, a)
 (Eq. 6) at the logged action; the actor-critics (SAC, TD3, DDPG) take A from their own critics,
 never their training actor loss (whose size is |Q|). Both terms are returned next to L'.
@@ -32,7 +32,7 @@ from stable_baselines3.common.distributions import (
     SquashedDiagGaussianDistribution,
 )
 
-from trainer.learners import exploration_sigma
+from trainer.learners import exploration_sigma, get_algo
 from trainer.types import ActionDistribution, SnapshotEvaluation, Transitions
 
 SAC_VALUE_SAMPLES = 8  # sampled a' ~ pi(s) per state for SAC's soft value V(s) (and V(s'))
@@ -119,7 +119,7 @@ def _distribution_and_values(policy: Any, obs: torch.Tensor) -> tuple[Any, torch
     return policy._get_action_dist_from_latent(latent_pi), policy.value_net(latent_vf).flatten()
 
 
-def _on_policy(
+def on_policy_terms(
     model: BaseAlgorithm, chunk: TransitionBatch, gamma: float, seed: int
 ) -> SnapshotEvaluation:
     """A2C / PPO / TRPO, Eq. 5–7.
@@ -172,7 +172,7 @@ def _q_learner(
     return (target - q_sa).cpu().numpy()
 
 
-def _dqn(
+def dqn_terms(
     model: BaseAlgorithm, chunk: TransitionBatch, gamma: float, seed: int
 ) -> SnapshotEvaluation:
     """DQN: TD error with the snapshot's q_net and q_net_target; distribution softmax(Q)."""
@@ -183,7 +183,7 @@ def _dqn(
     return SnapshotEvaluation(actions, logits, errors, v_loss=errors)
 
 
-def _qrdqn(
+def qrdqn_terms(
     model: BaseAlgorithm, chunk: TransitionBatch, gamma: float, seed: int
 ) -> SnapshotEvaluation:
     """QR-DQN: the DQN TD error on the quantile means Q = mean_j theta_j (target likewise)."""
@@ -246,7 +246,7 @@ def _sac_soft_value(
     return (q.reshape(n_samples, n_states) - alpha * log_prob).mean(dim=0)
 
 
-def _sac(
+def sac_terms(
     model: BaseAlgorithm, chunk: TransitionBatch, gamma: float, seed: int
 ) -> SnapshotEvaluation:
     """SAC, Eq. 5-7 with the advantage from SAC's own critics, in the [-1, 1] action scale.
@@ -293,7 +293,7 @@ def _sac(
     )
 
 
-def _td3(
+def td3_terms(
     model: BaseAlgorithm, chunk: TransitionBatch, gamma: float, seed: int
 ) -> SnapshotEvaluation:
     """TD3 / DDPG (SB3's DDPG is TD3 with one critic), Eq. 5-7 with the critics' advantage.
@@ -330,25 +330,7 @@ def _td3(
     )
 
 
-def _own_formula(
-    model: BaseAlgorithm, batch: TransitionBatch, gamma: float, seed: int
-) -> SnapshotEvaluation:
-    """A learner written here (Rainbow, ACER, ACKTR) states its formula next to its own code."""
-    return model.selection_terms(batch, gamma, seed)
-
-
 Evaluator = Callable[[BaseAlgorithm, TransitionBatch, float, int], SnapshotEvaluation]
-
-EVALUATORS: dict[str, Evaluator] = {
-    "a2c": _on_policy,
-    "ppo": _on_policy,
-    "trpo": _on_policy,
-    "dqn": _dqn,
-    "qrdqn": _qrdqn,
-    "sac": _sac,
-    "td3": _td3,
-    "ddpg": _td3,
-}
 
 
 def _concat(parts: list[SnapshotEvaluation]) -> SnapshotEvaluation:
@@ -389,8 +371,7 @@ def evaluate_snapshot(
 
     Args:
         model: the snapshot's SB3 model (its own networks are used throughout).
-        algo: a key of EVALUATORS (the trainer's algorithm name); a learner outside it provides
-            ``model.selection_terms(batch: TransitionBatch, gamma, seed) -> SnapshotEvaluation``.
+        algo: a key of ``trainer.learners.LEARNERS``; its record's ``error_terms`` is the formula.
         transitions: the run's K logged transitions, raw observations.
         normalization: the snapshot's VecNormalize statistics {"mean", "var", "clip_obs",
             "epsilon"}, or None when training did not normalise observations.
@@ -398,14 +379,7 @@ def evaluate_snapshot(
         chunk_size: transitions per batched forward pass.
         seed: seeds SAC's sampled actions (chunk c uses seed + c).
     """
-    evaluator = EVALUATORS.get(algo)
-    if evaluator is None and callable(getattr(model, "selection_terms", None)):
-        evaluator = _own_formula
-    if evaluator is None:
-        raise ValueError(
-            f"selection has no error formula for {algo!r}; known: {sorted(EVALUATORS)}, or a "
-            "learner class with a selection_terms(batch, gamma, seed) method"
-        )
+    evaluator = get_algo(algo).error_terms
     n_states = len(transitions.rewards)
     if n_states == 0:
         raise ValueError("the run has no sampled transitions to evaluate snapshots on")

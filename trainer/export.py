@@ -78,75 +78,103 @@ def _trunk(layers: list[nn.Linear], out: dict[str, Tensor]) -> list[int]:
 
 
 def export_policy(model, algo: str) -> tuple[dict, dict[str, Tensor]]:
-    """(policy spec JSON, tensors with seerl names) of an SB3 model's acting policy."""
-    spec_algo = get_algo(algo)
-    from trainer.algos.export import EXTRA_EXPORTERS
+    """(policy spec JSON, tensors with seerl names) of a model's acting policy: its learner's
+    exporter (``trainer.learners.Learner.exporter``)."""
+    return get_algo(algo).exporter(model)
 
-    if spec_algo.name in EXTRA_EXPORTERS:
-        return EXTRA_EXPORTERS[spec_algo.name](model)
-    policy = model.policy
-    tensors: dict[str, Tensor] = {}
-    norm_images = bool(getattr(policy, "normalize_images", True))
-    if spec_algo.on_policy:
-        if getattr(policy, "use_sde", False) or getattr(policy, "squash_output", False):
-            raise ValueError("gSDE / squashed on-policy policies cannot be exported")
-        spec = _features(policy.pi_features_extractor, norm_images, tensors)
-        hidden = _trunk(_linears(policy.mlp_extractor.policy_net), tensors)
-        activation = _activation(policy.mlp_extractor.policy_net)
-        if action_space_kind(model.action_space) == "discrete":
-            head = {"type": "categorical"}
-            tensors["head.logits.weight"] = policy.action_net.weight
-            tensors["head.logits.bias"] = policy.action_net.bias
-        else:
-            head = {"type": "gaussian"}
-            tensors["head.mean.weight"] = policy.action_net.weight
-            tensors["head.mean.bias"] = policy.action_net.bias
-            tensors["head.log_std"] = policy.log_std
-    elif spec_algo.name == "sac":
-        actor = policy.actor
-        if getattr(actor, "use_sde", False):
-            raise ValueError("SAC with gSDE cannot be exported")
-        spec = _features(actor.features_extractor, norm_images, tensors)
-        hidden = _trunk(_linears(actor.latent_pi), tensors)
-        activation = _activation(actor.latent_pi)
-        head = {"type": "squashed_gaussian", "log_std_min": -20.0, "log_std_max": 2.0}
-        tensors["head.mean.weight"], tensors["head.mean.bias"] = actor.mu.weight, actor.mu.bias
-        tensors["head.log_std.weight"] = actor.log_std.weight
-        tensors["head.log_std.bias"] = actor.log_std.bias
-    elif spec_algo.name in ("td3", "ddpg"):
-        actor = policy.actor
-        spec = _features(actor.features_extractor, norm_images, tensors)
-        layers = _linears(actor.mu)
-        hidden = _trunk(layers[:-1], tensors)
-        activation = _activation(nn.Sequential(*list(actor.mu)[:-1]))
-        head = {"type": "deterministic", "exploration_sigma": exploration_sigma(model)}
-        tensors["head.action.weight"], tensors["head.action.bias"] = (
-            layers[-1].weight,
-            layers[-1].bias,
-        )
-    elif spec_algo.name in ("dqn", "qrdqn"):
-        net = policy.q_net if spec_algo.name == "dqn" else policy.quantile_net
-        seq = net.q_net if spec_algo.name == "dqn" else net.quantile_net
-        spec = _features(net.features_extractor, norm_images, tensors)
-        layers = _linears(seq)
-        hidden = _trunk(layers[:-1], tensors)
-        activation = _activation(seq)
-        quantiles = 1 if spec_algo.name == "dqn" else int(net.n_quantiles)
-        weight, bias = layers[-1].weight, layers[-1].bias
-        if quantiles > 1:
-            n_actions = int(net.action_space.n)
-            # seerl row a*Q + j  <-  SB3 row j*A + a
-            perm = torch.tensor(
-                [j * n_actions + a for a in range(n_actions) for j in range(quantiles)]
-            )
-            weight, bias = weight[perm], bias[perm]
-        head = {"type": "qvalues", "quantiles": quantiles}
-        tensors["head.q.weight"], tensors["head.q.bias"] = weight, bias
-    else:  # pragma: no cover - every registered learner is handled above
-        raise ValueError(f"no exporter for algorithm {algo!r}")
+
+def _finish(spec: dict, hidden: list[int], activation: str, head: dict, tensors: dict):
     spec["trunk"] = {"hidden": hidden, "activation": activation}
     spec["head"] = head
     return spec, {k: v.detach().to(torch.float32).cpu().clone() for k, v in tensors.items()}
+
+
+def export_actor_critic(model) -> tuple[dict, dict[str, Tensor]]:
+    """A2C/PPO/TRPO (and ACKTR): categorical (Discrete) or gaussian (Box) head."""
+    policy = model.policy
+    tensors: dict[str, Tensor] = {}
+    norm_images = bool(getattr(policy, "normalize_images", True))
+    if getattr(policy, "use_sde", False) or getattr(policy, "squash_output", False):
+        raise ValueError("gSDE / squashed on-policy policies cannot be exported")
+    spec = _features(policy.pi_features_extractor, norm_images, tensors)
+    hidden = _trunk(_linears(policy.mlp_extractor.policy_net), tensors)
+    activation = _activation(policy.mlp_extractor.policy_net)
+    if action_space_kind(model.action_space) == "discrete":
+        head = {"type": "categorical"}
+        tensors["head.logits.weight"] = policy.action_net.weight
+        tensors["head.logits.bias"] = policy.action_net.bias
+    else:
+        head = {"type": "gaussian"}
+        tensors["head.mean.weight"] = policy.action_net.weight
+        tensors["head.mean.bias"] = policy.action_net.bias
+        tensors["head.log_std"] = policy.log_std
+    return _finish(spec, hidden, activation, head, tensors)
+
+
+def export_sac(model) -> tuple[dict, dict[str, Tensor]]:
+    """SAC: squashed_gaussian head."""
+    policy = model.policy
+    tensors: dict[str, Tensor] = {}
+    norm_images = bool(getattr(policy, "normalize_images", True))
+    actor = policy.actor
+    if getattr(actor, "use_sde", False):
+        raise ValueError("SAC with gSDE cannot be exported")
+    spec = _features(actor.features_extractor, norm_images, tensors)
+    hidden = _trunk(_linears(actor.latent_pi), tensors)
+    activation = _activation(actor.latent_pi)
+    head = {"type": "squashed_gaussian", "log_std_min": -20.0, "log_std_max": 2.0}
+    tensors["head.mean.weight"], tensors["head.mean.bias"] = actor.mu.weight, actor.mu.bias
+    tensors["head.log_std.weight"] = actor.log_std.weight
+    tensors["head.log_std.bias"] = actor.log_std.bias
+    return _finish(spec, hidden, activation, head, tensors)
+
+
+def export_td3(model) -> tuple[dict, dict[str, Tensor]]:
+    """TD3/DDPG: deterministic (tanh) head with the exploration sigma."""
+    policy = model.policy
+    tensors: dict[str, Tensor] = {}
+    norm_images = bool(getattr(policy, "normalize_images", True))
+    actor = policy.actor
+    spec = _features(actor.features_extractor, norm_images, tensors)
+    layers = _linears(actor.mu)
+    hidden = _trunk(layers[:-1], tensors)
+    activation = _activation(nn.Sequential(*list(actor.mu)[:-1]))
+    head = {"type": "deterministic", "exploration_sigma": exploration_sigma(model)}
+    tensors["head.action.weight"], tensors["head.action.bias"] = (
+        layers[-1].weight,
+        layers[-1].bias,
+    )
+    return _finish(spec, hidden, activation, head, tensors)
+
+
+def _export_q(model, net: nn.Module, seq: nn.Module, quantiles: int):
+    tensors: dict[str, Tensor] = {}
+    norm_images = bool(getattr(model.policy, "normalize_images", True))
+    spec = _features(net.features_extractor, norm_images, tensors)
+    layers = _linears(seq)
+    hidden = _trunk(layers[:-1], tensors)
+    activation = _activation(seq)
+    weight, bias = layers[-1].weight, layers[-1].bias
+    if quantiles > 1:
+        n_actions = int(net.action_space.n)
+        # seerl row a*Q + j  <-  SB3 row j*A + a
+        perm = torch.tensor([j * n_actions + a for a in range(n_actions) for j in range(quantiles)])
+        weight, bias = weight[perm], bias[perm]
+    head = {"type": "qvalues", "quantiles": quantiles}
+    tensors["head.q.weight"], tensors["head.q.bias"] = weight, bias
+    return _finish(spec, hidden, activation, head, tensors)
+
+
+def export_dqn(model) -> tuple[dict, dict[str, Tensor]]:
+    """DQN: qvalues head, one quantile."""
+    net = model.policy.q_net
+    return _export_q(model, net, net.q_net, 1)
+
+
+def export_qrdqn(model) -> tuple[dict, dict[str, Tensor]]:
+    """QR-DQN: qvalues head with its quantiles (rows permuted, see the module docstring)."""
+    net = model.policy.quantile_net
+    return _export_q(model, net, net.quantile_net, int(net.n_quantiles))
 
 
 def run_schedule(config) -> LrSchedule | None:

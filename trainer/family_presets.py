@@ -1,7 +1,7 @@
 """The project's own hyperparameter presets per (learner, env family): classic, mujoco, atari.
 
 RL Zoo's tuned entries per env id come first (``trainer.zoo``); these are the only presets of
-Rainbow, ACER and ACKTR (``trainer.algos.EXTRA_PRESETS``, absent from the zoo) and the fallback of
+Rainbow, ACER and ACKTR (their records' ``presets``, absent from the zoo) and the fallback of
 the zoo's learners on an env the zoo has no entry for. Keys as in ``trainer.presets``: SB3 kwargs
 plus TrainConfig fields (``lr_max``, ``n_envs``, ``policy``, ...).
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from trainer.algos import EXTRA_PRESETS
+from trainer.learners import LEARNERS
 
 # The project's own presets per (learner, env family): the only presets of Rainbow, ACER and ACKTR
 # (RL Zoo has none), and the fallback of the zoo's learners for envs the zoo has no entry for.
@@ -195,4 +195,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     },
 }
 
-PRESETS.update(EXTRA_PRESETS)
+# the learners' own presets (records in trainer.learners: Rainbow, ACER, ACKTR)
+PRESETS.update(
+    {(r.name, family): preset for r in LEARNERS.values() for family, preset in r.presets.items()}
+)

@@ -1,72 +1,108 @@
-"""The base learners: a small registry over Stable-Baselines3 and sb3-contrib.
+"""The base learners: one registry, ``LEARNERS``, of one keyword-only :class:`Learner` per learner.
 
-Each :class:`AlgoSpec` says what the rest of the trainer needs to know about one learner: its SB3
-class, which action spaces it fits, its default peak rate ``lr_max`` (alpha_0 of Eq. 1, RL Zoo's
-usual rate) and whether it learns on-policy (rollouts) or off-policy (a replay buffer). Learners SB3
-lacks (Rainbow DQN, ACER, ACKTR) join the registry with a class of the same interface.
+A record says everything the rest of the trainer needs to know about its learner: its SB3-interface
+class, which action kinds it fits, its default peak rate alpha_0 (Eq. 1, RL Zoo's usual rate),
+whether it learns on-policy (rollouts) or off-policy (a replay buffer), the seerl.policies heads it
+exports, its exporter (``model -> (policy spec, tensors)``), its selection evaluator (L'_i of
+Eq. 5-7, ``trainer.error_terms``) and the project's presets where RL Zoo has none.
+
+The records sit next to each family's exporter and evaluator: ``trainer.sb3_learners`` (SB3 and
+sb3-contrib: A2C, PPO, TRPO, SAC, TD3, DDPG, DQN, QR-DQN) and ``trainer.algos.learners`` (the
+learners written here: Rainbow, ACER, ACKTR). Those modules import the exporters, which import this
+module, so the registry is built on first use (``LEARNERS``/``ALGOS`` are read lazily, PEP 562).
+docs/architecture.md says where to add a learner.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
-from sb3_contrib import QRDQN, TRPO
-from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
-
-from trainer.algos import EXTRA_ALGOS
+ACTION_KINDS = ("discrete", "box")
 
 
-@dataclass(frozen=True)
-class AlgoSpec:
+@dataclass(frozen=True, kw_only=True)
+class Learner:
     """One base learner."""
 
     name: str  # registry key, lower case
-    cls: type  # the SB3 algorithm class
-    discrete: bool  # fits Discrete action spaces
-    box: bool  # fits Box action spaces
-    lr_max: float  # default alpha_0 of Eq. 1 (RL Zoo's usual learning rate)
-    on_policy: bool  # rollouts (A2C/PPO/TRPO) rather than a replay buffer
-    head: str  # seerl.policies head type of its exported policy
+    cls: type  # the algorithm class (SB3's interface)
+    actions: tuple[str, ...]  # action kinds it fits, of ACTION_KINDS
+    on_policy: bool  # rollouts (A2C/PPO/TRPO/ACKTR) rather than a replay buffer
+    alpha0: float  # default alpha_0 of Eq. 1 (RL Zoo's usual learning rate)
+    heads: tuple[str, ...]  # seerl.policies head types its exported policy may have
+    exporter: Callable[[Any], tuple[dict, dict]]  # model -> (policy spec JSON, seerl tensors)
+    error_terms: Callable  # (model, TransitionBatch, gamma, seed) -> SnapshotEvaluation
+    # the project's presets per env family, only where RL Zoo has none (trainer.family_presets)
+    presets: dict[str, dict[str, Any]] = field(default_factory=dict)
     cycles_trust_region: bool = False  # TRPO: also cycle target_kl with the cosine shape
     # `seerl import` (trainer/sb3_zip.py): entries of an SB3 zip's ``data`` that tell this learner
     # from the others saving the same policy class: "key" present, "key=JSON" equal to the value,
     # "a.b" looks inside the entry a (A2C, PPO, TRPO and ACKTR all save an ActorCriticPolicy)
     zip_markers: tuple[str, ...] = ()
 
+    def __post_init__(self) -> None:
+        bad = [a for a in self.actions if a not in ACTION_KINDS]
+        if not self.actions or bad:
+            raise ValueError(
+                f"{self.name}: actions must be some of {ACTION_KINDS}, got {self.actions}"
+            )
+        if not callable(self.exporter) or not callable(self.error_terms):
+            raise ValueError(f"{self.name}: exporter and error_terms must be callables")
+
+    # The names the trainer read before the record had its own (kept for its callers).
+    @property
+    def discrete(self) -> bool:
+        return "discrete" in self.actions
+
+    @property
+    def box(self) -> bool:
+        return "box" in self.actions
+
+    @property
+    def lr_max(self) -> float:
+        return self.alpha0
+
+    @property
+    def head(self) -> str:
+        return "|".join(self.heads)
+
     @property
     def off_policy(self) -> bool:
         return not self.on_policy
 
 
-ALGOS: dict[str, AlgoSpec] = {
-    "a2c": AlgoSpec("a2c", A2C, True, True, 7e-4, True, "categorical|gaussian"),
-    "ppo": AlgoSpec(
-        "ppo", PPO, True, True, 3e-4, True, "categorical|gaussian",
-        zip_markers=("n_epochs", "clip_range"),
-    ),
-    "trpo": AlgoSpec(
-        "trpo", TRPO, True, True, 1e-3, True, "categorical|gaussian", True,
-        zip_markers=("cg_max_steps", "line_search_shrinking_factor"),
-    ),
-    "sac": AlgoSpec("sac", SAC, False, True, 3e-4, False, "squashed_gaussian"),
-    "td3": AlgoSpec("td3", TD3, False, True, 1e-3, False, "deterministic"),
-    # DDPG saves what TD3 saves; its constructor fixes these three (SB3's ddpg.py)
-    "ddpg": AlgoSpec(
-        "ddpg", DDPG, False, True, 1e-3, False, "deterministic",
-        zip_markers=("policy_delay=1", "target_noise_clip=0.0", "policy_kwargs.n_critics=1"),
-    ),
-    "dqn": AlgoSpec("dqn", DQN, True, False, 1e-4, False, "qvalues"),
-    "qrdqn": AlgoSpec("qrdqn", QRDQN, True, False, 5e-5, False, "qvalues"),
-}  # fmt: skip
-ALGOS.update({name: AlgoSpec(**fields) for name, fields in EXTRA_ALGOS.items()})
+AlgoSpec = Learner  # the record's earlier name
+
+_REGISTRY: dict[str, Learner] = {}
 
 
-def get_algo(algo: str) -> AlgoSpec:
+def _registry() -> dict[str, Learner]:
+    """``LEARNERS``, built once from the families' records (the one place it is built)."""
+    if not _REGISTRY:
+        from trainer.algos.learners import OWN_LEARNERS
+        from trainer.sb3_learners import SB3_LEARNERS
+
+        for record in (*SB3_LEARNERS, *OWN_LEARNERS):
+            if record.name in _REGISTRY or record.name != record.name.lower():
+                raise ValueError(f"learner name {record.name!r} is taken or not lower case")
+            _REGISTRY[record.name] = record
+    return _REGISTRY
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("LEARNERS", "ALGOS"):
+        return _registry()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def get_algo(algo: str) -> Learner:
     """The registry entry of ``algo`` (case-insensitive), or a ValueError naming the choices."""
-    spec = ALGOS.get(str(algo).lower())
+    learners = _registry()
+    spec = learners.get(str(algo).lower())
     if spec is None:
-        raise ValueError(f"unknown algorithm {algo!r}; choose from {sorted(ALGOS)}")
+        raise ValueError(f"unknown algorithm {algo!r}; choose from {sorted(learners)}")
     return spec
 
 
@@ -82,14 +118,12 @@ def action_space_kind(action_space: Any) -> str:
     )
 
 
-def check_algo_fits(algo: str, action_space: Any) -> AlgoSpec:
-    """Raise ValueError unless ``algo`` can act in ``action_space``; return its spec."""
+def check_algo_fits(algo: str, action_space: Any) -> Learner:
+    """Raise ValueError unless ``algo`` can act in ``action_space``; return its record."""
     spec = get_algo(algo)
     kind = action_space_kind(action_space)
-    if (kind == "discrete" and not spec.discrete) or (kind == "box" and not spec.box):
-        fitting = sorted(
-            n for n, s in ALGOS.items() if (s.discrete if kind == "discrete" else s.box)
-        )
+    if kind not in spec.actions:
+        fitting = sorted(n for n, s in _registry().items() if kind in s.actions)
         raise ValueError(
             f"algorithm {spec.name!r} does not fit a {kind} action space; "
             f"algorithms for {kind} actions: {fitting}"

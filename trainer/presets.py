@@ -29,7 +29,7 @@ from typing import Any
 from trainer import zoo
 from trainer.config import TrainConfig
 from trainer.family_presets import PRESETS
-from trainer.learners import AlgoSpec, get_algo
+from trainer.learners import Learner, get_algo
 from trainer.schedule import SCHEDULES, parse_schedule
 
 log = logging.getLogger("seerl.trainer")
@@ -110,12 +110,12 @@ class ResolvedSettings:
         return {k: rows[k] for k in sorted(rows)}
 
 
-def constructor_arguments(spec: AlgoSpec) -> set[str]:
+def constructor_arguments(spec: Learner) -> set[str]:
     """The SB3 constructor arguments of a learner (what a setting may name besides CONFIG_KEYS)."""
     return set(inspect.signature(spec.cls.__init__).parameters) - {"self", "args", "kwargs"}
 
 
-def project_defaults(spec: AlgoSpec, family: str) -> dict[str, Any]:
+def project_defaults(spec: Learner, family: str) -> dict[str, Any]:
     """TrainConfig's defaults of the CONFIG_KEYS that apply to this learner and env family."""
     defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.name in CONFIG_KEYS}
     defaults.update(lr_max=spec.lr_max, n_envs=1)
@@ -147,7 +147,7 @@ def _apply(values: dict, sources: dict, ignored: dict, layer: dict, label: str) 
         ignored.pop(key, None)
 
 
-def check_settings(spec: AlgoSpec, values: dict) -> None:
+def check_settings(spec: Learner, values: dict) -> None:
     """Refuse settings the learner does not take, reserved names and malformed schedules."""
     _, hyper = split_settings(values)
     for name, use in RESERVED.items():

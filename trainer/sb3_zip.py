@@ -7,7 +7,7 @@ pickled reference ``(module, name)``, read here with :mod:`pickletools`, which o
 pickle's opcodes and runs none of them. That class is one of the registered learners'
 ``policy_aliases``; learners that save the same policy class (A2C, PPO, TRPO and ACKTR an
 ``ActorCriticPolicy``; TD3 and DDPG a ``TD3Policy``) are told apart by the entries each one's
-``AlgoSpec.zip_markers`` names (``trainer/learners.py``). What a bundle cannot serve is refused
+``Learner.zip_markers`` names (``trainer/learners.py``). What a bundle cannot serve is refused
 here, before any model is loaded: gSDE (``use_sde``) and recurrent policies.
 """
 
@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from seerl.bundle import sha256_file
-from trainer.learners import ALGOS, AlgoSpec, get_algo
+from trainer.learners import ALGOS, Learner, get_algo
 
 DATA = "data"  # the JSON entry of an SB3 zip
 VERSION_ENTRY = "_stable_baselines3_version"
@@ -112,7 +112,7 @@ def _entry(data: dict, dotted: str) -> Any:
 
 
 def marker_holds(data: dict, marker: str) -> bool:
-    """One of ``AlgoSpec.zip_markers``: "key" present, or "key=JSON" equal to the saved value."""
+    """One of ``Learner.zip_markers``: "key" present, or "key=JSON" equal to the saved value."""
     key, sep, expected = marker.partition("=")
     value = _entry(data, key)
     if value is _MISSING:
@@ -124,7 +124,7 @@ def _class_id(cls: type) -> tuple[str, str]:
     return cls.__module__, cls.__qualname__
 
 
-def policy_learners(policy_class: tuple[str, str] | None) -> list[AlgoSpec]:
+def policy_learners(policy_class: tuple[str, str] | None) -> list[Learner]:
     """The registered learners whose ``policy_aliases`` hold this policy class."""
     if policy_class is None:
         return []

@@ -1,7 +1,7 @@
 """Rainbow, ACER and ACKTR evaluated over a whole ``Transitions`` in chunks, by a path of their own.
 
 The trainer evaluates these learners through ``trainer.error_terms.evaluate_snapshot`` and each
-learner's ``selection_terms`` hook; the tests compare that path with this one, which builds its
+learner's record's ``error_terms``; the tests compare that path with this one, which builds its
 batches itself and calls the same formulas (``trainer.algos.evaluate``).
 """
 

@@ -1,6 +1,6 @@
 """Tiny real runs on CartPole-v1: exported policies act like ``model.predict(deterministic=True)``,
-save/load round-trips, selection inputs, and the trainer's cycles/snapshots/resume with the new
-learners registered (as the lead will wire them)."""
+save/load round-trips, selection inputs, and the trainer's cycles/snapshots/resume through their
+records in ``trainer.learners.LEARNERS``."""
 
 from __future__ import annotations
 
@@ -13,16 +13,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from seerl.policies import build_member
 from seerl.spaces import space_from_json, space_to_json
 from tests.algos.chunked_evaluators import EXTRA_EVALUATORS
-from trainer.algos import (
-    ACER,
-    ACKTR,
-    EXTRA_ALGOS,
-    EXTRA_EXPORTERS,
-    EXTRA_PRESETS,
-    Rainbow,
-)
+from trainer.algos import ACER, ACKTR, Rainbow
 from trainer.error_terms import evaluate_snapshot
-from trainer.learners import ALGOS, AlgoSpec
+from trainer.learners import LEARNERS
 from trainer.types import Transitions
 
 torch.set_num_threads(1)
@@ -55,7 +48,7 @@ def observations(n: int = 128) -> np.ndarray:
 
 
 def exported_actions(kind: str, model, obs: np.ndarray) -> np.ndarray:
-    spec, tensors = EXTRA_EXPORTERS[kind.split("_")[0]](model)
+    spec, tensors = LEARNERS[kind.split("_")[0]].exporter(model)
     env = gym.make("CartPole-v1")
     member = build_member(
         spec,
@@ -73,7 +66,7 @@ def test_export_matches_predict_and_save_load(kind, tmp_path):
     obs = observations()
     expected, _ = model.predict(obs, deterministic=True)
     np.testing.assert_array_equal(exported_actions(kind, model, obs), expected)
-    spec, _ = EXTRA_EXPORTERS[kind.split("_")[0]](model)
+    spec, _ = LEARNERS[kind.split("_")[0]].exporter(model)
     assert spec["head"]["type"] == {
         "rainbow": "dueling", "rainbow_q": "dueling", "acer": "categorical", "acktr": "categorical"
     }[kind]  # fmt: skip
@@ -112,19 +105,8 @@ def test_acktr_rate_schedule_drives_kfac():
     assert group["lr"] == pytest.approx(0.05)
 
 
-@pytest.fixture
-def registered(monkeypatch):
-    """The wiring the lead adds to trainer.learners / trainer.presets, for this test only."""
-    from trainer import presets
-
-    for name, fields in EXTRA_ALGOS.items():
-        monkeypatch.setitem(ALGOS, name, AlgoSpec(**fields))
-    for key, value in EXTRA_PRESETS.items():
-        monkeypatch.setitem(presets.PRESETS, key, value)
-
-
 @pytest.mark.parametrize("algo", ["rainbow", "acer", "acktr"])
-def test_trainer_cycles_snapshots_and_resume(algo, registered, tmp_path):
+def test_trainer_cycles_snapshots_and_resume(algo, tmp_path):
     from trainer.run import list_snapshots, load_snapshot_model
     from trainer.train import resolve_config, train
 
@@ -160,7 +142,7 @@ def test_trainer_cycles_snapshots_and_resume(algo, registered, tmp_path):
 def test_acktr_box_actions_export_as_gaussian():
     env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
     model = ACKTR("MlpPolicy", env, n_steps=10, seed=0, device="cpu").learn(200)
-    spec, tensors = EXTRA_EXPORTERS["acktr"](model)
+    spec, tensors = LEARNERS["acktr"].exporter(model)
     assert spec["head"]["type"] == "gaussian"
     raw = gym.make("Pendulum-v1")
     member = build_member(

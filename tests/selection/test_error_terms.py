@@ -11,7 +11,7 @@ import torch
 from stable_baselines3 import A2C
 from stable_baselines3.common.noise import NormalActionNoise
 
-from trainer.error_terms import EVALUATORS, evaluate_snapshot, normalize_observations
+from trainer.error_terms import evaluate_snapshot, normalize_observations
 from trainer.learners import ALGOS, DEFAULT_EXPLORATION_SIGMA, exploration_sigma
 from trainer.types import Transitions
 
@@ -101,18 +101,11 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("algo", sorted(ALGOS))
-def test_every_registered_learner_has_a_formula(algo: str) -> None:
-    assert algo in EVALUATORS or callable(getattr(ALGOS[algo].cls, "selection_terms", None))
-
-
-def test_a_learner_may_bring_its_own_formula() -> None:
+def test_an_unregistered_learner_is_refused_with_the_choices() -> None:
     model, env = make_model("dqn", "CartPole-v1")
     tr = random_transitions(env, 30)
-    reference = evaluate_snapshot(model, "dqn", tr)
-    model.selection_terms = lambda batch, gamma, seed: EVALUATORS["dqn"](model, batch, gamma, seed)
-    own = evaluate_snapshot(model, "rainbow", tr, chunk_size=7)
-    np.testing.assert_allclose(own.errors, reference.errors, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match=r"unknown algorithm 'nope'; choose from .*'dqn'"):
+        evaluate_snapshot(model, "nope", tr)
 
 
 @pytest.mark.parametrize(("algo", "env_id"), CASES)

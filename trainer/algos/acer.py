@@ -340,12 +340,5 @@ class ACER(OffPolicyAlgorithm):
         for key in stats[0]:
             self.logger.record(f"train/{key}", float(np.mean([s[key] for s in stats])))
 
-    def selection_terms(self, batch, gamma: float, seed: int):
-        """Selection's L'_i, actions and distribution on a ``TransitionBatch``
-        (``trainer.error_terms``; formula: ``trainer.algos.evaluate.acer_terms``)."""
-        from trainer.algos.evaluate import acer_terms, batch_terms
-
-        return batch_terms(self, batch, gamma, acer_terms)
-
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []

@@ -136,9 +136,3 @@ class ACKTR(A2C):
         self.logger.record("train/policy_loss", policy_loss.item())
         self.logger.record("train/value_loss", value_loss.item())
         self.logger.record("train/kfac_nu", optimizer.state["kfac"].get("nu", 1.0))
-
-    def selection_terms(self, batch, gamma: float, seed: int):
-        """A2C's L' (Eq. 5-7): ACKTR only changes the optimiser."""
-        from trainer.error_terms import _on_policy
-
-        return _on_policy(self, batch, gamma, seed)

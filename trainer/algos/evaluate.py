@@ -4,8 +4,9 @@ action distributions and each learner's total error L'_i(s) on the K logged one-
 Notation as ``trainer.error_terms``: a terminal s' (``done``) has no bootstrap; observations and
 rewards are normalised with the snapshot's statistics when training normalised them. Both evaluate
 with the snapshot's own networks, noise-free (Rainbow's mean weights), on the batches of
-``trainer.error_terms.evaluate_snapshot``: each learner's ``selection_terms`` calls
-``batch_terms`` with its formula. ACKTR is A2C with another optimiser and uses A2C's formula.
+``trainer.error_terms.evaluate_snapshot``: each learner's record (``trainer.algos.learners``) names
+its ``*_selection`` here, which calls ``batch_terms`` with its formula. ACKTR is A2C with another
+optimiser and uses A2C's formula (``trainer.error_terms.on_policy_terms``).
 """
 
 from __future__ import annotations
@@ -56,6 +57,16 @@ def acer_terms(model, obs, next_obs, actions, rewards, not_done, gamma) -> Snaps
 
 
 def batch_terms(model, batch, gamma: float, terms: Callable) -> SnapshotEvaluation:
-    """``terms`` on a ``trainer.error_terms.TransitionBatch`` (a learner's ``selection_terms``)."""
+    """``terms`` on a ``trainer.error_terms.TransitionBatch`` (a learner's ``*_selection``)."""
     actions = torch.as_tensor(batch.actions_np.astype(np.int64), device=batch.device).reshape(-1, 1)
     return terms(model, batch.obs, batch.next_obs, actions, batch.rewards, batch.not_done, gamma)
+
+
+def rainbow_selection(model, batch, gamma: float, seed: int) -> SnapshotEvaluation:
+    """Selection's L'_i, actions and distribution of a Rainbow snapshot on a ``TransitionBatch``."""
+    return batch_terms(model, batch, gamma, rainbow_terms)
+
+
+def acer_selection(model, batch, gamma: float, seed: int) -> SnapshotEvaluation:
+    """Selection's L'_i, actions and distribution of an ACER snapshot on a ``TransitionBatch``."""
+    return batch_terms(model, batch, gamma, acer_terms)

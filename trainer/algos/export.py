@@ -3,7 +3,7 @@
 Mapping (module -> seerl tensor names):
 
 - ACKTR: its policy is SB3's ``ActorCriticPolicy``, exported exactly like A2C
-  (``trainer.export.export_policy(model, "a2c")``: categorical or gaussian head).
+  (``trainer.export.export_actor_critic``: categorical or gaussian head).
 - ACER: ``features_extractor`` -> ``features``, ``trunk`` linears -> ``trunk.{i}``,
   ``action_net`` -> ``head.logits`` (categorical head; the Q head and pi_avg are training-only).
 - Rainbow, always with the *mean* weights (mu) of noisy layers (what
@@ -26,7 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from trainer.algos.rainbow import Rainbow
-from trainer.export import _activation, _features, export_policy
+from trainer.export import _activation, _features, export_actor_critic
 
 
 def _finish(spec: dict, tensors: dict[str, Tensor]) -> tuple[dict, dict[str, Tensor]]:
@@ -91,7 +91,4 @@ def export_acer(model) -> tuple[dict, dict[str, Tensor]]:
 
 def export_acktr(model) -> tuple[dict, dict[str, Tensor]]:
     """(spec, tensors) of an ACKTR model: exactly A2C's mapping."""
-    return export_policy(model, "a2c")
-
-
-EXTRA_EXPORTERS = {"rainbow": export_rainbow, "acer": export_acer, "acktr": export_acktr}
+    return export_actor_critic(model)

@@ -297,12 +297,5 @@ class Rainbow(OffPolicyAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "q_net", "q_net_target"]
 
-    def selection_terms(self, batch, gamma: float, seed: int):
-        """Selection's L'_i, actions and distribution on a ``TransitionBatch``
-        (``trainer.error_terms``; formula: ``trainer.algos.evaluate.rainbow_terms``)."""
-        from trainer.algos.evaluate import batch_terms, rainbow_terms
-
-        return batch_terms(self, batch, gamma, rainbow_terms)
-
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []
