@@ -379,7 +379,13 @@ def evaluate_snapshot(
         chunk_size: transitions per batched forward pass.
         seed: seeds SAC's sampled actions (chunk c uses seed + c).
     """
-    evaluator = get_algo(algo).error_terms
+    learner = get_algo(algo)
+    if not isinstance(model, learner.cls):  # the formula reads that class's networks
+        raise ValueError(
+            f"selection has no error formula for a {type(model).__name__} model as {algo!r}; "
+            f"{algo!r} evaluates {learner.cls.__name__} models"
+        )
+    evaluator = learner.error_terms
     n_states = len(transitions.rewards)
     if n_states == 0:
         raise ValueError("the run has no sampled transitions to evaluate snapshots on")
