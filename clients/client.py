@@ -111,7 +111,7 @@ def parse_act(payload: Any, *, batched: bool) -> ActResult | ActBatchResult:
         members = [int(k) for k in payload["members"]]
         raw = payload.get("member_actions")
         member_actions = None if raw is None else _as_actions(raw)
-        common = {
+        common: dict[str, Any] = {
             "strategy": str(payload["strategy"]),
             "members": members,
             "member_actions": member_actions,

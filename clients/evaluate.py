@@ -197,7 +197,7 @@ def run_row(backend: Backend, env: Any, plan: RowPlan, config: EvalConfig) -> Ev
         done = terminated | truncated
         if config.max_episode_steps is not None:
             done |= length >= config.max_episode_steps
-        finished = [i for i in active if done[i]]
+        finished = [int(i) for i in active if done[i]]
         for i in finished:
             results[int(slot_episode[i])] = (float(ret[i]), int(length[i]), agree[i] / length[i])
         bar.update(len(finished))

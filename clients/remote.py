@@ -26,7 +26,17 @@ class Backend(Protocol):
 
     def info(self) -> dict: ...
 
-    def act_batch(self, observations: Any, **opts: Any) -> ActBatchResult: ...
+    def act_batch(
+        self,
+        observations: Any,
+        *,
+        strategy: str | None = None,
+        params: dict | None = None,
+        members: Sequence[int] | None = None,
+        deterministic: bool = True,
+        seed: int | None = None,
+        return_members: bool = False,
+    ) -> ActBatchResult: ...
 
 
 class EnsemblePolicy:

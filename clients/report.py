@@ -94,7 +94,12 @@ def _eq1_schedule(run: RunData) -> tuple[np.ndarray, np.ndarray] | None:
     """Eq. 1 from config.json's timesteps (T), cycles (M) and lr_max (alpha0), when all are set."""
     config = run.config or {}
     total, cycles, alpha0 = (config.get(k) for k in ("timesteps", "cycles", "lr_max"))
-    if not all(isinstance(v, int | float) and v > 0 for v in (total, cycles, alpha0)):
+    if not (
+        isinstance(total, int | float)
+        and isinstance(cycles, int | float)
+        and isinstance(alpha0, int | float)
+        and min(total, cycles, alpha0) > 0
+    ):
         return None
     try:
         schedule = LrSchedule("cyclic_cosine", float(alpha0), int(total), int(cycles))

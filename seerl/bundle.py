@@ -476,7 +476,7 @@ def load_bundle(path: str | os.PathLike, members: str | Iterable[int] = "selecte
     elif members == "selected":
         chosen = [r for r in records if r.get("selected")] or list(records)
     else:
-        wanted = [int(i) for i in members]  # type: ignore[union-attr]
+        wanted = [int(i) for i in members]
         by_index = {int(r["index"]): r for r in records}
         unknown = [i for i in wanted if i not in by_index]
         if unknown:

@@ -34,7 +34,9 @@ class MemberOutputs(NamedTuple):
 
     def rows(self, start: int, stop: int) -> MemberOutputs:
         """Observations start..stop of every field (a micro-batch split back per request)."""
-        return MemberOutputs(*(None if f is None else f[:, start:stop] for f in self))
+        return MemberOutputs(
+            self.action[:, start:stop], *(None if f is None else f[:, start:stop] for f in self[1:])
+        )
 
 
 class Combined(NamedTuple):
@@ -146,7 +148,7 @@ def combine(
     resolved = resolve_params(strategy_, params)
     if deterministic:
         member_actions = out.action[rows]
-        tie_seed = 0 if seed is None else seed
+        tie_seed: int | None = 0 if seed is None else seed
     else:
         stream = None if seed is None else [seed, SAMPLING_STREAM]
         sampled = sample_members(

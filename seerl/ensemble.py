@@ -131,7 +131,7 @@ class _StackedGroup:
             self.heads[name] = linear(f"head.{name}")
         # dueling: each stream's layers, hidden ones then the output (V: atoms; A: n x atoms)
         self.streams: dict[str, list[tuple[Tensor, Tensor]]] = {}
-        self.support = None  # (atoms,) of a distributional head
+        self.support: Tensor | None = None  # (atoms,) of a distributional head
         if head == "dueling":
             depth = len(dueling_shape(self.spec)[1]) + 1
             for name in ("value", "advantage"):
@@ -177,6 +177,7 @@ class _StackedGroup:
             q = out("q").view(m, n, -1, spec.quantiles).mean(-1)
             return PolicyOutput(action=q.argmax(-1), logits=q)
         if spec.head == "c51":
+            assert self.support is not None  # set for c51 heads above
             q = c51_q(out("logits"), self.support)  # (g, N, n)
             return PolicyOutput(action=q.argmax(-1), logits=q)
         if spec.head == "dueling":
@@ -199,6 +200,7 @@ class _StackedGroup:
         else:
             mean = out("mean")
             if spec.head == "gaussian":
+                assert self.log_std_param is not None  # stacked for gaussian heads above
                 log_std = self.log_std_param.unsqueeze(1).expand_as(mean)
             else:
                 log_std = out("log_std").clamp(
@@ -291,12 +293,15 @@ class StackedEnsemble(torch.nn.Module):
 
         def merge(field: int) -> Tensor | None:
             parts = [o[field] for o in outs]
-            if parts[0] is None:
+            present = [p for p in parts if p is not None]
+            if len(present) < len(parts):  # a field some heads do not compute (logits, mean, ...)
                 return None
-            stacked = torch.cat(parts)  # (m, N, ...) in group order
+            stacked = torch.cat(present)  # (m, N, ...) in group order
             return stacked if self._inverse is None else stacked.index_select(0, self._inverse)
 
-        return PolicyOutput(*(merge(i) for i in range(len(PolicyOutput._fields))))
+        action = merge(0)
+        assert action is not None  # every head computes its actions
+        return PolicyOutput(action, *(merge(i) for i in range(1, len(PolicyOutput._fields))))
 
 
 def action_kind(action_space: Space) -> str:

@@ -83,7 +83,8 @@ class LrSchedule:
     def curve(self, points_per_cycle: int = 48) -> list[tuple[int, float]]:
         """(t, alpha(t)) pairs tracing the schedule: each cycle's first and last step included,
         so the restarts of Eq. 1 show as vertical jumps."""
-        c, out = self.cycle_length, []
+        c = self.cycle_length
+        out: list[tuple[int, float]] = []
         for start in range(1, self.timesteps + 1, c):
             end = min(start + c - 1, self.timesteps)
             n = max(2, min(points_per_cycle, end - start + 1))

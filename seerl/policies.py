@@ -213,11 +213,11 @@ class _Features(nn.Module):
         super().__init__()
         self.kind = spec.features
         if self.kind == "nature_cnn":
-            channels = obs_space.shape[0]  # type: ignore[union-attr]
+            channels = obs_space.shape[0]
             for i, (out, k, s) in enumerate(NATURE_CONVS):
                 setattr(self, f"conv{i}", nn.Conv2d(channels, out, k, stride=s))
                 channels = out
-            flat = nature_cnn_flat_dim(obs_space.shape)  # type: ignore[union-attr]
+            flat = nature_cnn_flat_dim(obs_space.shape)
             self.linear = nn.Linear(flat, spec.features_dim)
             self.out_dim = spec.features_dim
         else:
@@ -299,6 +299,10 @@ def _stream(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.ModuleList
 
 
 class _Head(nn.Module):
+    # registered buffer (c51, dueling heads); a parameter (gaussian) or a layer (squashed)
+    support: Tensor
+    log_std: nn.Parameter | nn.Linear
+
     def __init__(self, spec: PolicySpec, in_dim: int, action_space: Space) -> None:
         super().__init__()
         d = action_dim(action_space)
@@ -380,9 +384,11 @@ def head_output(
     if spec.head == "gaussian":
         mean = head.mean(x)
         action = finish_action(mean, spec, bounds).reshape(-1, *shape)
+        assert isinstance(head.log_std, nn.Parameter)  # the gaussian head's state-free log std
         return PolicyOutput(action=action, mean=mean, log_std=head.log_std.expand_as(mean))
     if spec.head == "squashed_gaussian":
         mean = head.mean(x)
+        assert isinstance(head.log_std, nn.Linear)  # the squashed head's state-dependent log std
         log_std = head.log_std(x).clamp(
             float(spec.head_params.get("log_std_min", -20.0)),
             float(spec.head_params.get("log_std_max", 2.0)),

@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -149,7 +150,7 @@ class MicroBatcher:
             self._executor.shutdown(wait=True)
             self._executor = None
 
-    async def _next(self, timeout: float | None) -> _Pending | bool | None:
+    async def _next(self, timeout: float | None) -> _Pending | Literal[False] | None:
         """The next queued item; False when nothing came within ``timeout`` (0: don't wait)."""
         if self._carry is not None:
             item, self._carry = self._carry, None

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 from seerl.strategies import STRATEGIES
@@ -84,7 +86,8 @@ class ServerMetrics:
             "seerl_reloads", "bundle reloads, by outcome", ["outcome"], registry=r
         )
 
-        self._children: dict[tuple, object] = {}
+        # per label set: the request counter, then the latency histogram (200) or error counter
+        self._children: dict[tuple[str, str, str], tuple[Any, Any]] = {}
 
     def request_done(
         self, transport: str, strategy: str, status: str, seconds: float, route: str
@@ -94,7 +97,7 @@ class ServerMetrics:
         The labelled children are cached: ``labels()`` costs a few µs per call, per request.
         """
         key = (transport, strategy, status)
-        children = self._children.get(key)
+        children: tuple[Any, Any] | None = self._children.get(key)
         if children is None:
             children = self._children[key] = (
                 self.requests.labels(transport=transport, strategy=strategy, status=status),
@@ -102,7 +105,7 @@ class ServerMetrics:
                 if status == "200"
                 else self.errors.labels(route=route, status=status),
             )
-        counter, second = children  # type: ignore[misc]
+        counter, second = children
         counter.inc()
         if status == "200":
             second.observe(seconds)

@@ -196,9 +196,10 @@ def _space(space: Mapping[str, Any]) -> str:
 
 
 def summary_html(manifest: Mapping[str, Any], default_strategy: str) -> str:
-    env = manifest.get("env") if isinstance(manifest.get("env"), Mapping) else {}
+    env_raw, selection_raw = manifest.get("env"), manifest.get("selection")
+    env: Mapping[str, Any] = env_raw if isinstance(env_raw, Mapping) else {}
     wrappers = env.get("wrappers") or []
-    selection = manifest.get("selection") if isinstance(manifest.get("selection"), Mapping) else {}
+    selection: Mapping[str, Any] = selection_raw if isinstance(selection_raw, Mapping) else {}
     rows = [
         ("bundle", manifest.get("bundle_id")),
         ("format version", manifest.get("format_version")),

@@ -16,6 +16,7 @@ import math
 import signal
 import socket
 from types import FrameType
+from typing import Any
 
 import uvicorn
 
@@ -50,7 +51,7 @@ class DrainingServer(uvicorn.Server):
 
 def run_uvicorn(settings: ServerSettings) -> None:
     """Serve ``server.app:create_app`` with ``settings`` (exit 3 when the bundle fails to load)."""
-    options = dict(
+    options: dict[str, Any] = dict(
         factory=True,
         host=settings.host,
         port=settings.port,

@@ -121,6 +121,7 @@ class SeerlCallback(BaseCallback):
         return True
 
     def _refresh_bar(self) -> None:
+        assert self.bar is not None  # called only while the bar is shown
         t = self.model.num_timesteps
         self.bar.update(t - self._bar_t)
         self._bar_t = t

@@ -26,7 +26,7 @@ from trainer.selection import SELECTORS
 class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Show "(default: X)" unless the help already says its default or the default is None."""
 
-    def _get_help_string(self, action: argparse.Action) -> str:
+    def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help or ""
         # Identity, not ==: a default of 0 (--seed) is worth showing, unlike None/False/[].
         if (

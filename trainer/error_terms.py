@@ -353,7 +353,8 @@ EVALUATORS: dict[str, Evaluator] = {
 
 def _concat(parts: list[SnapshotEvaluation]) -> SnapshotEvaluation:
     def cat(values: list[np.ndarray | None]) -> np.ndarray | None:
-        return None if values[0] is None else np.concatenate(values)
+        present = [v for v in values if v is not None]
+        return None if len(present) < len(values) else np.concatenate(present)
 
     dists = [p.distribution for p in parts]
     distribution = ActionDistribution(
@@ -364,7 +365,8 @@ def _concat(parts: list[SnapshotEvaluation]) -> SnapshotEvaluation:
     )
 
     def term(values: list[np.ndarray | None]) -> np.ndarray | None:
-        return None if any(v is None for v in values) else np.concatenate(values).astype(np.float64)
+        present = [v for v in values if v is not None]
+        return None if len(present) < len(values) else np.concatenate(present).astype(np.float64)
 
     return SnapshotEvaluation(
         np.concatenate([p.actions for p in parts]),

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import shutil
 import statistics
@@ -348,9 +349,9 @@ def _run_on_ray(
     started = not ray.is_initialized()
     if started:
         if address:
-            ray.init(address=address, logging_level="WARNING")
+            ray.init(address=address, logging_level=logging.WARNING)
         else:
-            ray.init(num_cpus=num_cpus, include_dashboard=False, logging_level="WARNING")
+            ray.init(num_cpus=num_cpus, include_dashboard=False, logging_level=logging.WARNING)
     # One CPU per run (Ray then sets OMP/torch threads to 1); a failed run is reported, not retried.
     task = ray.remote(num_cpus=1, max_retries=0)(run_one)
     refs = {task.remote(spec, str(run_dir)): spec for spec, run_dir in pending}
@@ -443,6 +444,7 @@ def run_grid(
                 flush=True,
             )
         else:
+            assert failure is not None  # a run reports its result or its failure
             print(f"[{count}/{len(cells)}] {failure['run']}: FAILED {failure['error']}", flush=True)
 
     if pending:
@@ -452,7 +454,7 @@ def run_grid(
             failures = _run_local(pending, report)
     else:
         failures = []
-    results = [finished[spec.name] for spec, _ in cells if finished[spec.name] is not None]
+    results = [r for spec, _ in cells if (r := finished[spec.name]) is not None]
     rows = summarize(results)
     summary = {
         "grid": grid.source,

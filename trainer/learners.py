@@ -22,7 +22,7 @@ class AlgoSpec:
     """One base learner."""
 
     name: str  # registry key, lower case
-    cls: type  # the SB3 algorithm class
+    cls: type[Any]  # the SB3 algorithm class
     discrete: bool  # fits Discrete action spaces
     box: bool  # fits Box action spaces
     lr_max: float  # default alpha_0 of Eq. 1 (RL Zoo's usual learning rate)

@@ -49,7 +49,7 @@ class _Reader:
         self.what = what
 
     def refuse(
-        self, node: ast.AST, reason: str = "unsupported expression", hint: str = ""
+        self, node: ast.expr, reason: str = "unsupported expression", hint: str = ""
     ) -> ValueError:
         segment = ast.get_source_segment(self.source, node) or type(node).__name__
         return ValueError(

@@ -79,9 +79,10 @@ def _polish(
         if w[support].min() < -tol:  # infeasible: drop the most negative coordinate
             support[np.argmin(np.where(support, w, np.inf))] = False
             continue
-        w = _to_simplex(w)
-        if w is None:
+        projected = _to_simplex(w)
+        if projected is None:
             return None
+        w = projected
         gap = 2.0 * P @ w + q - nu  # >= 0 off the support at an optimum
         gap[support] = np.inf
         if gap.min() >= -tol * max(1.0, abs(nu)):

@@ -26,6 +26,7 @@ import json
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -157,6 +158,7 @@ class Reservoir:
         if not self._stage_starts:
             return
         stage, used = self._stage, self._stage_rows
+        assert stage is not None  # steps were staged, so their arrays exist
         if self.arrays is None:
             self.arrays = {
                 k: np.zeros((self.capacity, *a.shape[1:]), dtype=a.dtype) for k, a in stage.items()
@@ -202,7 +204,9 @@ class Reservoir:
         path = Path(path)
         self._flush()
         tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        data = encode_sample({f: a[: len(self)] for f, a in (self.arrays or {}).items()})
+        data: dict[str, Any] = encode_sample(
+            {f: a[: len(self)] for f, a in (self.arrays or {}).items()}
+        )
         state = json.dumps(self.rng.bit_generator.state)
         with open(tmp, "wb") as fh:
             np.savez_compressed(

@@ -76,7 +76,10 @@ class LinearRate:
         return f"LinearRate({self.value})"
 
 
-SCHEDULES = {"constant": ConstantRate, "linear": LinearRate}
+SCHEDULES: dict[str, type[ConstantRate | LinearRate]] = {
+    "constant": ConstantRate,
+    "linear": LinearRate,
+}
 LINEAR_PREFIX = "lin_"
 
 
@@ -106,4 +109,4 @@ def scheduled_setting(value: float | int | str, *, what: str, usual: bool) -> fl
     """A schedule-able SB3 setting other than the rate (PPO's ``clip_range``): its schedule in
     plain/B1 runs (``usual``), else held at its initial value (SEERL cycles only the rate)."""
     schedule, initial = parse_schedule(value, what=what)
-    return usual_rate(initial, schedule) if usual and schedule != "constant" else initial
+    return LinearRate(initial) if usual and schedule == "linear" else initial

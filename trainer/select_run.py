@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm import tqdm
@@ -21,6 +21,9 @@ from tqdm import tqdm
 from seerl.strategies import get_strategy, strategies_for
 from trainer.indicator import DEFAULT_EPSILON, check_epsilon
 from trainer.selection import BETA_RANGE, SELECTORS, SelectionResult, select, validate
+
+if TYPE_CHECKING:
+    pass
 
 DEFAULT_BUNDLE = "bundle"
 
@@ -92,7 +95,8 @@ def run_selection(
     if len(transitions.rewards) == 0:
         raise ValueError(f"{run_dir}/{TRANSITIONS} holds no transitions")
 
-    evaluations, low, high, discrete = [], None, None, True
+    evaluations: list[Any] = []
+    low, high, discrete = None, None, True
     # disable=None: no bar when stderr is not a terminal. A bar's last state is drawn by its last
     # update and again by close(); a terminal overwrites the one with the other, a log file (CI,
     # `| tee`, nohup) keeps both lines, and the bar reads as printed twice.

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -242,7 +242,8 @@ def _floats(x: Any) -> Any:
     x = np.asarray(x, dtype=np.float64)
     if x.ndim == 0:
         return float(x) if np.isfinite(x) else None
-    return np.where(np.isfinite(x), x, None).tolist()
+    # numpy's stubs read where(cond, x, None) as the one-argument form; it is an object array
+    return cast(np.ndarray, np.where(np.isfinite(x), x, None)).tolist()
 
 
 @dataclass

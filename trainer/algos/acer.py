@@ -126,7 +126,7 @@ class ACERPolicy(BasePolicy):
         avg = {id(p) for p in self.avg_net.parameters()}
         return [p for p in self.parameters() if id(p) not in avg]
 
-    def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:  # type: ignore[override]
+    def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """(policy logits, Q values), each (B, n_actions)."""
         latent = self.trunk(self.features_extractor(self._preprocess(obs)))
         return self.action_net(latent), self.q_net(latent)
@@ -249,7 +249,7 @@ class ACER(OffPolicyAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "seed": self.seed}
+        self.replay_buffer_kwargs: dict[str, Any] = {**self.replay_buffer_kwargs, "seed": self.seed}
         super()._setup_model()
         self._rng = np.random.default_rng(self.seed)
 

@@ -76,7 +76,7 @@ class ACKTR(A2C):
             _init_setup_model=False,
         )
         self.vf_fisher_coef = float(vf_fisher_coef)
-        self.kfac_kwargs = dict(
+        self.kfac_kwargs: dict[str, Any] = dict(
             momentum=momentum,
             stat_decay=stat_decay,
             damping=damping,
@@ -135,7 +135,9 @@ class ACKTR(A2C):
         self.logger.record("train/entropy_loss", entropy_loss.item())
         self.logger.record("train/policy_loss", policy_loss.item())
         self.logger.record("train/value_loss", value_loss.item())
-        self.logger.record("train/kfac_nu", optimizer.state["kfac"].get("nu", 1.0))
+        # the K-FAC optimiser keeps its counters under a string key (see KFACOptimizer.__init__)
+        kfac_state = optimizer.state["kfac"]  # type: ignore[index]
+        self.logger.record("train/kfac_nu", kfac_state.get("nu", 1.0))
 
     def selection_terms(self, batch, gamma: float, seed: int):
         """A2C's L' (Eq. 5-7): ACKTR only changes the optimiser."""

@@ -26,6 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from trainer.algos.rainbow import Rainbow
+from trainer.algos.rainbow_net import NoisyLinear
 from trainer.export import _activation, _features, export_policy
 
 
@@ -33,7 +34,7 @@ def _finish(spec: dict, tensors: dict[str, Tensor]) -> tuple[dict, dict[str, Ten
     return spec, {k: v.detach().to(torch.float32).cpu().clone() for k, v in tensors.items()}
 
 
-def _mean_weights(layer: nn.Module) -> tuple[Tensor, Tensor]:
+def _mean_weights(layer: nn.Linear | NoisyLinear) -> tuple[Tensor, Tensor]:
     return layer.weight, layer.bias  # a NoisyLinear keeps mu in weight/bias
 
 

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import cast
 
 import torch
 from torch import Tensor, nn
@@ -70,8 +71,10 @@ def check_conv(layer: nn.Conv2d) -> None:
 def conv_patches(a: Tensor, layer: nn.Conv2d) -> Tensor:
     """Conv input (N, C, H, W) -> expanded patches (N Oh Ow, C kh kw), one row per sample and
     output location, columns in ``weight.view(out, -1)`` order (channel, then kernel row, col)."""
+    # check_conv refused string padding ("same"/"valid"), so it is a tuple of ints here
+    padding = cast(tuple[int, ...], layer.padding)
     cols = F.unfold(
-        a, layer.kernel_size, dilation=layer.dilation, padding=layer.padding, stride=layer.stride
+        a, layer.kernel_size, dilation=layer.dilation, padding=padding, stride=layer.stride
     )  # (N, C kh kw, Oh Ow)
     return cols.transpose(1, 2).reshape(-1, cols.shape[1])
 
@@ -161,7 +164,8 @@ class KFACOptimizer(torch.optim.Optimizer):
         self._recording = False
         for layer in self.layers:
             layer.register_forward_hook(self._on_forward)
-        self.state["kfac"] = {"steps": 0}
+        # torch types the state by parameter, but any hashable key works: this one holds the count
+        self.state["kfac"] = {"steps": 0}  # type: ignore[index]
 
     # --- factor statistics ------------------------------------------------------------------
     def _on_forward(self, layer: KFACLayer, inputs: tuple[Tensor, ...], output: Tensor) -> None:
@@ -204,15 +208,18 @@ class KFACOptimizer(torch.optim.Optimizer):
         if refresh or "QA" not in state:
             state["dA"], state["QA"] = _eigh(state["A"])
             state["dG"], state["QG"] = _eigh(state["G"])
+        # called from step(), after the backward pass filled the gradients
+        assert layer.weight.grad is not None
         grad = layer.weight.grad.reshape(layer.weight.shape[0], -1)
         if layer.bias is not None:
+            assert layer.bias.grad is not None
             grad = torch.cat([grad, layer.bias.grad.unsqueeze(1)], dim=1)
         v = state["QG"].T @ grad @ state["QA"]
         v = v / (state["dG"].clamp(min=0).unsqueeze(1) * state["dA"].clamp(min=0) + damping)
         return state["QG"] @ v @ state["QA"].T
 
     @torch.no_grad()
-    def step(self, closure=None):  # type: ignore[override]
+    def step(self, closure=None):
         group = self.param_groups[0]
         lr = group["lr"]
         meta = self.state["kfac"]

@@ -67,7 +67,7 @@ class RainbowPolicy(BasePolicy):
         if net_arch is None:  # each stream's hidden widths (one stream without dueling)
             net_arch = [512] if features_extractor_class is NatureCNN else [128, 128]
         self.net_arch = list(net_arch)
-        self.head_kwargs = dict(
+        self.head_kwargs: dict[str, Any] = dict(
             atoms=atoms, v_min=v_min, v_max=v_max, noisy=noisy, sigma0=sigma0, dueling=dueling
         )
         self.q_net = self.make_net()
@@ -210,7 +210,7 @@ class Rainbow(OffPolicyAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        self.replay_buffer_kwargs = {
+        self.replay_buffer_kwargs: dict[str, Any] = {
             **self.replay_buffer_kwargs,
             "n_steps": self.multi_step,
             "gamma": self.gamma,

@@ -16,6 +16,8 @@ from torch.nn import functional as F
 
 
 class NoisyLinear(nn.Module):
+    eps_in: Tensor  # buffers: the factorised noise (in,) and (out,)
+    eps_out: Tensor
     """Linear layer with factorised Gaussian noise (Fortunato et al. 2018, Sec. 3.2).
 
     W = mu_W + sigma_W * (f(eps_out) f(eps_in)^T), b = mu_b + sigma_b * f(eps_out), with
@@ -55,6 +57,7 @@ def _stream(widths: list[int], out_dim: int, linear) -> nn.ModuleList:
 
 
 class RainbowNetwork(nn.Module):
+    support: Tensor  # buffer: the atoms z_j
     """The dueling distributional network of Rainbow (Hessel et al. 2018, Sec. 2 and 3).
 
     Dueling: features -> value stream (hidden layers ``net_arch``) -> V (atoms) and features ->

@@ -269,7 +269,7 @@ class SegmentReplayBuffer(ReplayBuffer):
         envs = np.arange(self.n_envs)
         return self._segments(np.full(self.n_envs, start), envs, k, env)
 
-    def sample(self, k: int, n_segments: int, env=None) -> Segments:  # type: ignore[override]
+    def sample(self, k: int, n_segments: int, env=None) -> Segments:
         """``n_segments`` random segments of ``k`` steps that do not cross the write position."""
         stored = self.buffer_size if self.full else self.pos
         if stored < k:
