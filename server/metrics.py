@@ -99,12 +99,13 @@ class ServerMetrics:
         key = (transport, strategy, status)
         children: tuple[Any, Any] | None = self._children.get(key)
         if children is None:
-            children = self._children[key] = (
+            made: tuple[Any, Any] = (
                 self.requests.labels(transport=transport, strategy=strategy, status=status),
                 self.latency.labels(transport=transport, strategy=strategy)
                 if status == "200"
                 else self.errors.labels(route=route, status=status),
             )
+            children = self._children[key] = made
         counter, second = children
         counter.inc()
         if status == "200":

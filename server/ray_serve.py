@@ -21,12 +21,16 @@ import signal
 import threading
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import ray
 from ray import serve
 
 from seerl.bundle import verify_bundle
 from server.app import create_app
+
+if TYPE_CHECKING:
+    from fastapi import FastAPI
 
 log = logging.getLogger("seerl.server")
 
@@ -37,6 +41,8 @@ APP_NAME = "seerl"  # the Serve application name; `serve status` shows it
 @serve.ingress(create_app)  # a builder: evaluated in each replica, after __init__ set the env
 class SeerlServer:
     """One replica: the FastAPI app of ``create_app()`` over the environment it is given."""
+
+    app: FastAPI  # set by serve.ingress
 
     def __init__(self, environment: dict[str, str], bundle_id: str) -> None:
         # A replica is its own process: setting its environment is what a uvicorn worker inherits.
@@ -76,7 +82,8 @@ def application(
     """The bound Serve application: ``options.replicas`` replicas of :class:`SeerlServer`."""
     if options.replicas < 1:
         raise ValueError(f"--replicas must be >= 1, got {options.replicas}")
-    return SeerlServer.options(
+    # serve.deployment made the class a Deployment; mypy does not apply class decorators
+    return SeerlServer.options(  # type: ignore[attr-defined]
         num_replicas=options.replicas,
         max_ongoing_requests=options.max_ongoing_requests,
         ray_actor_options={"num_cpus": options.replica_cpus},
@@ -164,7 +171,8 @@ def build(args: dict[str, str]) -> serve.Application:
     manifest = verify_bundle(bundle)
     environment = {f"SEERL_{k.upper()}": str(v) for k, v in args.items()}
     environment["SEERL_BUNDLE"] = str(bundle)
-    settings = ServerSettings(**args)  # a bad value fails here, before any replica starts
+    strings: dict[str, Any] = args  # pydantic converts and validates each value
+    settings = ServerSettings(**strings)  # a bad value fails here, before any replica starts
     options = RayOptions(
         replicas=replicas,
         replica_cpus=replica_cpus,

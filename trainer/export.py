@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import torch
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import Tensor, nn
 
 from seerl.bundle import write_bundle
@@ -52,7 +54,9 @@ def _activation(module: nn.Module, default: str = "relu") -> str:
     return default
 
 
-def _features(extractor: nn.Module, normalize_images: bool, out: dict[str, Tensor]) -> dict:
+def _features(
+    extractor: BaseFeaturesExtractor, normalize_images: bool, out: dict[str, Tensor]
+) -> dict:
     """Spec fields for a features extractor; copies its tensors into ``out``."""
     name = type(extractor).__name__
     if name == "FlattenExtractor":
@@ -61,6 +65,7 @@ def _features(extractor: nn.Module, normalize_images: bool, out: dict[str, Tenso
         convs = [m for m in extractor.cnn if isinstance(m, nn.Conv2d)]
         for i, conv in enumerate(convs):
             out[f"features.conv{i}.weight"] = conv.weight
+            assert conv.bias is not None  # NatureCNN's convolutions have biases
             out[f"features.conv{i}.bias"] = conv.bias
         linear = _linears(extractor.linear)[0]
         out["features.linear.weight"], out["features.linear.bias"] = linear.weight, linear.bias
@@ -94,7 +99,7 @@ def export_policy(model, algo: str) -> tuple[dict, dict[str, Tensor]]:
         hidden = _trunk(_linears(policy.mlp_extractor.policy_net), tensors)
         activation = _activation(policy.mlp_extractor.policy_net)
         if action_space_kind(model.action_space) == "discrete":
-            head = {"type": "categorical"}
+            head: dict[str, Any] = {"type": "categorical"}
             tensors["head.logits.weight"] = policy.action_net.weight
             tensors["head.logits.bias"] = policy.action_net.bias
         else:
@@ -132,7 +137,8 @@ def export_policy(model, algo: str) -> tuple[dict, dict[str, Tensor]]:
         hidden = _trunk(layers[:-1], tensors)
         activation = _activation(seq)
         quantiles = 1 if spec_algo.name == "dqn" else int(net.n_quantiles)
-        weight, bias = layers[-1].weight, layers[-1].bias
+        weight: Tensor = layers[-1].weight
+        bias: Tensor = layers[-1].bias
         if quantiles > 1:
             n_actions = int(net.action_space.n)
             # seerl row a*Q + j  <-  SB3 row j*A + a
@@ -266,7 +272,7 @@ def write_run_bundle(
     first_spec = next(iter(specs.values()))
     shared_spec = first_spec if all(s == first_spec for s in specs.values()) else None
     obs_space, action_space = model.observation_space, model.action_space
-    summary = {
+    summary: dict[str, Any] = {
         k: v for k, v in selection.items() if isinstance(v, (str, int, float, bool)) or v is None
     }
     summary.update(chosen=[int(i) for i in chosen], weights=[weight_of[i] for i in indices])

@@ -138,7 +138,8 @@ def import_models(
     )
 
     # --- the rollout, the run directory, selection and export
-    reservoir, returns = None, [None] * n_models
+    reservoir = None
+    returns: list[float | None] = [None] * n_models
     if rollout_steps > 0:
         reservoir, returns = rollout(
             models,

@@ -297,6 +297,7 @@ def train_mixed(
         budget = ends[k - 1] - offset
         venv = _build_env(member, reservoir, seed=member.seed)
         # each learner at its preset's usual schedule, as a B1 member (RL Zoo's lin_ decays)
+        assert member.lr_max is not None  # member_config sets each learner's preset rate
         rate = usual_rate(member.lr_max, member.lr_schedule)
         model = _new_model(member, venv, rate, member.seed, usual=True)
         logger = _logger(member, run_dir, resume_from=offset if k > 1 else None, offset=offset)

@@ -112,7 +112,7 @@ class ResolvedSettings:
 
 def constructor_arguments(spec: AlgoSpec) -> set[str]:
     """The SB3 constructor arguments of a learner (what a setting may name besides CONFIG_KEYS)."""
-    return set(inspect.signature(spec.cls.__init__).parameters) - {"self", "args", "kwargs"}
+    return set(inspect.signature(spec.cls).parameters) - {"self", "args", "kwargs"}
 
 
 def project_defaults(spec: AlgoSpec, family: str) -> dict[str, Any]:

@@ -15,7 +15,7 @@ import random
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -100,7 +100,8 @@ def load_transitions(run_dir: str | os.PathLike) -> Transitions:
 
 def rng_state() -> dict:
     """Python, NumPy and torch generator states as JSON."""
-    np_state = np.random.get_state()
+    # the legacy tuple form (the default): ("MT19937", keys, pos, has_gauss, cached_gaussian)
+    np_state = cast(tuple[Any, ...], np.random.get_state())
     return {
         "python": base64.b64encode(json.dumps(random.getstate()).encode()).decode(),
         "numpy": [np_state[0], np_state[1].tolist(), *map(float, np_state[2:])],
@@ -170,7 +171,7 @@ def save_replay_buffer(buffer: Any, path: Path) -> None:
     at every snapshot; only the rows written so far are needed to resume.
     """
     n = buffer.buffer_size if buffer.full else buffer.pos
-    arrays = {
+    arrays: dict[str, Any] = {
         name: value[:n]
         for name, value in vars(buffer).items()
         if isinstance(value, np.ndarray) and value.ndim >= 1 and len(value) == buffer.buffer_size

@@ -230,8 +230,10 @@ def load_models(
             model = _load_model(z, algo)
             _check_spaces(z.name, model, env, env_id)
             vn, vn_record = stats[i] if stats else (None, None)
-            if vn is not None and tuple(vn.obs_rms.mean.shape) != tuple(
-                env.observation_space.shape
+            if (
+                vn is not None
+                and vn_record is not None
+                and tuple(vn.obs_rms.mean.shape) != tuple(env.observation_space.shape)
             ):
                 raise ValueError(
                     f"--vecnormalize {vn_record['file']}: statistics of shape "

@@ -25,6 +25,7 @@ import inspect
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from stable_baselines3.common.logger import Logger
 
@@ -64,7 +65,7 @@ SnapshotHook = Callable[[dict], None]
 
 
 def _default(cls: type, name: str):
-    param = inspect.signature(cls.__init__).parameters.get(name)
+    param = inspect.signature(cls).parameters.get(name)
     return None if param is None else param.default
 
 
@@ -98,7 +99,7 @@ def resolve_config(
         from trainer.presets import merge
 
         merged = dict(settings or {})
-        for _, layer in layers:  # --config then --set: each member resolves its own sources
+        for _source, layer in layers:  # --config then --set: each member resolves its own sources
             merged = merge(merged, layer)
         return resolve_mixed_config(
             env_id, algos, timesteps, algo=algo, baseline=baseline, cycles=cycles,
@@ -124,11 +125,15 @@ def resolve_config(
             raise ValueError("--tensorboard needs the tensorboard package") from exc
     family = env_family(env_id)
     given = [("settings", settings)] if settings else []
-    explicit = [("--lr-max", {"lr_max": lr_max}), ("--n-envs", {"n_envs": n_envs})]
+    explicit: list[tuple[str, dict[str, Any]]] = [
+        ("--lr-max", {"lr_max": lr_max}),
+        ("--n-envs", {"n_envs": n_envs}),
+    ]
     explicit = [layer for layer in explicit if None not in layer[1].values()]
     resolved = resolve_settings(env_id, spec.name, family, [*given, *layers, *explicit])
     fields, hyper = split_settings(resolved.values)
     frame_stack = fields.pop("frame_stack", None)
+    n_envs = int(fields.pop("n_envs"))  # every preset has one: config.n_envs is never None
     config = TrainConfig(
         env_id=env_id,
         algo=spec.name,
@@ -137,7 +142,7 @@ def resolve_config(
         lr_max=float(fields.pop("lr_max")),
         members=int(members),
         seed=int(seed),
-        n_envs=int(fields.pop("n_envs")),
+        n_envs=n_envs,
         baseline=baseline,
         selector=selector,
         env=default_env_spec(env_id, family, frame_stack=frame_stack),
@@ -148,8 +153,8 @@ def resolve_config(
         resolved_settings=resolved.table(),
         **fields,
     )
-    if config.n_envs < 1:
-        raise ValueError(f"--n-envs must be >= 1, got {config.n_envs}")
+    if n_envs < 1:
+        raise ValueError(f"--n-envs must be >= 1, got {n_envs}")
     env = make_env(config.env)
     try:
         check_algo_fits(spec.name, env.action_space)
@@ -164,6 +169,8 @@ def check_cycle_fits(config: TrainConfig) -> None:
     """Refuse runs whose cycles cannot close as documented (rollout or warm-up past a cycle)."""
     spec = get_algo(config.algo)
     hp = config.hyperparameters
+    n_envs = config.n_envs
+    assert n_envs is not None  # resolved from the preset when the config was built
     c = cycle_length(config.timesteps, config.cycles)
     if (config.cycles - 1) * c >= config.timesteps:
         raise ValueError(
@@ -172,7 +179,7 @@ def check_cycle_fits(config: TrainConfig) -> None:
         )
     if spec.on_policy:
         n_steps = int(hp.get("n_steps", _default(spec.cls, "n_steps")))
-        rollout = n_steps * config.n_envs
+        rollout = n_steps * n_envs
         if rollout > c:
             raise ValueError(
                 f"a rollout of {rollout} env steps (n_steps={n_steps} x n_envs={config.n_envs}) "
@@ -188,7 +195,7 @@ def check_cycle_fits(config: TrainConfig) -> None:
             )
         freq = hp.get("train_freq", _default(spec.cls, "train_freq"))
         freq_steps = freq if isinstance(freq, int) else None
-        if freq_steps is not None and freq_steps * config.n_envs > c:
+        if freq_steps is not None and freq_steps * n_envs > c:
             raise ValueError(
                 f"train_freq={freq_steps} x n_envs={config.n_envs} env steps exceed the cycle "
                 f"length c = {c}; lower train_freq or raise --timesteps"
@@ -248,6 +255,7 @@ def _logger(
 
 
 def _build_env(config: TrainConfig, reservoir: Reservoir, seed: int):
+    assert config.n_envs is not None  # resolved from the preset when the config was built
     return build_vec_env(
         config.env,
         n_envs=config.n_envs,
@@ -314,11 +322,8 @@ def _train_cyclic(config, run_dir, reservoir, last, on_snapshot) -> None:
     """SEERL (Eq. 1), and the one-learner baselines: B3 (constant rate) and its cyclic ablation."""
     spec = get_algo(config.algo)
     b3 = config.baseline == "random-perturbation"
-    schedule = (
-        ConstantRate(config.lr_max)
-        if b3
-        else CyclicSchedule(config.lr_max, config.timesteps, config.cycles)
-    )
+    cyclic = None if b3 else CyclicSchedule(config.lr_max, config.timesteps, config.cycles)
+    schedule = ConstantRate(config.lr_max) if cyclic is None else cyclic
     start_cycle = 1 if last is None else int(last["cycle"]) + 1
     venv = _build_env(config, reservoir, seed=config.seed + 1000 * (start_cycle - 1))
     if last is None:
@@ -385,7 +390,7 @@ def _train_cyclic(config, run_dir, reservoir, last, on_snapshot) -> None:
         cycle_ends=cycle_ends(config),
         next_cycle=start_cycle,
         on_cycle_end=on_cycle_end,
-        schedule=None if b3 else schedule,
+        schedule=cyclic,
         logs_per_cycle=config.logs_per_cycle,
         target_kl=config.hyperparameters.get("target_kl", 0.01)
         if spec.cycles_trust_region and not b3
