@@ -15,5 +15,6 @@ serve: .venv/.installed
 test: .venv/.installed
 	$(PY) -m pytest
 
+# mypy reads its configuration (the packages, per-module overrides) from pyproject.toml
 lint: .venv/.installed
-	.venv/bin/ruff check . && .venv/bin/ruff format --check .
+	.venv/bin/ruff check . && .venv/bin/ruff format --check . && .venv/bin/mypy
