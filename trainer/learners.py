@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 ACTION_KINDS = ("discrete", "box")
 
@@ -27,7 +27,7 @@ class Learner:
     """One base learner."""
 
     name: str  # registry key, lower case
-    cls: type  # the algorithm class (SB3's interface)
+    cls: type[Any]  # the algorithm class (SB3's interface)
     actions: tuple[str, ...]  # action kinds it fits, of ACTION_KINDS
     on_policy: bool  # rollouts (A2C/PPO/TRPO/ACKTR) rather than a replay buffer
     alpha0: float  # default alpha_0 of Eq. 1 (RL Zoo's usual learning rate)
@@ -89,6 +89,11 @@ def _registry() -> dict[str, Learner]:
                 raise ValueError(f"learner name {record.name!r} is taken or not lower case")
             _REGISTRY[record.name] = record
     return _REGISTRY
+
+
+if TYPE_CHECKING:  # built on first use by __getattr__ below; declared here for the type checker
+    LEARNERS: dict[str, Learner]
+    ALGOS: dict[str, Learner]
 
 
 def __getattr__(name: str) -> Any:
