@@ -230,7 +230,9 @@ def members_table(manifest: Mapping[str, Any], loaded: Sequence[int]) -> str:
     """One row per member of the manifest: cycle, step, weight, training return, selected, loaded
     (and its learner in a mixed bundle, its file in an imported one)."""
     members = _members(manifest)
-    own_algo = any("algorithm" in m for m in members)
+    # a column of learners only where they differ (B2, imports of several learners)
+    names = {str(m["algorithm"]) for m in members if m.get("algorithm") is not None}
+    own_algo = len(names) > 1
     imported = any(isinstance(m.get("source"), Mapping) for m in members)  # seerl import
     head = ["member", "cycle", "step", "weight w", "training return", "selected", "serving"]
     if own_algo:
