@@ -21,6 +21,7 @@ from server.metrics import ServerMetrics
 from server.openapi import install_openapi
 from server.routes import act, admin, health, info, page, stats
 from server.runtime import Runtime, resolve_bundle_path
+from server.schemas import error_message
 from server.settings import ServerSettings
 from server.state import ServerState
 
@@ -44,11 +45,7 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
-        parts = [
-            f"{'.'.join(str(p) for p in e.get('loc', ())) or 'body'}: {e.get('msg', 'invalid')}"
-            for e in exc.errors()
-        ]
-        return _error(422, "; ".join(parts) or "invalid request")
+        return _error(422, error_message(exc.errors()))
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:

@@ -20,7 +20,7 @@ from seerl.combine import MemberOutputs
 from seerl.spaces import BoxSpace, check_observations
 from seerl.strategies import STRATEGIES
 from server.runtime import LoadedBundle
-from server.schemas import ActRequest
+from server.schemas import ActRequest, error_message
 
 _OBS_TYPES = (list, tuple, int, float, bool, np.ndarray, np.generic)
 _NESTING = frozenset({list, tuple})
@@ -52,16 +52,8 @@ class ActQuery:
 
 
 def validation_message(exc: ValidationError) -> str:
-    """Pydantic errors as one readable line: 'field: what was expected; ...'."""
-    accepted = sorted(ActRequest.model_fields)
-    parts = []
-    for err in exc.errors(include_url=False):
-        loc = ".".join(str(p) for p in err["loc"]) or "body"
-        if err["type"] == "extra_forbidden":
-            parts.append(f"unknown field {loc!r}; accepted fields: {accepted}")
-        else:
-            parts.append(f"{loc}: {err['msg']}")
-    return "; ".join(parts)
+    """Pydantic errors of an /act body as one readable line (``server.schemas.error_message``)."""
+    return error_message(exc.errors(include_url=False), accepted=ActRequest.model_fields)
 
 
 def _holds_bool(value: Any) -> bool:

@@ -2,9 +2,30 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from typing import Annotated, Any
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictBool, StrictInt
+
+
+def error_message(
+    errors: Iterable[Mapping[str, Any]], accepted: Iterable[str] | None = None
+) -> str:
+    """Pydantic's errors (``exc.errors()``) as one readable line: 'field: what was expected; ...'.
+
+    The one formatter of validation errors for every route; ``accepted`` names the fields a body
+    may have, for the message of an unknown one.
+    """
+    known = sorted(accepted) if accepted is not None else None
+    parts = []
+    for err in errors:
+        loc = ".".join(str(p) for p in err.get("loc", ())) or "body"
+        if err.get("type") == "extra_forbidden" and known is not None:
+            parts.append(f"unknown field {loc!r}; accepted fields: {known}")
+        else:
+            parts.append(f"{loc}: {err.get('msg', 'invalid')}")
+    return "; ".join(parts) or "invalid request"
+
 
 MAX_SEED = 2**64 - 1
 

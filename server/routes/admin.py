@@ -11,7 +11,7 @@ from pydantic import ValidationError
 from seerl.bundle import MANIFEST, BundleError
 from server.codecs import decode, media_type
 from server.inference import ApiError
-from server.schemas import ErrorResponse, ReloadRequest, ReloadResponse
+from server.schemas import ErrorResponse, ReloadRequest, ReloadResponse, error_message
 from server.state import State, secret_matches
 
 log = logging.getLogger("seerl.server")
@@ -66,7 +66,7 @@ async def reload(request: Request, state: State) -> ReloadResponse:
     try:
         body = ReloadRequest.model_validate(decode(await request.body(), codec))
     except ValidationError as exc:
-        msg = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+        msg = error_message(exc.errors())
         raise ApiError(422, f"expected {{'bundle': '<path on the server>'}}: {msg}") from None
     previous = state.runtime.current
     previous_id = previous.id if previous is not None else ""
