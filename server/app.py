@@ -97,7 +97,7 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
         title="SEERL server",
         version=__version__,
         description="Serves a SEERL bundle: the selected snapshots of one training run, "
-        "combined per request by an ensemble strategy (DESIGN §7).",
+        "combined per request by an ensemble strategy (docs/architecture.md).",
         lifespan=lifespan,
     )
     app.state.seerl = ServerState(

@@ -1,4 +1,4 @@
-"""``seerl serve``: run the FastAPI app under uvicorn (DESIGN §8).
+"""``seerl serve``: run the FastAPI app under uvicorn (docs/architecture.md).
 
 Flags become ``SEERL_*`` environment variables, so every uvicorn worker builds the same app from
 ``server.app:create_app``. The bundle is checked here first, so a wrong path fails at once with a

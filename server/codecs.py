@@ -1,4 +1,4 @@
-"""Request/response codecs: JSON and msgpack (DESIGN §7).
+"""Request/response codecs: JSON and msgpack (docs/architecture.md).
 
 msgpack carries numpy arrays as raw bytes with their dtype and shape, as a map::
 

@@ -1,4 +1,4 @@
-"""/act semantics (DESIGN §7), transport-free: decode -> predict -> encode, LitServe style.
+"""/act semantics, transport-free: decode -> predict -> encode, LitServe style.
 
 :func:`parse_act` validates a decoded body against the loaded bundle and yields an
 :class:`ActQuery`; the stacked forward runs elsewhere (inline or micro-batched); :func:`answer`

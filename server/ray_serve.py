@@ -1,4 +1,4 @@
-"""``seerl serve --ray``: the same FastAPI app as a Ray Serve deployment (DESIGN §7, issue 8).
+"""``seerl serve --ray``: the same FastAPI app as a Ray Serve deployment (docs/ray.md).
 
 Each replica is a Ray actor that builds the app with :func:`server.app.create_app` from the same
 ``SEERL_*`` variables a uvicorn worker reads (they travel as the deployment's constructor

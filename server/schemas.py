@@ -1,4 +1,4 @@
-"""Pydantic models of the HTTP API (DESIGN §7): request validation and the OpenAPI docs."""
+"""Pydantic models of the HTTP API: request validation and the OpenAPI docs."""
 
 from __future__ import annotations
 

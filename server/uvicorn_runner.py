@@ -1,4 +1,4 @@
-"""Run the app under uvicorn, with a SIGTERM drain that cuts no request already sent (DESIGN §7).
+"""Run the app under uvicorn, with a SIGTERM drain that cuts no request already sent (docs/architecture.md).
 
 On SIGTERM uvicorn closes every keep-alive connection that sits between two requests. A request
 the client has already sent, but that the event loop has not read yet because it was busy with

@@ -1,4 +1,4 @@
-"""POST /admin/reload: swap to another verified bundle (DESIGN §7). Mounted only with a token."""
+"""POST /admin/reload: swap to another verified bundle (docs/architecture.md). Mounted only with a token."""
 
 from __future__ import annotations
 

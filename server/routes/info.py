@@ -1,4 +1,4 @@
-"""GET /info: the manifest summary of the bundle being served (DESIGN §7)."""
+"""GET /info: the manifest summary of the bundle being served (docs/architecture.md)."""
 
 from __future__ import annotations
 
