@@ -202,7 +202,7 @@ def plot_returns(summary: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     rows = summary["returns"]
-    fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(rows)), 4))
+    fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(rows)), 4.5))
     labels = [f"{r['method']}\n{r['policy'].replace('ensemble/', '')}" for r in rows]
     means = [r["mean"] for r in rows]
     err = [
@@ -214,7 +214,7 @@ def plot_returns(summary: dict, path: Path) -> None:
     for i, r in enumerate(rows):
         ax.scatter([i] * r["n"], r["per_seed"], color="k", s=8, zorder=3)
     ax.set_xticks(range(len(rows)), labels, rotation=90, fontsize=7)
-    ax.set_ylabel("evaluation return (95 % CI over seeds; dots: seeds)")
+    ax.set_ylabel("return (95 % CI; dots: seeds)")
     envs = sorted({r["env"] for r in rows})
     ax.set_title(", ".join(envs))
     fig.tight_layout()
