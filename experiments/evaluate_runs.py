@@ -99,6 +99,7 @@ def evaluate_policies(
     sub = subset_strategies or strategies_for(kind)[:1]
     policies = _policies(bundle, kind, subsets, sub)
     weights = np.asarray(bundle.weights, dtype=np.float64)  # (M,)
+    heads = tuple(spec.head for spec in bundle.specs)
     returns: dict[str, list[float | None]] = {p.label: [] for p in policies}
     slots: dict[str, dict[int, float]] = {p.label: {} for p in policies}
     lengths: dict[str, int] = {p.label: 0 for p in policies}  # env steps spent on each policy
@@ -146,7 +147,7 @@ def evaluate_policies(
                 combined = combine(
                     part,
                     kind=kind,
-                    head=bundle.spec.head,
+                    head=heads,  # one per loaded member (a mixed bundle has several)
                     action_shape=tuple(space.shape),
                     rows=rows,
                     strategy=pol.strategy,
