@@ -38,7 +38,7 @@ from pydantic import BaseModel
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from seerl.bundle import write_bundle  # noqa: E402
+from seerl.bundle_write import write_bundle  # noqa: E402
 from seerl.policies import MemberPolicy, PolicySpec  # noqa: E402
 from seerl.spaces import BoxSpace, DiscreteSpace, space_to_json  # noqa: E402
 from server.codecs import MSGPACK, pack_array  # noqa: E402

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from seerl.bundle import write_bundle
+from seerl.bundle_write import write_bundle
 from seerl.policies import MemberPolicy, PolicySpec
 from seerl.spaces import BoxSpace, DiscreteSpace, space_to_json
 

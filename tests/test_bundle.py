@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from seerl.bundle import BundleError, load_bundle, verify_bundle, write_bundle
+from seerl.bundle import BundleError, load_bundle, verify_bundle
+from seerl.bundle_write import write_bundle
 from seerl.embedded import embedded_bundle
 from seerl.policies import MemberPolicy, PolicySpec, build_member
 from seerl.spaces import BoxSpace, DiscreteSpace, space_to_json

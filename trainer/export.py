@@ -25,7 +25,7 @@ import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import Tensor, nn
 
-from seerl.bundle import write_bundle
+from seerl.bundle_write import write_bundle
 from seerl.lr_schedule import BASELINE_SCHEDULES, LrSchedule
 from seerl.spaces import space_to_json
 from trainer.config import IMPORTED

@@ -21,7 +21,6 @@ the same budget of T env steps and M snapshots:
 
 from __future__ import annotations
 
-import inspect
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -32,6 +31,7 @@ from stable_baselines3.common.logger import Logger
 from seerl.envspec import make_env
 from trainer.callbacks import SeerlCallback, recent_return
 from trainer.config import BASELINES, TrainConfig
+from trainer.cycle_checks import check_cycle_fits
 from trainer.envs import (
     build_vec_env,
     default_env_spec,
@@ -62,11 +62,6 @@ from trainer.schedule import ConstantRate, CyclicSchedule, cycle_length, usual_r
 from trainer.seeds import check_run_seed, member_seed, perturbation_seed
 
 SnapshotHook = Callable[[dict], None]
-
-
-def _default(cls: type, name: str):
-    param = inspect.signature(cls).parameters.get(name)
-    return None if param is None else param.default
 
 
 def resolve_config(
@@ -165,54 +160,6 @@ def resolve_config(
     return config
 
 
-def check_cycle_fits(config: TrainConfig) -> None:
-    """Refuse runs whose cycles cannot close as documented (rollout or warm-up past a cycle)."""
-    spec = get_algo(config.algo)
-    hp = config.hyperparameters
-    n_envs = config.n_envs
-    assert n_envs is not None  # resolved from the preset when the config was built
-    c = cycle_length(config.timesteps, config.cycles)
-    if (config.cycles - 1) * c >= config.timesteps:
-        raise ValueError(
-            f"{config.cycles} cycles of c = ceil(T/M) = {c} steps do not fit T = "
-            f"{config.timesteps}; use fewer cycles or more timesteps"
-        )
-    if spec.on_policy:
-        n_steps = int(hp.get("n_steps", _default(spec.cls, "n_steps")))
-        rollout = n_steps * n_envs
-        if rollout > c:
-            raise ValueError(
-                f"a rollout of {rollout} env steps (n_steps={n_steps} x n_envs={config.n_envs}) "
-                f"is longer than a cycle (c = ceil(T/M) = {c}); lower n_steps "
-                "(--set n_steps=...) or --n-envs, or raise --timesteps"
-            )
-    else:
-        starts = int(hp.get("learning_starts", _default(spec.cls, "learning_starts")))
-        if starts >= c:
-            raise ValueError(
-                f"learning_starts={starts} is not below the cycle length c = {c}: snapshot 1 "
-                "would be untrained; --set learning_starts=... or raise --timesteps"
-            )
-        freq = hp.get("train_freq", _default(spec.cls, "train_freq"))
-        freq_steps = freq if isinstance(freq, int) else None
-        if freq_steps is not None and freq_steps * n_envs > c:
-            raise ValueError(
-                f"train_freq={freq_steps} x n_envs={config.n_envs} env steps exceed the cycle "
-                f"length c = {c}; lower train_freq or raise --timesteps"
-            )
-
-
-class OffsetLogger(Logger):
-    """SB3 logger whose env-step column counts from ``offset`` (B1's runs share one axis)."""
-
-    offset = 0
-
-    def record(self, key, value, exclude=None) -> None:
-        if key == STEP_COLUMN:
-            value = value + self.offset
-        super().record(key, value, exclude)
-
-
 def cycle_ends(config: TrainConfig) -> list[int]:
     """Env step at which each cycle i = 1..M ends: i * c, the last one T."""
     c = cycle_length(config.timesteps, config.cycles)
@@ -241,6 +188,17 @@ def _new_model(config: TrainConfig, venv, learning_rate, seed: int, *, usual: bo
         verbose=0,
         **kwargs,
     )
+
+
+class OffsetLogger(Logger):
+    """SB3 logger whose env-step column counts from ``offset`` (B1's runs share one axis)."""
+
+    offset = 0
+
+    def record(self, key, value, exclude=None) -> None:
+        if key == STEP_COLUMN:
+            value = value + self.offset
+        super().record(key, value, exclude)
 
 
 def _logger(

@@ -11,7 +11,8 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from seerl.bundle import load_bundle, write_bundle
+from seerl.bundle import load_bundle
+from seerl.bundle_write import write_bundle
 from seerl.ensemble import StackedEnsemble
 from seerl.policies import PolicySpec, build_member, dueling_q
 from seerl.spaces import space_from_json, space_to_json

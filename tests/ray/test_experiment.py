@@ -10,7 +10,8 @@ import sys
 import pytest
 
 from tests.ray.conftest import REPO, ray_env, require_ray
-from trainer.experiment import DONE, load_grid, run_grid
+from trainer.experiment import DONE, load_grid
+from trainer.grid_runner import run_grid
 
 require_ray()
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-import seerl.bundle
+import seerl.bundle_write
 from seerl.bundle import BundleError, load_bundle, verify_bundle
 from seerl.cli import main
 from tests.factories import make_bundle
@@ -60,7 +60,7 @@ def test_bundle_write_crashed_at_every_step_leaves_a_whole_bundle(tmp_path):
 def test_bundle_write_failing_midway_keeps_the_previous_one(tmp_path, monkeypatch):
     target = make_bundle(tmp_path / "bundle", "gaussian", m_total=3, selected=(1, 2))
     before = verify_bundle(target)["bundle_id"]
-    real, calls = seerl.bundle._fsync_write, []
+    real, calls = seerl.bundle_write._fsync_write, []
 
     def failing(path, data):
         calls.append(path)
@@ -68,7 +68,7 @@ def test_bundle_write_failing_midway_keeps_the_previous_one(tmp_path, monkeypatc
             raise OSError(errno.EIO, os.strerror(errno.EIO), str(path))
         real(path, data)
 
-    monkeypatch.setattr(seerl.bundle, "_fsync_write", failing)
+    monkeypatch.setattr(seerl.bundle_write, "_fsync_write", failing)
     with pytest.raises(BundleError, match=r"cannot write the bundle .*Input/output error"):
         make_bundle(target, "gaussian", m_total=3, selected=(1, 2), seed=5)
     assert verify_bundle(target)["bundle_id"] == before and load_bundle(target)
@@ -120,7 +120,7 @@ def test_full_disk_bundle_write_is_a_clear_error(tmp_path, monkeypatch):
         if mounted:
             _fill(tmp_path / "disk")
         else:
-            _enospc(monkeypatch, seerl.bundle, "_fsync_write")
+            _enospc(monkeypatch, seerl.bundle_write, "_fsync_write")
         with pytest.raises(BundleError, match=r"cannot write the bundle .*No space left on device"):
             make_bundle(target, "cnn_categorical", m_total=3, selected=(0, 1, 2))
         assert verify_bundle(target)["bundle_id"] == before

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import seerl.atomic
-import seerl.bundle
+import seerl.bundle_write
 from seerl.bundle import BundleError, load_bundle, verify_bundle
 from tests.factories import make_bundle
 from tests.reliability.harness import REPO
@@ -171,7 +171,7 @@ def _crash_child(target: Path, step: int, after: bool) -> None:
 
         return step_fn
 
-    seerl.bundle._fsync_write = wrap(seerl.bundle._fsync_write)
+    seerl.bundle_write._fsync_write = wrap(seerl.bundle_write._fsync_write)
     seerl.atomic.exchange_paths = wrap(seerl.atomic.exchange_paths)
     os.replace = wrap(os.replace)
     shutil.rmtree = wrap(shutil.rmtree)

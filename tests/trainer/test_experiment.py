@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from seerl.cli import main
-from trainer.experiment import METHODS, RunSpec, load_grid, markdown_table, summarize
+from trainer.experiment import METHODS, RunSpec, load_grid
+from trainer.grid_runner import markdown_table, summarize
 
 REPO = Path(__file__).resolve().parents[2]
 GRID = REPO / "experiments" / "grids" / "tiny.toml"
