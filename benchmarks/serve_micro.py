@@ -52,7 +52,7 @@ def stacked_forward_micro(bundle: Path) -> dict:
     ensemble = b.ensemble()
     members = [
         build_member(spec, b.observation_space, b.action_space, tensors)
-        for spec, tensors in zip(b.specs, b.tensors, strict=True)
+        for spec, tensors in zip(b.specs, b.read_member_weights(), strict=True)
     ]
     obs = torch.as_tensor([PENDULUM_OBS], dtype=torch.float32)
     params, buffers = stack_module_state(members)

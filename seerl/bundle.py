@@ -25,7 +25,7 @@ import hashlib
 import json
 import os
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
 
@@ -91,22 +91,28 @@ class Bundle:
     path: Path
     manifest: dict
     members: list[dict]  # manifest member records of the loaded members, in load order
-    tensors: list[dict[str, Tensor]]  # their weights, same order
+    # their weights, same order: stacked into the ensemble at construction and not kept (the
+    # stack is the one copy in memory; ``read_member_weights`` reads them again)
+    tensors: InitVar[list[dict[str, Tensor]]]
     normalization: ObsNormalization | None
     selection: dict | None = None
     observation_space: Space = field(init=False)
     action_space: Space = field(init=False)
     specs: list[PolicySpec] = field(init=False)  # policy spec of each loaded member
     algorithms: list[str | None] = field(init=False)  # learner of each loaded member
-    _ensemble: StackedEnsemble | None = field(default=None, init=False, repr=False)
+    _ensemble: StackedEnsemble = field(init=False, repr=False)
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, tensors: list[dict[str, Tensor]]) -> None:
         self.observation_space = space_from_json(self.manifest["observation_space"])
         self.action_space = space_from_json(self.manifest["action_space"])
         self.specs = [
             PolicySpec.from_json(member_policy_json(self.manifest, r)) for r in self.members
         ]
         self.algorithms = [member_algorithm(self.manifest, r) for r in self.members]
+        # ValueError when names or shapes do not fit a member's spec (load_bundle names it)
+        self._ensemble = StackedEnsemble(
+            self.specs, self.observation_space, self.action_space, tensors, self.normalization
+        )
 
     @property
     def spec(self) -> PolicySpec:
@@ -131,16 +137,13 @@ class Bundle:
         return [float(m.get("weight", 0.0)) for m in self.members]
 
     def ensemble(self) -> StackedEnsemble:
-        """The loaded members stacked into one fused forward (built once, then reused)."""
-        if self._ensemble is None:
-            self._ensemble = StackedEnsemble(
-                self.specs,
-                self.observation_space,
-                self.action_space,
-                self.tensors,
-                self.normalization,
-            )
+        """The loaded members stacked into one fused forward."""
         return self._ensemble
+
+    def read_member_weights(self) -> list[dict[str, Tensor]]:
+        """The loaded members' weights read again from their files (checked at load), in load
+        order: for comparing against single-member networks; serving needs only the stack."""
+        return [_load_safetensors(self.path, member_file(int(r["index"]))) for r in self.members]
 
 
 def _safe_member_path(root: Path, name: str) -> Path:
@@ -392,17 +395,18 @@ def load_bundle(path: str | os.PathLike, members: str | Iterable[int] = "selecte
                 None if all(active) else active,
             )
     selection = _read_json(root / SELECTION, SELECTION) if SELECTION in manifest["files"] else None
-    bundle = Bundle(root, manifest, chosen, tensors, normalization, selection)
     try:
-        bundle.ensemble()  # names and shapes must fit the spec
+        return Bundle(root, manifest, chosen, tensors, normalization, selection)
     except ValueError as exc:
         # Name the member whose weights do not fit, not always the first one.
         culprit = chosen[0]
-        for record, spec, weights in zip(chosen, bundle.specs, tensors, strict=True):
+        obs_space = space_from_json(manifest["observation_space"])
+        action_space = space_from_json(manifest["action_space"])
+        for record, weights in zip(chosen, tensors, strict=True):
             try:
-                build_member(spec, bundle.observation_space, bundle.action_space, weights)
+                spec = member_policy_json(manifest, record)
+                build_member(spec, obs_space, action_space, weights)
             except ValueError:
                 culprit = record
                 break
         raise BundleError(f"{member_file(int(culprit['index']))}: {exc}") from exc
-    return bundle

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from seerl.ensemble import StackedEnsemble
-from seerl.policies import DISCRETE_HEADS
+from seerl.policies import HEADS
 from seerl.strategies import STRATEGIES, aggregate_checked
 from seerl.strategies.agreement import agreement_checked
 from seerl.strategies.checks import check_bounds, check_weights, resolve_params
@@ -64,15 +64,6 @@ def softmax(logits: np.ndarray) -> np.ndarray:
     return z / z.sum(axis=-1, keepdims=True)
 
 
-def _finish_sample(u: np.ndarray, head: str, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """A Gaussian draw (..., d) of one head's parameters -> env units (see sample_members)."""
-    if head == "squashed_gaussian":
-        return lo + 0.5 * (np.tanh(u) + 1.0) * (hi - lo)
-    if head == "deterministic":
-        return lo + 0.5 * (np.clip(u, -1.0, 1.0) + 1.0) * (hi - lo)
-    return np.clip(u, lo, hi)
-
-
 def sample_members(
     out: MemberOutputs,
     *,
@@ -95,7 +86,7 @@ def sample_members(
     heads = (head,) * m if isinstance(head, str) else tuple(head)
     if len(heads) != m:
         raise ValueError(f"{len(heads)} head types for {m} members; give one each")
-    if out.logits is not None and all(h in DISCRETE_HEADS for h in heads):
+    if out.logits is not None and all(HEADS[h].discrete for h in heads):
         cdf = np.cumsum(softmax(out.logits), axis=-1)  # (m, N, n)
         u = rng.random((*cdf.shape[:-1], 1)) * cdf[..., -1:]
         return np.minimum((cdf < u).sum(axis=-1), cdf.shape[-1] - 1).astype(np.int64)
@@ -103,14 +94,12 @@ def sample_members(
     mean, std = out.mean.astype(np.float64), np.exp(out.log_std.astype(np.float64))
     u = mean + std * rng.standard_normal(mean.shape)  # (m, N, d)
     lo, hi = low.reshape(-1), high.reshape(-1)
-    kinds = set(heads)
-    if len(kinds) == 1:
-        action = _finish_sample(u, heads[0], lo, hi)
-    else:
-        action = np.empty_like(u)
-        for kind in kinds:
-            rows = [k for k, h in enumerate(heads) if h == kind]
-            action[rows] = _finish_sample(u[rows], kind, lo, hi)
+    action = np.empty_like(u)
+    for kind in dict.fromkeys(heads):  # each head type turns its members' draws into actions
+        to_env = HEADS[kind].sample_to_env
+        assert to_env is not None  # box heads only here (check_compatible)
+        rows = [k for k, h in enumerate(heads) if h == kind]
+        action[rows] = to_env(u[rows], lo, hi)
     n = mean.shape[1]
     return action.astype(np.float32).reshape(m, n, *action_shape)
 

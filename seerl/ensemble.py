@@ -18,24 +18,19 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 from torch import Tensor
 
 from seerl.policies import (
     ACTIVATIONS,
+    HEADS,
     NATURE_CONVS,
     MemberPolicy,
     PolicyOutput,
     PolicySpec,
+    action_dim,
     box_bounds,
     build_member,
-    c51_q,
-    c51_support,
-    dueling_q,
-    dueling_shape,
-    dueling_support,
-    finish_action,
     preprocess,
 )
 from seerl.spaces import BoxSpace, DiscreteSpace, Space
@@ -99,47 +94,16 @@ class _StackedGroup:
         self.normalization = normalization
         states = [p.state_dict() for p in references]
 
-        def stack(name: str) -> Tensor:
-            return torch.stack([s[name] for s in states])
-
-        def linear(prefix: str) -> tuple[Tensor, Tensor]:
-            # (g, out, in) -> (g, in, out) so that x (g, N, in) @ W gives (g, N, out).
-            w = stack(f"{prefix}.weight").transpose(1, 2).contiguous()
-            b = stack(f"{prefix}.bias").unsqueeze(1)  # (g, 1, out)
-            return w, b
-
         self.convs: list[tuple[Tensor, Tensor, int, int]] = []
         if spec.features == "nature_cnn":
             for i, (_, _, stride) in enumerate(NATURE_CONVS):
                 w = torch.cat([s[f"features.conv{i}.weight"] for s in states])  # (g*out, in, k, k)
                 b = torch.cat([s[f"features.conv{i}.bias"] for s in states])
                 self.convs.append((w, b, stride, 1 if i == 0 else self.m))
-            self.cnn_linear = linear("features.linear")
-        self.trunk = [linear(f"trunk.{i}") for i in range(len(spec.hidden))]
+            self.cnn_linear = _stack_linear(states, "features.linear")
+        self.trunk = [_stack_linear(states, f"trunk.{i}") for i in range(len(spec.hidden))]
         self.act = ACTIVATIONS[spec.activation]()
-        head = spec.head
-        self.heads: dict[str, tuple[Tensor, Tensor]] = {}
-        for name in {
-            "categorical": ["logits"],
-            "gaussian": ["mean"],
-            "squashed_gaussian": ["mean", "log_std"],
-            "deterministic": ["action"],
-            "qvalues": ["q"],
-            "c51": ["logits"],
-            "dueling": [],
-        }[head]:
-            self.heads[name] = linear(f"head.{name}")
-        # dueling: each stream's layers, hidden ones then the output (V: atoms; A: n x atoms)
-        self.streams: dict[str, list[tuple[Tensor, Tensor]]] = {}
-        self.support: Tensor | None = None  # (atoms,) of a distributional head
-        if head == "dueling":
-            depth = len(dueling_shape(self.spec)[1]) + 1
-            for name in ("value", "advantage"):
-                self.streams[name] = [linear(f"head.{name}.{i}") for i in range(depth)]
-            self.support = dueling_support(self.spec)
-        elif head == "c51":
-            self.support = c51_support(self.spec)
-        self.log_std_param = stack("head.log_std") if head == "gaussian" else None  # (g, d)
+        self.head = _StackedHead(spec, states, action_space)
         self.bounds = box_bounds(action_space)
 
     def __call__(self, obs: Tensor) -> PolicyOutput:
@@ -160,56 +124,47 @@ class _StackedGroup:
                 x = x.unsqueeze(0).expand(self.m, n, x.shape[-1])
         for w, b in self.trunk:
             x = self.act(torch.baddbmm(b, x, w))
-        return self._heads(x)
+        forward = HEADS[self.spec.head].forward
+        return forward(self.spec, self.head, x, self.bounds, tuple(self.action_space.shape))
 
-    def _heads(self, x: Tensor) -> PolicyOutput:
-        spec, shape = self.spec, tuple(self.action_space.shape)
-        m, n = x.shape[0], x.shape[1]
 
-        def out(name: str) -> Tensor:
-            w, b = self.heads[name]
-            return torch.baddbmm(b, x, w)
+class _StackedHead:
+    """g members' head layers stacked: ``linear`` is one ``baddbmm`` over (g, in, out)."""
 
-        if spec.head == "categorical":
-            logits = out("logits")
-            return PolicyOutput(action=logits.argmax(-1), logits=logits)
-        if spec.head == "qvalues":
-            q = out("q").view(m, n, -1, spec.quantiles).mean(-1)
-            return PolicyOutput(action=q.argmax(-1), logits=q)
-        if spec.head == "c51":
-            assert self.support is not None  # set for c51 heads above
-            q = c51_q(out("logits"), self.support)  # (g, N, n)
-            return PolicyOutput(action=q.argmax(-1), logits=q)
-        if spec.head == "dueling":
+    def __init__(
+        self,
+        spec: PolicySpec,
+        states: Sequence[dict[str, Tensor]],
+        action_space: Space,
+    ) -> None:
+        head = HEADS[spec.head]
+        d = action_dim(action_space)
+        names = head.linears(spec, 0, d)  # only the names: the stacked weights carry the sizes
+        self.layers = {n: _stack_linear(states, f"head.{n}") for n in names}
+        # free vectors (g, d) -> (g, 1, d): broadcastable to the (g, N, d) outputs
+        self.vectors = {
+            n: torch.stack([s[f"head.{n}"] for s in states]).unsqueeze(1) for n in head.vectors(d)
+        }
+        self.support = head.support(spec)
+        self._activation = ACTIVATIONS[spec.activation]()
 
-            def run(stream: list[tuple[Tensor, Tensor]]) -> Tensor:
-                h = x
-                for w, b in stream[:-1]:
-                    h = self.act(torch.baddbmm(b, h, w))
-                w, b = stream[-1]
-                return torch.baddbmm(b, h, w)
+    def linear(self, name: str, x: Tensor) -> Tensor:
+        w, b = self.layers[name]
+        return torch.baddbmm(b, x, w)
 
-            value, advantage = run(self.streams["value"]), run(self.streams["advantage"])
-            q = dueling_q(value, advantage, self.support)  # (m, N, n)
-            return PolicyOutput(action=q.argmax(-1), logits=q)
-        if spec.head == "deterministic":
-            raw = torch.tanh(out("action"))
-            sigma = float(spec.head_params.get("exploration_sigma", 0.1))
-            log_std = torch.full_like(raw, float(np.log(sigma)))
-            mean = raw
-        else:
-            mean = out("mean")
-            if spec.head == "gaussian":
-                assert self.log_std_param is not None  # stacked for gaussian heads above
-                log_std = self.log_std_param.unsqueeze(1).expand_as(mean)
-            else:
-                log_std = out("log_std").clamp(
-                    float(spec.head_params.get("log_std_min", -20.0)),
-                    float(spec.head_params.get("log_std_max", 2.0)),
-                )
-            raw = mean
-        action = finish_action(raw, spec, self.bounds).reshape(m, n, *shape)
-        return PolicyOutput(action=action, mean=mean, log_std=log_std)
+    def vector(self, name: str) -> Tensor:
+        return self.vectors[name]
+
+    def activation(self, x: Tensor) -> Tensor:
+        return self._activation(x)
+
+
+def _stack_linear(states: Sequence[dict[str, Tensor]], prefix: str) -> tuple[Tensor, Tensor]:
+    """g members' ``prefix`` layer: (g, out, in) weights -> (g, in, out), so that x (g, N, in) @ W
+    gives (g, N, out); biases (g, 1, out)."""
+    w = torch.stack([s[f"{prefix}.weight"] for s in states]).transpose(1, 2).contiguous()
+    b = torch.stack([s[f"{prefix}.bias"] for s in states]).unsqueeze(1)
+    return w, b
 
 
 def _spec_key(spec: PolicySpec) -> str:

@@ -160,7 +160,9 @@ def test_format_2_members_carry_their_own_algorithm_and_policy(tmp_path):
     assert ensemble.group_members == ((0, 2), (1,), (3,))
     obs = torch.randn(6, 4) * 2
     out = ensemble(obs)
-    for k, (spec, weights) in enumerate(zip(bundle.specs, bundle.tensors, strict=True)):
+    for k, (spec, weights) in enumerate(
+        zip(bundle.specs, bundle.read_member_weights(), strict=True)
+    ):
         x = obs  # member 1 was trained without normalisation: raw observations
         if k != 1:  # VecNormalize with member k's statistics (mean 0.5 k, var 1 + k)
             x = ((obs - 0.5 * k) / torch.sqrt(torch.tensor(1.0 + k + 1e-8))).clamp(-10, 10)
@@ -194,7 +196,11 @@ def test_format_2_refuses_members_it_cannot_read(tmp_path):
         write_bundle(
             tmp_path / "c",
             {**manifest, "members": [{**manifest["members"][1], "policy": None}]},
-            {1: load_bundle(make_mixed_bundle(tmp_path / "d"), members=[1]).tensors[0]},
+            {
+                1: load_bundle(
+                    make_mixed_bundle(tmp_path / "d"), members=[1]
+                ).read_member_weights()[0]
+            },
         )
     assert not (tmp_path / "c").exists()
 
@@ -217,3 +223,40 @@ def test_format_1_bundles_load_unchanged(tmp_path):
     bundle = load_bundle(path)
     assert {s.head for s in bundle.specs} == {"categorical"}
     assert bundle.algorithms == ["test"] * len(bundle.members)
+
+
+def _tensor_bytes(root: object) -> int:
+    """Bytes of the distinct tensor storages reachable from ``root`` (not through types,
+    modules or functions, which would reach the whole interpreter)."""
+    import gc
+    import types
+
+    seen_objects, seen_storages, total = set(), set(), 0
+    stack = [root]
+    while stack:
+        obj = stack.pop()
+        if id(obj) in seen_objects or isinstance(
+            obj, (type, types.ModuleType, types.FunctionType, types.BuiltinFunctionType)
+        ):
+            continue
+        seen_objects.add(id(obj))
+        if isinstance(obj, torch.Tensor):
+            storage = obj.untyped_storage()
+            if storage.data_ptr() not in seen_storages:
+                seen_storages.add(storage.data_ptr())
+                total += storage.nbytes()
+            continue
+        stack.extend(gc.get_referents(obj))
+    return total
+
+
+def test_a_loaded_bundle_holds_one_copy_of_the_weights(tmp_path):
+    """The stacked ensemble is the only copy of the members' weights a loaded bundle keeps."""
+    path = make_bundle(tmp_path / "b", "squashed_gaussian", m_total=5, selected=(0, 1, 2, 3, 4))
+    bundle = load_bundle(path)
+    weights = bundle.read_member_weights()
+    file_bytes = sum(t.numel() * t.element_size() for w in weights for t in w.values())
+    held = _tensor_bytes(bundle)
+    assert file_bytes <= held <= 1.1 * file_bytes
+    bundle.kept = weights  # the counter sees a second copy when there is one
+    assert _tensor_bytes(bundle) >= 1.9 * file_bytes
