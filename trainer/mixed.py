@@ -7,7 +7,8 @@ members (``a2c:2,acer:1`` -> a2c, a2c, acer). The total budget T is split as for
 c = ceil(T/M) (the last one ends at T), at its own preset's usual constant rate, from its own
 seed: ``SeedSequence(seed).spawn(M)[k-1]``, so two run seeds never share a member. Member k
 becomes snapshot k (``snapshots/cycle-k``, its ``snapshot.json`` naming its ``algo``), so
-selection and export see one run whose snapshots each load with their own learner class.
+selection and export see one run whose snapshots each load with their own learner class. The
+loop over members is B1's (:func:`trainer.members.train_members`, with :func:`mixed_member`).
 
 Settings (``--config`` / ``--set``): a top-level key applies to every member (``reservoir_size``,
 ``policy_kwargs.net_arch``, ...); a table named after a learner of the mix applies to that learner
@@ -27,26 +28,15 @@ members and trains the member it was on again from its start (at most one member
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 from seerl.envspec import make_env
-from trainer.callbacks import SeerlCallback, recent_return
 from trainer.config import TrainConfig
-from trainer.envs import default_env_spec, env_family, find_vec_normalize, normalization_state
+from trainer.envs import default_env_spec, env_family
 from trainer.learners import ALGOS, check_algo_fits, get_algo
+from trainer.members import Member
 from trainer.presets import merge
-from trainer.reservoir import Reservoir
-from trainer.run import save_snapshot
-from trainer.schedule import usual_rate
 from trainer.seeds import member_seeds
-from trainer.train import (
-    SnapshotHook,
-    _build_env,
-    _logger,
-    _new_model,
-    cycle_ends,
-    resolve_config,
-)
+from trainer.train import cycle_ends, resolve_config
 
 ALGOS_EXAMPLE = "a2c:2,acer:2,acktr:1"
 RUN_KEYS = ("reservoir_size",)  # settings of the whole run, not of one member
@@ -278,66 +268,17 @@ def algorithm_manifest(config: TrainConfig) -> dict:
     }
 
 
-def train_mixed(
-    config: TrainConfig,
-    run_dir: Path,
-    reservoir: Reservoir,
-    start_member: int,
-    on_snapshot: SnapshotHook | None = None,
-) -> None:
-    """Train members ``start_member..M`` of a B2 run one after another into ``run_dir``.
-
-    ``reservoir``: the run's one reservoir (empty, or restored from the last snapshot), offered
-    every member's env steps. ``on_snapshot(record)`` is called after each member's snapshot.
+def mixed_member(config: TrainConfig, k: int) -> Member:
+    """Member k of a B2 run for :func:`trainer.members.train_members`: its own learner, preset
+    and seed (resolved with the config), its preset's rate in its record, which names its learner.
     """
-    ends = cycle_ends(config)
-    for k in range(start_member, config.cycles + 1):
-        member = member_config(config, k)
-        offset = ends[k - 2] if k > 1 else 0
-        budget = ends[k - 1] - offset
-        venv = _build_env(member, reservoir, seed=member.seed)
-        # each learner at its preset's usual schedule, as a B1 member (RL Zoo's lin_ decays)
-        assert member.lr_max is not None  # member_config sets each learner's preset rate
-        rate = usual_rate(member.lr_max, member.lr_schedule)
-        model = _new_model(member, venv, rate, member.seed, usual=True)
-        logger = _logger(member, run_dir, resume_from=offset if k > 1 else None, offset=offset)
-        model.set_logger(logger)
-
-        def on_member_end(
-            _: int, t: int, k=k, offset=offset, member=member, model=model, venv=venv
-        ):
-            record = {
-                "index": k - 1,
-                "cycle": k,
-                "step": offset + int(t),
-                "train_return": recent_return(model),
-                "lr": member.lr_max,
-                "baseline": "mixed",
-                "algo": member.algo,
-                "seed": member.seed,
-            }
-            vn = find_vec_normalize(venv)
-            save_snapshot(
-                run_dir,
-                record,
-                model,
-                normalization=normalization_state(vn) if vn is not None else None,
-                reservoir=reservoir,
-                save_replay=False,  # a finished member never resumes: its buffer is not needed
-            )
-            if on_snapshot is not None:
-                on_snapshot(record)
-
-        callback = SeerlCallback(
-            cycle_ends=[budget],
-            next_cycle=1,
-            on_cycle_end=on_member_end,
-            schedule=None,
-            logs_per_cycle=member.logs_per_cycle,
-            progress_bar=config.progress_bar,
-        )
-        try:
-            model.learn(total_timesteps=budget, callback=callback, log_interval=None)
-        finally:
-            venv.close()
-            logger.close()
+    member = member_config(config, k)
+    preset_rate = member.lr_max
+    assert preset_rate is not None  # member_config sets each learner's preset rate
+    return Member(
+        config=member,
+        seed=member.seed,
+        record_lr=lambda _model: preset_rate,
+        save_replay=False,  # a finished member never resumes: its buffer is not needed
+        fields={"algo": member.algo},
+    )

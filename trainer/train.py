@@ -9,7 +9,8 @@ the same budget of T env steps and M snapshots:
   Zoo's linear decay from alpha_0), learner k
   trained for cycle k's budget (``c = ceil(T/M)`` steps, so the sample cost matches SEERL's) from
   its own seed :func:`trainer.seeds.member_seed` (``SeedSequence(seed).spawn(M)``: two run seeds
-  never share a member); its final model is snapshot k, whose record keeps that seed.
+  never share a member); its final model is snapshot k, whose record keeps that seed. The loop of
+  members, shared with B2, is :func:`trainer.members.train_members`.
 - ``random-perturbation`` (B3, the paper's): one learner at the constant rate alpha_0; at the
   start of every interval of c steps but the first its parameters get Gaussian noise scaled per
   tensor (:func:`trainer.perturbation.perturb_learner`, ``perturb_scale``); a snapshot at each
@@ -58,8 +59,8 @@ from trainer.run import (
     save_snapshot,
     snapshot_dir,
 )
-from trainer.schedule import ConstantRate, CyclicSchedule, cycle_length, usual_rate
-from trainer.seeds import check_run_seed, member_seed, perturbation_seed
+from trainer.schedule import ConstantRate, CyclicSchedule, cycle_length
+from trainer.seeds import check_run_seed, perturbation_seed
 
 SnapshotHook = Callable[[dict], None]
 
@@ -251,18 +252,19 @@ def train(
         if last
         else Reservoir(config.reservoir_size, config.seed)
     )
-    if config.baseline == "independent":
-        _train_independent(config, run_dir, reservoir, len(done) + 1, on_snapshot)
-    elif config.baseline == "mixed":
-        from trainer.mixed import train_mixed
+    if config.baseline in ("independent", "mixed"):
+        # one loop of independent members; imported here as both modules build on this one
+        from trainer.members import independent_member, train_members
+        from trainer.mixed import mixed_member
 
-        train_mixed(config, run_dir, reservoir, len(done) + 1, on_snapshot)
+        member = independent_member if config.baseline == "independent" else mixed_member
+        train_members(config, run_dir, reservoir, len(done) + 1, on_snapshot, member)
     else:
         _train_cyclic(config, run_dir, reservoir, last, on_snapshot)
     return run_dir
 
 
-def _snapshot(config, run_dir, model, venv, reservoir, record, on_snapshot) -> None:
+def _snapshot(run_dir, model, venv, reservoir, record, on_snapshot, *, save_replay: bool) -> None:
     vn = find_vec_normalize(venv)
     save_snapshot(
         run_dir,
@@ -270,7 +272,7 @@ def _snapshot(config, run_dir, model, venv, reservoir, record, on_snapshot) -> N
         model,
         normalization=normalization_state(vn) if vn is not None else None,
         reservoir=reservoir,
-        save_replay=get_algo(config.algo).off_policy,
+        save_replay=save_replay,
     )
     if on_snapshot is not None:
         on_snapshot(record)
@@ -341,7 +343,7 @@ def _train_cyclic(config, run_dir, reservoir, last, on_snapshot) -> None:
             record["perturbation"] = opened_by  # the noise that opened this interval (None: 1st)
         if perturbation is not None:  # ablation: this cycle's optimizer steps with random grads
             record["noisy_updates"] = perturbation.take_perturbed()
-        _snapshot(config, run_dir, model, venv, reservoir, record, on_snapshot)
+        _snapshot(run_dir, model, venv, reservoir, record, on_snapshot, save_replay=spec.off_policy)
         opened_by = perturb(cycle + 1, t)  # the next interval starts now
 
     callback = SeerlCallback(
@@ -367,45 +369,3 @@ def _train_cyclic(config, run_dir, reservoir, last, on_snapshot) -> None:
     finally:
         venv.close()
         model.logger.close()
-
-
-def _train_independent(config, run_dir, reservoir, start_cycle, on_snapshot) -> None:
-    ends = cycle_ends(config)
-    for cycle in range(start_cycle, config.cycles + 1):
-        offset = ends[cycle - 2] if cycle > 1 else 0
-        seed = member_seed(config.seed, cycle)  # a pure function of (run seed, k): resumable
-        venv = _build_env(config, reservoir, seed=seed)
-        rate = usual_rate(config.lr_max, config.lr_schedule)  # the preset's own schedule
-        model = _new_model(config, venv, rate, seed, usual=True)
-        logger = _logger(config, run_dir, resume_from=offset if cycle > 1 else None, offset=offset)
-        model.set_logger(logger)
-
-        def on_cycle_end(
-            _: int, t: int, cycle=cycle, offset=offset, model=model, venv=venv, seed=seed
-        ):
-            record = {
-                "index": cycle - 1,
-                "cycle": cycle,
-                "step": offset + int(t),
-                "train_return": recent_return(model),
-                "lr": float(model.lr_schedule(model._current_progress_remaining)),
-                "baseline": config.baseline,
-                "seed": seed,
-            }
-            _snapshot(config, run_dir, model, venv, reservoir, record, on_snapshot)
-
-        callback = SeerlCallback(
-            cycle_ends=[ends[cycle - 1] - offset],
-            next_cycle=1,
-            on_cycle_end=on_cycle_end,
-            schedule=None,
-            logs_per_cycle=config.logs_per_cycle,
-            progress_bar=config.progress_bar,
-        )
-        try:
-            model.learn(
-                total_timesteps=ends[cycle - 1] - offset, callback=callback, log_interval=None
-            )
-        finally:
-            venv.close()
-            logger.close()

@@ -24,6 +24,7 @@ from trainer.export import export_policy
 from trainer.mixed import format_algos, member_algos, member_seeds, parse_algos
 from trainer.reservoir import Reservoir
 from trainer.run import (
+    REPLAY,
     RESERVOIR,
     list_snapshots,
     load_config,
@@ -178,6 +179,7 @@ def test_an_interrupted_mixed_run_continues_with_its_member(cartpole_run, tmp_pa
     with pytest.raises(Interrupt):
         train(config, run_dir, on_snapshot=stop_after_second)
     assert [r["algo"] for r in list_snapshots(run_dir)] == ["a2c", "acer"]
+    assert not (snapshot_dir(run_dir, 2) / REPLAY).exists()  # a finished member never resumes
     train(load_config(run_dir), run_dir, resume=True)
     records = list_snapshots(run_dir)
     assert [r["algo"] for r in records] == ["a2c", "acer", "acktr"]
