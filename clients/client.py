@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import httpx
@@ -23,7 +22,12 @@ import numpy as np
 
 from clients.codec import CODECS, Codec, check_codec, decode_response, encode
 
+# The answers and the options are the core's, so the in-process ensemble and the server agree.
+from seerl.served import ActBatchResult, ActOptions, ActResult, act_options
+
 if TYPE_CHECKING:
+    from typing import Unpack
+
     from clients.session import ActSession, AsyncActSession
 
 RETRY_STATUS = 503
@@ -43,30 +47,6 @@ class SeerlUnavailable(SeerlError):
     """No answer after every retry: connection refused, timed out, or 503 throughout."""
 
 
-@dataclass(frozen=True)
-class ActResult:
-    """The answer to one observation."""
-
-    action: np.ndarray  # action_shape float32, or a 0-d int64 for discrete actions
-    strategy: str
-    members: list[int]  # the member indices that were aggregated
-    agreement: float  # in [0, 1], see docs/architecture.md
-    member_actions: np.ndarray | None  # (m, *action_shape) when return_members was asked
-    bundle: str  # the bundle id that answered
-
-
-@dataclass(frozen=True)
-class ActBatchResult:
-    """The answer to a batch of N observations."""
-
-    actions: np.ndarray  # (N, *action_shape) float32, or (N,) int64
-    strategy: str
-    members: list[int]
-    agreement: np.ndarray  # (N,) float64
-    member_actions: np.ndarray | None  # (m, N, *action_shape) when asked
-    bundle: str
-
-
 def _as_actions(value: Any) -> np.ndarray:
     array = np.asarray(value)
     if np.issubdtype(array.dtype, np.integer):
@@ -74,28 +54,25 @@ def _as_actions(value: Any) -> np.ndarray:
     return array.astype(np.float32)
 
 
-def act_body(
-    key: str,
-    observation: Any,
-    *,
-    strategy: str | None = None,
-    params: dict | None = None,
-    members: Sequence[int] | None = None,
-    deterministic: bool = True,
-    seed: int | None = None,
-    return_members: bool = False,
-) -> dict:
-    """The /act request body; ``key`` is ``"observation"`` or ``"observations"``."""
-    body: dict[str, Any] = {key: np.asarray(observation), "deterministic": bool(deterministic)}
-    if strategy is not None:
-        body["strategy"] = strategy
-    if params:
-        body["params"] = dict(params)
-    if members is not None:
-        body["members"] = [int(k) for k in members]
-    if seed is not None:
-        body["seed"] = int(seed)
-    if return_members:
+def act_body(key: str, observation: Any, **opts: Unpack[ActOptions]) -> dict:
+    """The /act request body; ``key`` is ``"observation"`` or ``"observations"``.
+
+    An option left at its default is left out of the body, except ``deterministic``.
+    """
+    options = act_options(opts)
+    body: dict[str, Any] = {
+        key: np.asarray(observation),
+        "deterministic": bool(options["deterministic"]),
+    }
+    if options["strategy"] is not None:
+        body["strategy"] = options["strategy"]
+    if options["params"]:
+        body["params"] = dict(options["params"])
+    if options["members"] is not None:
+        body["members"] = [int(k) for k in options["members"]]
+    if options["seed"] is not None:
+        body["seed"] = int(options["seed"])
+    if options["return_members"]:
         body["return_members"] = True
     return body
 
@@ -266,13 +243,12 @@ class SeerlClient(_Base):
         """GET /info: bundle id, env spec, spaces, algorithm, loaded members, strategies."""
         return self._request("GET", "/info")
 
-    def act(self, observation: Any, **opts: Any) -> ActResult:
-        """POST /act for one observation; ``opts``: strategy, params, members, deterministic,
-        seed, return_members (see :func:`act_body`)."""
+    def act(self, observation: Any, **opts: Unpack[ActOptions]) -> ActResult:
+        """POST /act for one observation; ``opts``: :class:`seerl.served.ActOptions`."""
         payload = self._request("POST", "/act", act_body("observation", observation, **opts))
         return parse_act(payload, batched=False)  # type: ignore[return-value]
 
-    def act_batch(self, observations: Any, **opts: Any) -> ActBatchResult:
+    def act_batch(self, observations: Any, **opts: Unpack[ActOptions]) -> ActBatchResult:
         """POST /act for a batch (leading axis N); the same ``opts`` as :meth:`act`."""
         payload = self._request("POST", "/act", act_body("observations", observations, **opts))
         return parse_act(payload, batched=True)  # type: ignore[return-value]
@@ -341,11 +317,11 @@ class AsyncSeerlClient(_Base):
     async def info(self) -> dict:
         return await self._request("GET", "/info")
 
-    async def act(self, observation: Any, **opts: Any) -> ActResult:
+    async def act(self, observation: Any, **opts: Unpack[ActOptions]) -> ActResult:
         payload = await self._request("POST", "/act", act_body("observation", observation, **opts))
         return parse_act(payload, batched=False)  # type: ignore[return-value]
 
-    async def act_batch(self, observations: Any, **opts: Any) -> ActBatchResult:
+    async def act_batch(self, observations: Any, **opts: Unpack[ActOptions]) -> ActBatchResult:
         body = act_body("observations", observations, **opts)
         payload = await self._request("POST", "/act", body)
         return parse_act(payload, batched=True)  # type: ignore[return-value]

@@ -12,13 +12,16 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable, Sequence
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from clients.client import ActBatchResult, SeerlClient
+from clients.client import ActBatchResult, ActOptions, SeerlClient
 from clients.local import LocalEnsemble
 from seerl.spaces import BoxSpace, space_from_json
+
+if TYPE_CHECKING:
+    from typing import Unpack
 
 
 class Backend(Protocol):
@@ -26,17 +29,7 @@ class Backend(Protocol):
 
     def info(self) -> dict: ...
 
-    def act_batch(
-        self,
-        observations: Any,
-        *,
-        strategy: str | None = None,
-        params: dict | None = None,
-        members: Sequence[int] | None = None,
-        deterministic: bool = True,
-        seed: int | None = None,
-        return_members: bool = False,
-    ) -> ActBatchResult: ...
+    def act_batch(self, observations: Any, **opts: Unpack[ActOptions]) -> ActBatchResult: ...
 
 
 class EnsemblePolicy:
@@ -81,19 +74,19 @@ class EnsemblePolicy:
         shape = self._obs_space.shape if isinstance(self._obs_space, BoxSpace) else ()
         return tuple(obs.shape) == tuple(shape)
 
-    def act_batch(self, observations: Any, **opts: Any) -> ActBatchResult:
-        seed = opts.pop("seed", None)
-        if seed is None and self.seed is not None:
-            seed = self.seed + self._calls
+    def act_batch(self, observations: Any, **opts: Unpack[ActOptions]) -> ActBatchResult:
+        """The backend's answer with this policy's strategy, members, params and seed, unless
+        ``opts`` names them."""
+        request: ActOptions = {
+            "strategy": self.strategy,
+            "members": self.members,
+            "params": self.params,
+        }
+        request.update(opts)
+        if request.get("seed") is None and self.seed is not None:
+            request["seed"] = self.seed + self._calls
         self._calls += 1
-        return self.backend.act_batch(
-            observations,
-            strategy=opts.pop("strategy", self.strategy),
-            members=opts.pop("members", self.members),
-            params=opts.pop("params", self.params),
-            seed=seed,
-            **opts,
-        )
+        return self.backend.act_batch(observations, **request)
 
     def predict(
         self,

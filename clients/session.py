@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from clients.client import (
     API_KEY_HEADER,
     ActBatchResult,
+    ActOptions,
     ActResult,
     SeerlUnavailable,
     _Base,
@@ -14,6 +15,9 @@ from clients.client import (
     parse_act,
 )
 from clients.codec import decode, encode
+
+if TYPE_CHECKING:
+    from typing import Unpack
 
 
 def _ws_uri(client: _Base) -> tuple[str, dict[str, str]]:
@@ -59,10 +63,10 @@ class ActSession:
         """GET /info over the session's HTTP client (a sync client only)."""
         return self.client.info()  # type: ignore[attr-defined]
 
-    def act(self, observation: Any, **opts: Any) -> ActResult:
+    def act(self, observation: Any, **opts: Unpack[ActOptions]) -> ActResult:
         return self._roundtrip(act_body("observation", observation, **opts), False)  # type: ignore[return-value]
 
-    def act_batch(self, observations: Any, **opts: Any) -> ActBatchResult:
+    def act_batch(self, observations: Any, **opts: Unpack[ActOptions]) -> ActBatchResult:
         return self._roundtrip(act_body("observations", observations, **opts), True)  # type: ignore[return-value]
 
     def close(self) -> None:
@@ -109,10 +113,10 @@ class AsyncActSession:
             raise SeerlUnavailable(f"WebSocket closed by the server: {exc}") from exc
         return _answer(reply, batched)
 
-    async def act(self, observation: Any, **opts: Any) -> ActResult:
+    async def act(self, observation: Any, **opts: Unpack[ActOptions]) -> ActResult:
         return await self._roundtrip(act_body("observation", observation, **opts), False)  # type: ignore[return-value]
 
-    async def act_batch(self, observations: Any, **opts: Any) -> ActBatchResult:
+    async def act_batch(self, observations: Any, **opts: Unpack[ActOptions]) -> ActBatchResult:
         return await self._roundtrip(act_body("observations", observations, **opts), True)  # type: ignore[return-value]
 
     async def close(self) -> None:

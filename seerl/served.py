@@ -22,9 +22,9 @@ The default strategy follows one rule (:func:`resolve_default_strategy`):
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
@@ -35,12 +35,61 @@ from seerl.spaces import BoxSpace, Space, check_observations
 from seerl.strategies import STRATEGIES, strategies_for
 from seerl.strategies.checks import check_bounds
 
+if TYPE_CHECKING:
+    from typing import Unpack  # Python 3.11; only an annotation here, so 3.10 imports the module
+
 _RECORD_KEYS = ("index", "cycle", "step", "weight", "selected")
 
 
+class ActOptions(TypedDict, total=False):
+    """The options of an act request, the keys of ``POST /act`` besides the observations.
+
+    Every act method (``ServedEnsemble``, ``LocalEnsemble``, ``SeerlClient``, the WebSocket
+    sessions) takes them as keywords; :func:`act_options` fills in the defaults.
+    """
+
+    strategy: str | None  # None: the bundle's default strategy
+    params: dict[str, Any] | None  # the strategy's parameters, e.g. {"bins": 7}
+    members: Sequence[int] | None  # snapshot indices to aggregate; None: every loaded member
+    deterministic: bool  # each member's mode (True) or a sample of its policy
+    seed: int | None  # vote tie breaks and sampling
+    return_members: bool  # also answer each member's actions
+
+
+_ACT_DEFAULTS: ActOptions = {
+    "strategy": None,
+    "params": None,
+    "members": None,
+    "deterministic": True,
+    "seed": None,
+    "return_members": False,
+}
+
+
+def act_options(opts: Mapping[str, Any]) -> ActOptions:
+    """``opts`` with every option's default filled in; TypeError naming the valid ones for any
+    other keyword (a misspelt option must not be dropped silently)."""
+    unknown = sorted(set(opts) - set(_ACT_DEFAULTS))
+    if unknown:
+        raise TypeError(f"unknown act options {unknown}; valid: {list(_ACT_DEFAULTS)}")
+    return {**_ACT_DEFAULTS, **opts}  # type: ignore[typeddict-item]
+
+
 @dataclass(frozen=True)
-class ServedAnswer:
-    """The ensemble's answer to a batch of N observations (what ``POST /act`` returns)."""
+class ActResult:
+    """The answer to one observation."""
+
+    action: np.ndarray  # action_shape float32, or a 0-d int64 for discrete actions
+    strategy: str
+    members: list[int]  # the snapshot indices that were aggregated
+    agreement: float  # in [0, 1], see docs/architecture.md
+    member_actions: np.ndarray | None  # (m, *action_shape) when return_members was asked
+    bundle: str  # the bundle id that answered
+
+
+@dataclass(frozen=True)
+class ActBatchResult:
+    """The answer to a batch of N observations (what ``POST /act`` returns)."""
 
     actions: np.ndarray  # (N,) int64 or (N, *action_shape) float32
     strategy: str
@@ -48,6 +97,22 @@ class ServedAnswer:
     agreement: np.ndarray  # (N,) float64 in [0, 1]
     member_actions: np.ndarray | None  # (m, N, ...) when asked
     bundle: str  # the bundle id that answered
+
+    def single(self) -> ActResult:
+        """The answer to a batch of one observation, without the batch axis."""
+        if len(self.actions) != 1:
+            raise ValueError(f"single() needs a batch of 1 observation, got {len(self.actions)}")
+        return ActResult(
+            action=self.actions[0, ...],
+            strategy=self.strategy,
+            members=self.members,
+            agreement=float(self.agreement[0]),
+            member_actions=None if self.member_actions is None else self.member_actions[:, 0],
+            bundle=self.bundle,
+        )
+
+
+ServedAnswer = ActBatchResult  # the answer's former name, kept for callers of seerl.served
 
 
 def resolve_default_strategy(
@@ -224,46 +289,38 @@ class ServedEnsemble:
             checked_bounds=self.flat_bounds,
         )
 
-    def act_batch(
-        self,
-        observations: Any,
-        *,
-        strategy: str | None = None,
-        params: dict | None = None,
-        members: Sequence[int] | None = None,
-        deterministic: bool = True,
-        seed: int | None = None,
-        return_members: bool = False,
-    ) -> ServedAnswer:
-        """The ensemble's actions for a batch (N, *obs_shape); arguments as ``POST /act``.
+    def act_batch(self, observations: Any, **opts: Unpack[ActOptions]) -> ActBatchResult:
+        """The ensemble's actions for a batch (N, *obs_shape); options as ``POST /act``.
 
-        Raises ``ValueError`` saying what was expected for anything that does not fit.
+        Raises ``ValueError`` saying what was expected for anything that does not fit, and
+        ``TypeError`` for an option that does not exist (:func:`act_options`).
         """
-        name = self.strategy(strategy)
+        options = act_options(opts)
+        name = self.strategy(options["strategy"])
         obs = check_observations(observations, self.observation_space, batched=True)
-        rows, used = self.rows(members)
+        rows, used = self.rows(options["members"])
         actions, agreement, member_actions = self.combine(
             self.forward(obs),
             strategy=name,
             rows=rows,
-            params=params,
-            deterministic=deterministic,
-            seed=seed,
+            params=options["params"],
+            deterministic=options["deterministic"],
+            seed=options["seed"],
         )
-        return ServedAnswer(
+        return ActBatchResult(
             actions=actions.astype(np.int64 if self.kind == "discrete" else np.float32),
             strategy=name,
             members=used,
             agreement=np.asarray(agreement, dtype=np.float64),
-            member_actions=member_actions if return_members else None,
+            member_actions=member_actions if options["return_members"] else None,
             bundle=self.id,
         )
 
-    def act(self, observation: Any, **opts: Any) -> ServedAnswer:
-        """One observation; the options of :meth:`act_batch`; fields keep the batch axis N=1."""
+    def act(self, observation: Any, **opts: Unpack[ActOptions]) -> ActResult:
+        """One observation (no batch axis); the options of :meth:`act_batch`."""
         # Checked as one observation first, so a batch passed here is told to use act_batch.
         check_observations(observation, self.observation_space, batched=False)
-        return self.act_batch(np.asarray(observation)[None], **opts)
+        return self.act_batch(np.asarray(observation)[None], **opts).single()
 
     def info(self) -> dict[str, Any]:
         """What ``GET /info`` answers (less the server's limits), plus ``all_members``: every

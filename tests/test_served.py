@@ -16,6 +16,7 @@ import httpx
 import numpy as np
 import pytest
 
+from clients.client import ActBatchResult, ActResult
 from clients.local import LocalEnsemble
 from seerl.embedded import embedded_bundle
 from seerl.served import ServedEnsemble
@@ -79,9 +80,9 @@ def test_act_one_observation_equals_the_servers_act(served_live) -> None:
     obs = _observations(served, 1, seed=5)[0]
     body = httpx.post(f"{server.url}/act", json={"observation": obs.tolist()}).json()
     mine = served.act(obs)
-    assert mine.actions.shape[0] == 1
-    np.testing.assert_array_equal(mine.actions[0], np.asarray(body["action"], mine.actions.dtype))
-    assert float(mine.agreement[0]) == body["agreement"]
+    assert mine.action.shape == tuple(served.action_space.shape)  # no batch axis
+    np.testing.assert_array_equal(mine.action, np.asarray(body["action"], mine.action.dtype))
+    assert mine.agreement == body["agreement"]
     with pytest.raises(ValueError, match="observation"):
         served.act(_observations(served, 2, seed=0))  # a batch: act_batch is the way
 
@@ -112,8 +113,10 @@ def test_local_ensemble_is_the_served_ensemble(name: str) -> None:
         np.testing.assert_array_equal(mine.agreement, theirs.agreement)
         assert (mine.strategy, mine.members) == (theirs.strategy, theirs.members)
     one = local.act(obs[0], seed=2, deterministic=False)
+    assert isinstance(one, ActResult)  # the clients' result types are the core's
+    assert isinstance(local.act_batch(obs), ActBatchResult)
     np.testing.assert_array_equal(
-        one.action, served.act(obs[0], seed=2, deterministic=False).actions[0]
+        one.action, served.act(obs[0], seed=2, deterministic=False).action
     )
 
 

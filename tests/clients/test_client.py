@@ -134,6 +134,25 @@ def test_act_given_a_batch_points_to_act_batch(local: LocalEnsemble) -> None:
     assert "act_batch" not in str(err.value) and "expected (3,)" in str(err.value)
 
 
+def test_an_unknown_option_is_refused_naming_the_valid_ones(local: LocalEnsemble) -> None:
+    calls: list[httpx.Request] = []
+    client = SeerlClient(URL, transport=httpx.MockTransport(fake_server(local, calls)))
+    async_client = AsyncSeerlClient(URL, transport=httpx.MockTransport(fake_server(local, calls)))
+    obs = np.zeros(3, np.float32)
+    names = "'strategy', 'params', 'members', 'deterministic', 'seed', 'return_members'"
+    valid = rf"\['stratgy'\]; valid: \[{names}\]"
+    for act in (local.act, client.act):
+        with pytest.raises(TypeError, match=valid):
+            act(obs, stratgy="average")  # a misspelt option is not dropped silently
+    for act_batch in (local.act_batch, client.act_batch):
+        with pytest.raises(TypeError, match=valid):
+            act_batch(obs[None], stratgy="average")
+    with pytest.raises(TypeError, match=valid):
+        asyncio.run(async_client.act(obs, stratgy="average"))
+    assert calls == []  # refused before any request
+    assert client.act(obs, strategy="average").strategy == "average"  # the right name still works
+
+
 def test_503_is_retried_and_honours_retry_after(local: LocalEnsemble) -> None:
     calls: list[httpx.Request] = []
     transport = httpx.MockTransport(fake_server(local, calls, fail_first=2))
