@@ -112,9 +112,6 @@ class ActBatchResult:
         )
 
 
-ServedAnswer = ActBatchResult  # the answer's former name, kept for callers of seerl.served
-
-
 def resolve_default_strategy(
     kind: str, manifest_default: Any, strategy: str | None
 ) -> tuple[str, str | None]:

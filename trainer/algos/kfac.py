@@ -222,7 +222,7 @@ class KFACOptimizer(torch.optim.Optimizer):
     def step(self, closure=None):
         group = self.param_groups[0]
         lr = group["lr"]
-        meta = self.state["kfac"]
+        meta = self.state["kfac"]  # type: ignore[index]
         refresh = meta["steps"] % group["inverse_every"] == 0
         updates: dict[Tensor, Tensor] = {}
         for layer in self.layers:
@@ -236,7 +236,11 @@ class KFACOptimizer(torch.optim.Optimizer):
             if p.grad is not None and p not in updates:
                 updates[p] = p.grad.clone()
         # Wu et al. 2017, Sec. 3.1: v.g estimates g^T F^-1 g, the quadratic KL of the step lr v
-        vg = sum((updates[p] * p.grad).sum() for p in updates) * lr**2
+        vg = torch.zeros(())
+        for p, u in updates.items():
+            assert p.grad is not None  # every update comes from a gradient
+            vg = vg + (u * p.grad).sum()
+        vg = vg * lr**2
         kl_clip = group["kl_clip"]
         if group["scale_trust_region"]:
             kl_clip = kl_clip * (lr / group["lr_ref"]) ** 2
