@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -37,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from seerl.atomic import write_text_atomic  # noqa: E402
 from seerl.bundle import load_bundle  # noqa: E402
 from seerl.combine import MemberOutputs, combine, member_outputs  # noqa: E402
 from seerl.ensemble import action_kind  # noqa: E402
@@ -237,6 +237,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--max-episode-steps", type=int, default=None, help="cap per episode")
     parser.add_argument("--force", action="store_true", help="re-evaluate runs already written")
+    parser.add_argument(
+        "--reselect",
+        action="store_true",
+        help="only recompute the --selectors picks of runs already evaluated (no env steps)",
+    )
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     runs = find_runs(args.roots)
@@ -244,6 +249,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"no finished run (done.json) under {[str(r) for r in args.roots]}")
     for run_dir in runs:
         target = args.out / f"{run_dir.name}.json"
+        if target.is_file() and args.reselect:
+            doc = json.loads(target.read_text())
+            if args.selectors and len(doc["members"]) > 1:
+                doc["selectors"] = selector_choices(run_dir, args.selectors.split(","))
+                write_text_atomic(target, json.dumps(doc, indent=1) + "\n")
+                picks = {k: v["chosen"] for k, v in doc["selectors"].items() if k[0] != "_"}
+                print(f"{run_dir.name}: reselected {picks}", flush=True)
+            continue
         if target.is_file() and not args.force:
             print(f"{run_dir.name}: already evaluated ({target})", flush=True)
             continue
@@ -267,9 +280,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.selectors and len(doc["members"]) > 1:  # a single policy has nothing to select
             doc["selectors"] = selector_choices(run_dir, args.selectors.split(","))
         doc["eval_seconds"] = time.monotonic() - start
-        tmp = target.with_name(f".{target.name}.tmp")
-        tmp.write_text(json.dumps(doc, indent=1) + "\n")
-        os.replace(tmp, target)
+        write_text_atomic(target, json.dumps(doc, indent=1) + "\n")
         best = max((v, k) for k, v in doc["mean"].items() if k.startswith("member/"))
         ens = {k: round(v, 1) for k, v in doc["mean"].items() if k.startswith("ensemble/")}
         print(

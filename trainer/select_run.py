@@ -58,6 +58,11 @@ def _box_bounds(action_space: Any) -> tuple[np.ndarray | None, np.ndarray | None
     return np.asarray(action_space.low), np.asarray(action_space.high), False
 
 
+def run_seed(config: Any, seed: int | None) -> int:
+    """The selection seed: ``seed``, or the run's own seed when None."""
+    return int(config.seed) if seed is None else int(seed)
+
+
 def run_selection(
     run_dir: str | os.PathLike,
     *,
@@ -65,12 +70,16 @@ def run_selection(
     selector: str | None = None,
     beta: float = 1.0,
     strategy: str | None = None,
-    seed: int = 0,
+    seed: int | None = None,
     t_err: float | None = None,
     epsilon: float | None = None,
     progress: bool = True,
 ) -> tuple[SelectionResult, list[dict], Any]:
-    """Evaluate every snapshot of a run and select; returns (result, snapshot records, config)."""
+    """Evaluate every snapshot of a run and select; returns (result, snapshot records, config).
+
+    ``seed`` (default: the run's own seed) seeds a_e's vote ties, SAC's sampled actions and the
+    random selector, so runs of different seeds draw different random subsets.
+    """
     from trainer.error_terms import evaluate_snapshot  # torch + SB3: only when selection runs
     from trainer.run import (
         TRANSITIONS,
@@ -83,6 +92,7 @@ def run_selection(
 
     run_dir = Path(run_dir)
     config = load_config(run_dir)
+    seed = run_seed(config, seed)
     m = config.members if members is None else int(members)
     selector = config.selector if selector is None else selector
     epsilon = config.epsilon if epsilon is None else check_epsilon(epsilon)
@@ -144,7 +154,7 @@ def select_and_export(
     beta: float = 1.0,
     out_dir: str | os.PathLike | None = None,
     strategy: str | None = None,
-    seed: int = 0,
+    seed: int | None = None,
     t_err: float | None = None,
     epsilon: float | None = None,
     progress: bool = True,
@@ -158,7 +168,8 @@ def select_and_export(
         beta: diversity weight of Eq. 10, in [0, 10].
         out_dir: bundle directory; default RUN_DIR/bundle (replaced atomically).
         strategy: ensemble strategy for a_e and the bundle's default strategy.
-        seed: seeds a_e's vote ties, SAC's sampled actions and the random selector.
+        seed: seeds a_e's vote ties, SAC's sampled actions and the random selector (default:
+            the run's seed).
         t_err: Eq. 4's threshold (default: median |L'| over members and states).
         epsilon: Eq. 4's match radius on actions rescaled to [-1, 1] per dimension (default:
             the run's ``epsilon``, 0.01 unless changed).
@@ -198,7 +209,7 @@ def select_and_export(
         env_id=config.env_id,
         snapshots=indices,
         chosen=[indices[p] for p in result.chosen],
-        seed=seed,
+        seed=run_seed(config, seed),
     )
     return write_run_bundle(
         run_dir,
@@ -240,8 +251,9 @@ def build_parser(command: str = "select") -> argparse.ArgumentParser:
         "majority_vote for discrete, average for continuous actions)",
     )  # fmt: skip
     parser.add_argument(
-        "--seed", type=int, default=0, help="seed of vote ties, SAC's sampled actions and 'random'"
-    )
+        "--seed", type=int, default=None,
+        help="seed of vote ties, SAC's sampled actions and 'random' (default: the run's seed)",
+    )  # fmt: skip
     parser.add_argument(
         "--t-err", type=float, default=None,
         help="T_err of Eq. 4 (default: the median |L'| over members and states)",

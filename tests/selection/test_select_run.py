@@ -317,3 +317,25 @@ def test_each_member_is_evaluated_with_its_own_learner(a2c_run: Path, tmp_path: 
     record_file.write_text(json.dumps({**record, "algo": "no-such-learner"}))
     with pytest.raises(ValueError, match="unknown algorithm 'no-such-learner'"):
         select_and_export(run_dir, out_dir=tmp_path / "b", progress=False)
+
+
+def test_random_draws_from_the_run_seed(a2c_run: Path, tmp_path: Path) -> None:
+    """Without --seed the random selector draws from the run's own seed: runs of other seeds
+    pick other subsets, and an explicit --seed still wins."""
+    from trainer.select_run import run_selection
+
+    run = copy_run(a2c_run, tmp_path)
+    config_path = run / "config.json"
+    config = json.loads(config_path.read_text())
+    picks = {}
+    for seed in range(6):
+        config_path.write_text(json.dumps({**config, "seed": seed}))
+        result, _, _ = run_selection(run, members=2, selector="random", progress=False)
+        explicit, _, _ = run_selection(run, members=2, selector="random", seed=seed,
+                                       progress=False)  # fmt: skip
+        assert result.chosen == explicit.chosen
+        picks[seed] = tuple(result.chosen)
+    assert len(set(picks.values())) > 1, picks
+    out = select_and_export(run, members=2, selector="random", out_dir=tmp_path / "b",
+                            progress=False)  # fmt: skip
+    assert json.loads((out / "selection.json").read_text())["seed"] == 5  # the run's, recorded
