@@ -30,6 +30,7 @@ from loadgen import Server  # noqa: E402
 from clients.client import SeerlClient  # noqa: E402
 from clients.envs import make_checked_env  # noqa: E402
 from clients.local import LocalEnsemble  # noqa: E402
+from seerl.atomic import write_text_atomic  # noqa: E402
 
 
 def _loop(act, env, steps: int, seed: int) -> tuple[float, float]:
@@ -127,10 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"{args.bundle}: not a bundle (no manifest.json)")
     result = run(args.bundle, args.steps, args.repeats, args.strategy)
     print(table(result))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(f".{args.out.name}.tmp")
-    tmp.write_text(json.dumps(result, indent=1) + "\n")
-    os.replace(tmp, args.out)
+    write_text_atomic(args.out, json.dumps(result, indent=1) + "\n")
     return 0
 
 

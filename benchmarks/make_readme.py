@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any
+
+from seerl.atomic import write_text_atomic
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -250,9 +251,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{README} is out of date: run benchmarks/make_readme.py", file=sys.stderr)
             return 1
         return 0
-    tmp = README.with_name(f".{README.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, README)
+    write_text_atomic(README, text)
     print(f"wrote {README}")
     return 0
 

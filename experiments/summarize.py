@@ -21,11 +21,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import statistics
 from pathlib import Path
 
 import numpy as np
+
+from seerl.atomic import write_text_atomic
 
 
 def t_interval(values: list[float]) -> tuple[float, float] | None:
@@ -262,9 +263,7 @@ def main(argv: list[str] | None = None) -> int:
         ("summary.json", json.dumps(summary, indent=1) + "\n"),
         ("summary.md", markdown(summary)),
     ):
-        tmp = args.out / f".{name}.tmp"
-        tmp.write_text(text)
-        os.replace(tmp, args.out / name)
+        write_text_atomic(args.out / name, text)
     plot_returns(summary, args.out / "returns.png")
     plot_kl(docs, args.out / "kl.png")
     print(markdown(summary))

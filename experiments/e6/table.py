@@ -10,8 +10,8 @@ ensemble (majority vote), the best member and the last snapshot, with the sample
 
 from __future__ import annotations
 
+import argparse
 import json
-import os
 import statistics
 import sys
 from pathlib import Path
@@ -20,6 +20,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from summarize import load_results, policy_values  # noqa: E402
+
+from seerl.atomic import write_text_atomic  # noqa: E402
 
 SETTINGS = [  # (label, axis, value, results directory)
     ("M = 3", "M", 3, "e6-m3"),
@@ -44,7 +46,11 @@ def runs_of(directory: str | None, seeds: set[int]) -> list[dict]:
     return [d for d in docs if d["spec"]["seed"] in seeds]
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    argparse.ArgumentParser(
+        description="E6's table and figure from experiments/e6/results and E1's default runs: "
+        "writes experiments/e6/summary.md, summary.json and ablations.png"
+    ).parse_args(argv)
     seeds = {0, 1, 2}
     rows = []
     for label, axis, value, directory in SETTINGS:
@@ -77,9 +83,7 @@ def main() -> int:
         lines.append(f"| {row['setting']} | {seeds_text} | " + " | ".join(cells) + " |")
     table = "\n".join(lines) + "\n"
     for name, text in (("summary.md", table), ("summary.json", json.dumps(rows, indent=1) + "\n")):
-        tmp = HERE / f".{name}.tmp"
-        tmp.write_text(text)
-        os.replace(tmp, HERE / name)
+        write_text_atomic(HERE / name, text)
     plot(rows, HERE / "ablations.png")
     print(table)
     return 0
