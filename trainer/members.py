@@ -10,7 +10,8 @@ offered to the run's one reservoir. What a baseline chooses per member is a :cla
   :func:`trainer.seeds.member_seed`, the rate its learner ended at, the replay buffer of an
   off-policy learner kept.
 - B2 (``mixed``, :func:`trainer.mixed.mixed_member`): the member's own learner and preset, its
-  seed resolved with the config, its preset's rate, its ``algo`` in the record, no replay buffer.
+  seed resolved with the config, the rate its learner ended at, its ``algo`` in the record, no
+  replay buffer.
 
 Resume: every input of member k is a pure function of (config, k), so a run interrupted after
 member k goes on with member k + 1 exactly as without the stop.

@@ -33,7 +33,7 @@ from seerl.envspec import make_env
 from trainer.config import TrainConfig
 from trainer.envs import default_env_spec, env_family
 from trainer.learners import ALGOS, check_algo_fits, get_algo
-from trainer.members import Member
+from trainer.members import Member, final_rate
 from trainer.presets import merge
 from trainer.seeds import member_seeds
 from trainer.train import cycle_ends, resolve_config
@@ -270,15 +270,14 @@ def algorithm_manifest(config: TrainConfig) -> dict:
 
 def mixed_member(config: TrainConfig, k: int) -> Member:
     """Member k of a B2 run for :func:`trainer.members.train_members`: its own learner, preset
-    and seed (resolved with the config), its preset's rate in its record, which names its learner.
+    and seed (resolved with the config); its record names its learner and, as B1's, keeps the
+    rate its learner ended at.
     """
     member = member_config(config, k)
-    preset_rate = member.lr_max
-    assert preset_rate is not None  # member_config sets each learner's preset rate
     return Member(
         config=member,
         seed=member.seed,
-        record_lr=lambda _model: preset_rate,
+        record_lr=final_rate,
         save_replay=False,  # a finished member never resumes: its buffer is not needed
         fields={"algo": member.algo},
     )

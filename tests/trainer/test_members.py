@@ -1,8 +1,8 @@
 """The loop of independent members shared by B1 (``independent``) and B2 (``mixed``): what each
 member's snapshot record keeps, and which members keep their replay buffer, on tiny CartPole runs.
 
-A linear-decay preset tells the two records' ``lr`` apart: B1 records the rate its learner ended
-at, B2 the member's preset rate alpha_0.
+Both record the rate each member's learner ended at (a linear-decay preset ends at 0, not at its
+alpha_0).
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def test_b1_off_policy_members_keep_their_replay_buffer(tmp_path):
 
 def test_b2_records(tmp_path):
     """Member k: index k - 1, cycle k, the run's env step at its end, its learner, its spawned
-    seed, and its preset's rate alpha_0 (even where the preset decays it)."""
+    seed, and the rate its learner ended at (0 where the preset decays linearly)."""
     settings = {
         "policy_kwargs": {"net_arch": [16, 16]},
         "reservoir_size": 50,
@@ -75,6 +75,6 @@ def test_b2_records(tmp_path):
     assert [r["seed"] for r in records] == member_seeds(3, 3)
     assert [r["baseline"] for r in records] == ["mixed"] * 3
     preset = [member_config(config, k).lr_max for k in (1, 2, 3)]
-    assert [r["lr"] for r in records] == preset
     assert preset[0] == pytest.approx(7e-4) and preset[2] == pytest.approx(0.25)
-    assert optimizer_rate(run_dir, 1) == 0.0  # the learner did decay
+    assert [r["lr"] for r in records] == [optimizer_rate(run_dir, k) for k in (1, 2, 3)]
+    assert records[0]["lr"] == records[1]["lr"] == 0.0  # a2c's linear preset decayed to 0
