@@ -33,9 +33,10 @@ def free_port() -> int:
 class ServerProcess:
     """``python -m seerl.cli serve BUNDLE ARGS`` on 127.0.0.1, started and ready on construction.
 
-    ``env`` adds to the environment (``SEERL_*`` variables of the calling shell are dropped, so a
-    developer's settings never leak into a test); ``log_dir`` holds the log (a fresh temporary
-    directory when None). Usable as a context manager.
+    ``env`` adds to the environment (variables of the calling shell starting with one of
+    ``drop_env``, ``SEERL_*`` by default, are dropped, so a developer's settings never leak into
+    a test); ``log_dir`` holds the log (a fresh temporary directory when None); ``quiet`` turns
+    the access log off and logs warnings only. Usable as a context manager.
     """
 
     def __init__(
@@ -45,6 +46,8 @@ class ServerProcess:
         log_dir: Path | None = None,
         env: dict[str, str] | None = None,
         ready_timeout_s: float = 60.0,
+        quiet: bool = True,
+        drop_env: tuple[str, ...] = ("SEERL_",),
     ) -> None:
         self.port = free_port()
         self.url = f"http://{HOST}:{self.port}"
@@ -52,8 +55,10 @@ class ServerProcess:
         self.log_path = log_dir / f"serve-{self.port}.log"
         # no --host: the server's default is 127.0.0.1 (tests/reliability/test_auth.py checks it)
         cmd = [sys.executable, "-m", "seerl.cli", "serve", str(bundle), "--port", str(self.port)]
-        cmd += ["--no-access-log", "--log-level", "warning", *args]
-        child_env = {k: v for k, v in os.environ.items() if not k.startswith("SEERL_")}
+        if quiet:
+            cmd += ["--no-access-log", "--log-level", "warning"]
+        cmd += list(args)
+        child_env = {k: v for k, v in os.environ.items() if not k.startswith(drop_env)}
         child_env["PYTHONPATH"] = str(REPO)
         child_env["PYTHONUNBUFFERED"] = "1"
         child_env.update(env or {})

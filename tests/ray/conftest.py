@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import os
 import re
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
-import httpx
 import pytest
+
+from tests.servers import ServerProcess
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -37,50 +34,27 @@ def ray_env() -> dict[str, str]:
     return env
 
 
-class RayServer:
-    """``seerl serve BUNDLE --ray --replicas N`` in a subprocess; output goes to a file."""
+class RayServer(ServerProcess):
+    """``seerl serve BUNDLE --ray --replicas N`` in a subprocess (the suites' one launcher), its
+    access log kept: the replicas' request lines tell which replica answered."""
 
-    def __init__(self, bundle: Path, log: Path, *args: str, replicas: int = 2) -> None:
-        from tests.server.conftest import free_port
-
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.log = log
-        cmd = [sys.executable, "-m", "seerl.cli", "serve", str(bundle), "--ray"]
-        cmd += ["--replicas", str(replicas), "--port", str(self.port), *args]
-        self._out = log.open("wb")
-        self.proc = subprocess.Popen(
-            cmd, cwd=REPO, env=ray_env(), stdout=self._out, stderr=subprocess.STDOUT
+    def __init__(self, bundle: Path, log_dir: Path, *args: str, replicas: int = 2) -> None:
+        super().__init__(
+            bundle,
+            "--ray",
+            "--replicas",
+            str(replicas),
+            *args,
+            log_dir=log_dir,
+            env={k: v for k, v in ray_env().items() if k.startswith("RAY_")},
+            ready_timeout_s=START_TIMEOUT_S,
+            quiet=False,
+            drop_env=("SEERL_", "RAY_"),
         )
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited {self.proc.returncode}: {self.output()[-3000:]}")
-            try:
-                if httpx.get(f"{self.url}/readyz", timeout=2).status_code == 200:
-                    return
-            except httpx.TransportError:
-                pass
-            time.sleep(0.5)
-        self.stop()
-        raise RuntimeError(f"not ready in {START_TIMEOUT_S} s: {self.output()[-3000:]}")
-
-    def output(self) -> str:
-        if not self._out.closed:
-            self._out.flush()
-        return self.log.read_text(errors="replace")
 
     def replica_pids(self) -> set[str]:
         """Replica processes that logged a request (Ray prefixes their lines with the pid)."""
         return set(re.findall(r"ServeReplica:seerl:SeerlServer pid=(\d+)", self.output()))
 
-    def stop(self, timeout: float = 60) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=10)
-        self._out.close()
-        return self.proc.returncode
+    def stop(self, timeout_s: float = 60.0) -> int:
+        return super().stop(timeout_s)  # Ray stops its replicas first

@@ -34,8 +34,7 @@ def bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def server(bundle, tmp_path_factory) -> Iterator[RayServer]:
-    log = tmp_path_factory.mktemp("ray-serve") / "serve.log"
-    srv = RayServer(bundle, log, replicas=2)
+    srv = RayServer(bundle, tmp_path_factory.mktemp("ray-serve"), replicas=2)
     try:
         yield srv
     finally:
