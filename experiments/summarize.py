@@ -203,21 +203,28 @@ def plot_returns(summary: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     rows = summary["returns"]
-    fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(rows)), 4.5))
-    labels = [f"{r['method']}\n{r['policy'].replace('ensemble/', '')}" for r in rows]
-    means = [r["mean"] for r in rows]
-    err = [
-        [r["mean"] - r["ci95"][0] if r["ci95"] else 0 for r in rows],
-        [r["ci95"][1] - r["mean"] if r["ci95"] else 0 for r in rows],
-    ]
-    colors = [f"C{sorted({x['method'] for x in rows}).index(r['method'])}" for r in rows]
-    ax.bar(range(len(rows)), means, yerr=err, color=colors, capsize=3)
-    for i, r in enumerate(rows):
-        ax.scatter([i] * r["n"], r["per_seed"], color="k", s=8, zorder=3)
-    ax.set_xticks(range(len(rows)), labels, rotation=90, fontsize=7)
-    ax.set_ylabel("return (95 % CI; dots: seeds)")
     envs = sorted({r["env"] for r in rows})
-    ax.set_title(", ".join(envs))
+    methods = sorted({r["method"] for r in rows})
+    per_env = [[r for r in rows if r["env"] == env] for env in envs]  # one panel per env
+    widths = [max(3.0, 0.45 * len(p)) for p in per_env]
+    fig, axes = plt.subplots(
+        1, len(envs), figsize=(sum(widths) + 1, 4.5), squeeze=False,
+        gridspec_kw={"width_ratios": widths},
+    )  # fmt: skip
+    for ax, env, panel in zip(axes[0], envs, per_env, strict=True):
+        labels = [f"{r['method']}\n{r['policy'].replace('ensemble/', '')}" for r in panel]
+        means = [r["mean"] for r in panel]
+        err = [
+            [r["mean"] - r["ci95"][0] if r["ci95"] else 0 for r in panel],
+            [r["ci95"][1] - r["mean"] if r["ci95"] else 0 for r in panel],
+        ]
+        colors = [f"C{methods.index(r['method'])}" for r in panel]
+        ax.bar(range(len(panel)), means, yerr=err, color=colors, capsize=3)
+        for i, r in enumerate(panel):
+            ax.scatter([i] * r["n"], r["per_seed"], color="k", s=8, zorder=3)
+        ax.set_xticks(range(len(panel)), labels, rotation=90, fontsize=7)
+        ax.set_title(env)
+    axes[0][0].set_ylabel("return (95 % CI; dots: seeds)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -229,11 +236,13 @@ def plot_kl(docs: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    firsts: dict[str, dict] = {}
+    firsts: dict[str, dict] = {}  # the first seed of each (env, method) with snapshots
+    envs = {d["spec"]["env_id"] for d in docs}
     for d in sorted(docs, key=lambda d: d["spec"]["seed"]):
         method = d["spec"]["method"]
-        if d.get("kl_mean") and len(d["members"]) > 1 and method not in firsts:
-            firsts[method] = d
+        key = method if len(envs) == 1 else f"{d['spec']['env_id']} {method}"
+        if d.get("kl_mean") and len(d["members"]) > 1 and key not in firsts:
+            firsts[key] = d
     if not firsts:
         return
     mats = {k: np.asarray(d["kl_mean"], dtype=float) for k, d in firsts.items()}
