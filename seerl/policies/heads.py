@@ -233,7 +233,7 @@ def _dueling_linears(spec: PolicySpec, in_dim: int, d: int) -> dict[str, tuple[i
 def _dueling(
     spec: PolicySpec, layers: HeadLayers, x: Tensor, bounds: Bounds, shape: tuple[int, ...]
 ) -> PolicyOutput:
-    depth = len(dueling_shape(spec)[1]) + 1
+    depth = len(spec.head_params.get("hidden", ())) + 1  # validated when the head was built
     value = _run_stream(layers, "value", depth, x)
     advantage = _run_stream(layers, "advantage", depth, x)
     return _greedy(dueling_q(value, advantage, layers.support))
