@@ -194,6 +194,10 @@ def selection_section() -> str:
     if data is None:
         return "\n".join(out) + "\n" + _missing("selection.json")
     out += [
+        "Each case's rows come from one run of the benchmark (`--cases` re-measures one case and "
+        "keeps the others), which times the selection and the training steps/s behind one cycle "
+        "side by side, so a loaded machine slows both.",
+        "",
         "| case | M | K | selection s | one training cycle s | share of a cycle |",
         "|---|---:|---:|---:|---:|---:|",
     ]

@@ -15,7 +15,8 @@ estimated from SB3's measured steps/s on the real env (HalfCheetah-v5, ALE/Pong-
 trainer's Atari wrappers) times the cycle length.
 
 Run: ``.venv/bin/python benchmarks/selection_bench.py [--k 10000] [--cases sac-halfcheetah]``.
-Writes ``benchmarks/results/selection.json`` and prints a markdown table.
+Writes ``benchmarks/results/selection.json`` (the rows of cases not run are kept) and prints a
+markdown table.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from seerl.atomic import write_text_atomic
 from seerl.envspec import make_env
 from trainer.envs import build_vec_env, default_env_spec
 from trainer.error_terms import evaluate_snapshot
@@ -178,8 +180,13 @@ def main() -> None:
         "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(),
         "torch": torch.__version__, "device": "cpu",
     }  # fmt: skip
+    # rows of cases not run this time are kept, so one case can be re-measured alone
+    kept = []
+    if args.out.exists():
+        kept = [r for r in json.loads(args.out.read_text())["rows"] if r["case"] not in args.cases]
+    rows = sorted(kept + rows, key=lambda r: (r["case"], r["M"]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"machine": machine, "rows": rows}, indent=2) + "\n")
+    write_text_atomic(args.out, json.dumps({"machine": machine, "rows": rows}, indent=2) + "\n")
     print(f"wrote {args.out}")
 
 
