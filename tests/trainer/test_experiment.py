@@ -122,3 +122,17 @@ def test_summary_is_mean_and_sample_std_over_seeds():
     assert [(r["method"], r["mean_return"]) for r in rows] == [("plain", 5.0), ("seerl", 15.0)]
     assert rows[1]["std_return"] == pytest.approx(7.0710678) and rows[0]["std_return"] == 0.0
     assert "| CartPole-v1 | ppo | seerl | 2 | 15.0 ± 7.1 |" in markdown_table(rows)
+
+
+EXPERIMENT_GRIDS = sorted((REPO / "experiments").glob("*/*.toml"))
+
+
+@pytest.mark.parametrize("path", EXPERIMENT_GRIDS, ids=lambda p: str(p.relative_to(REPO)))
+def test_every_experiment_grid_loads_and_names_itself_in_its_command(path):
+    grid = load_grid(path)
+    assert grid.runs, f"{path} expands to no run"
+    assert len({spec.name for spec in grid.runs}) == len(grid.runs)
+    # the reproduce command in the header must run this very file
+    relative = str(path.relative_to(REPO))
+    commands = [line for line in path.read_text().splitlines() if "seerl experiment" in line]
+    assert commands and all(relative in line for line in commands), commands
