@@ -150,9 +150,15 @@ def c51_q(logits: Tensor, support: Tensor) -> Tensor:
     return (probs * support).sum(-1)
 
 
+def _stream_hidden(spec: PolicySpec) -> list[int]:
+    """A dueling head's hidden widths per stream as the spec gives them (validated by
+    :func:`dueling_shape` when the head is built)."""
+    return spec.head_params.get("hidden", [])
+
+
 def dueling_shape(spec: PolicySpec) -> tuple[int, tuple[int, ...]]:
     """(atoms, each stream's hidden widths) of a dueling head, validated."""
-    atoms, hidden = spec.head_params.get("atoms", 1), spec.head_params.get("hidden", [])
+    atoms, hidden = spec.head_params.get("atoms", 1), _stream_hidden(spec)
     if isinstance(atoms, bool) or not isinstance(atoms, int) or atoms < 1:
         raise ValueError(f"a dueling head needs an integer atoms >= 1, got {atoms!r}")
     if not isinstance(hidden, (list, tuple)) or not all(
@@ -233,7 +239,7 @@ def _dueling_linears(spec: PolicySpec, in_dim: int, d: int) -> dict[str, tuple[i
 def _dueling(
     spec: PolicySpec, layers: HeadLayers, x: Tensor, bounds: Bounds, shape: tuple[int, ...]
 ) -> PolicyOutput:
-    depth = len(spec.head_params.get("hidden", ())) + 1  # validated when the head was built
+    depth = len(_stream_hidden(spec)) + 1
     value = _run_stream(layers, "value", depth, x)
     advantage = _run_stream(layers, "advantage", depth, x)
     return _greedy(dueling_q(value, advantage, layers.support))
