@@ -209,6 +209,32 @@ def selection_section() -> str:
     return "\n".join(out) + "\n"
 
 
+def decision_section() -> str:
+    data = _load("decision.json")
+    out = ["## Measured returns and the decision (`decision_cost.py`)", ""]
+    if data is None:
+        return "\n".join(out) + "\n" + _missing("decision.json")
+    out += [
+        "One real SEERL run per case with the shipped defaults (10 measuring episodes per "
+        "snapshot, 20 decision and 20 confirmation episodes), the costs read from what the run "
+        "records; the learner's own time is measured in the same process, so the shares compare "
+        "numbers taken side by side.",
+        "",
+        "| case | T | measuring: env steps, s | decision: candidates x D, env steps, s "
+        "| learning s | measuring / learning | decision / learning |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in data["rows"]:
+        out.append(
+            f"| {r['case']} | {r['timesteps']:,} | {r['measure_env_steps']:,}, "
+            f"{r['measure_s']:.1f} | {r['candidates']} x {r['decide_episodes']}, "
+            f"{r['decision_env_steps']:,}, {r['decision_s']:.1f} | {r['learn_s']:.1f} "
+            f"| {100 * r['measure_share_of_learning']:.1f} % "
+            f"| {100 * r['decision_share_of_learning']:.1f} % |"
+        )
+    return "\n".join(out) + "\n"
+
+
 def ray_section() -> str:
     data = _load("ray.json")
     out = ["## Ray Serve (`ray_bench.py`)", ""]
@@ -239,6 +265,7 @@ def render() -> str:
         client_loop_section(),
         training_section(),
         selection_section(),
+        decision_section(),
         ray_section(),
     ]
     return "\n".join(parts).rstrip() + "\n"

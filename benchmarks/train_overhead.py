@@ -89,9 +89,9 @@ def plain_run(config, *, cyclic: bool = False) -> tuple[float, float]:
         config.policy,
         venv,
         learning_rate=(
-            ProgressCyclicRate(config.lr_max, config.timesteps, config.cycles)
+            ProgressCyclicRate(config.alpha0, config.timesteps, config.cycles)
             if cyclic
-            else config.lr_max
+            else config.alpha0
         ),
         seed=config.seed,
         device="cpu",

@@ -2,23 +2,24 @@
 
 Episode ``i`` always starts from env seed ``seed + i`` whatever the strategy, so the strategies
 (and the references: each single member alone, and the last snapshot alone) are compared on the
-same starts. Requests carry a seed derived from the evaluation seed and the step count, so vote
-tie breaks are reproducible and a server and an in-process bundle give the same returns.
+same starts. The episodes are played by the core's one evaluator (``seerl.episodes.play``, the
+one the trainer's measured returns and decision use): requests carry a seed derived from the
+episode's reset seed and the step, so vote tie breaks are reproducible and a server, an
+in-process bundle and the trainer give the same returns on the same seeds.
 """
 
 from __future__ import annotations
 
 import datetime as dt
-import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 
-from clients.envs import env_spec_for, make_checked_vec_env
+from clients.envs import build_env, env_spec_for, make_checked_env
 from clients.remote import Backend
 from seerl import __version__
+from seerl.episodes import Candidate, Episodes, play
 
 EVAL_FORMAT = "seerl-evaluation/1"
 
@@ -41,41 +42,9 @@ class EvalConfig:
 @dataclass(frozen=True)
 class RowPlan:
     name: str  # the table label: a strategy name, "member 3" or "last snapshot (4)"
-    kind: str  # "strategy" | "member" | "last_snapshot"
-    strategy: str
+    kind: str  # "strategy" | "member" | "last_snapshot" | "default"
+    strategy: str | None  # None: the backend's default answer (with members None)
     members: list[int] | None
-
-
-@dataclass
-class EvalRow:
-    """The episodes of one strategy (or one reference)."""
-
-    plan: RowPlan
-    returns: list[float] = field(default_factory=list)
-    lengths: list[int] = field(default_factory=list)
-    agreements: list[float] = field(default_factory=list)  # per-episode mean agreement
-    actions: int = 0
-    seconds: float = 0.0
-    members_used: list[int] = field(default_factory=list)
-
-    def to_json(self) -> dict:
-        returns = np.asarray(self.returns, dtype=np.float64)
-        return {
-            "name": self.plan.name,
-            "kind": self.plan.kind,
-            "strategy": self.plan.strategy,
-            "members": self.members_used,
-            "returns": [float(r) for r in returns],
-            "lengths": [int(n) for n in self.lengths],
-            "agreements": [float(a) for a in self.agreements],
-            "mean_return": float(returns.mean()),
-            "std_return": float(returns.std()),
-            "mean_length": float(np.mean(self.lengths)),
-            "mean_agreement": float(np.mean(self.agreements)),
-            "actions": self.actions,
-            "seconds": self.seconds,
-            "actions_per_s": self.actions / self.seconds if self.seconds > 0 else 0.0,
-        }
 
 
 def _strategy_names(info: dict) -> list[str]:
@@ -99,6 +68,11 @@ def plan_rows(info: dict, config: EvalConfig) -> tuple[list[RowPlan], list[dict]
         raise ValueError(f"--members {members}: the loaded members are {loaded}")
     ensemble = None if config.members is None else members
     rows = [RowPlan(s, "strategy", s, ensemble) for s in names]
+    decision = info.get("decision") or {}
+    if config.references and config.members is None and decision.get("winner"):
+        # what POST /act answers when a request names neither strategy nor members
+        winner = decision["winner"].get("name")
+        rows.insert(0, RowPlan(f"default ({winner})", "default", None, None))
     skipped: list[dict] = []
     if not config.references:
         return rows, skipped
@@ -136,86 +110,35 @@ def plural(n: int, noun: str) -> str:
     return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
-def request_seed(seed: int, step: int) -> int:
-    """The per-request seed at step ``step`` of a row: reproducible, different at every step."""
-    return (seed * 1_000_003 + step) % 2**31
-
-
-def _idle_action(space: Any) -> np.ndarray:
-    """A valid action for an env slot with no episode left to run (its results are ignored)."""
-    if hasattr(space, "n"):
-        return np.asarray(0, dtype=np.int64)
-    return np.clip(np.zeros(space.shape, dtype=space.dtype), space.low, space.high)
-
-
-def run_row(backend: Backend, env: Any, plan: RowPlan, config: EvalConfig) -> EvalRow:
-    """``config.episodes`` episodes of one row on the vector env ``env`` (autoreset off)."""
-    from tqdm import tqdm
-
-    k_envs, n_episodes = env.num_envs, config.episodes
-    row = EvalRow(plan)
-    results: dict[int, tuple[float, int, float]] = {}
-    slot_episode = np.full(k_envs, -1)  # the episode index each slot runs, -1 when idle
-    ret, length, agree = np.zeros(k_envs), np.zeros(k_envs, dtype=np.int64), np.zeros(k_envs)
-    next_episode = 0
-
-    def assign(slots: np.ndarray) -> list[int | None]:
-        nonlocal next_episode
-        seeds: list[int | None] = [None] * k_envs
-        for i in np.flatnonzero(slots):
-            if next_episode < n_episodes:
-                slot_episode[i], seeds[i] = next_episode, config.seed + next_episode
-                next_episode += 1
-            else:
-                slot_episode[i] = -1
-            ret[i], length[i], agree[i] = 0.0, 0, 0.0
-        return seeds
-
-    obs, _ = env.reset(seed=assign(np.ones(k_envs, dtype=bool)))
-    idle = np.stack([_idle_action(env.single_action_space)] * k_envs)
-    bar = tqdm(
-        total=n_episodes, desc=plan.name, unit="ep", disable=not config.progress, leave=False
-    )
-    start, step = time.perf_counter(), 0
-    while (slot_episode >= 0).any():
-        active = np.flatnonzero(slot_episode >= 0)
-        result = backend.act_batch(
-            obs[active],
-            strategy=plan.strategy,
-            members=plan.members,
-            seed=request_seed(config.seed, step),
-        )
-        row.members_used = result.members
-        actions = idle.copy()
-        actions[active] = result.actions
-        obs, reward, terminated, truncated, _ = env.step(actions)
-        step += 1
-        row.actions += len(active)
-        ret[active] += reward[active]
-        length[active] += 1
-        agree[active] += result.agreement
-        done = terminated | truncated
-        if config.max_episode_steps is not None:
-            done |= length >= config.max_episode_steps
-        finished = [int(i) for i in active if done[i]]
-        for i in finished:
-            results[int(slot_episode[i])] = (float(ret[i]), int(length[i]), agree[i] / length[i])
-        bar.update(len(finished))
-        if done.any():
-            new_obs, _ = env.reset(seed=assign(done), options={"reset_mask": done})
-            obs[done] = new_obs[done]
-    bar.close()
-    row.seconds = time.perf_counter() - start
-    for i in range(n_episodes):
-        episode_return, episode_length, mean_agreement = results[i]
-        row.returns.append(episode_return)
-        row.lengths.append(episode_length)
-        row.agreements.append(mean_agreement)
-    return row
+def _row(plan: RowPlan, episodes: Episodes) -> dict:
+    """One row of the evaluation document from the core evaluator's episodes."""
+    returns = np.asarray(episodes.returns, dtype=np.float64)
+    steps = episodes.env_steps
+    return {
+        "name": plan.name,
+        "kind": plan.kind,
+        "strategy": episodes.strategy or plan.strategy,
+        "members": list(episodes.members),
+        "returns": [float(r) for r in returns],
+        "lengths": [int(n) for n in episodes.lengths],
+        "agreements": [float(a) for a in episodes.agreements],
+        "mean_return": float(returns.mean()),
+        "std_return": float(returns.std()),
+        "mean_length": float(np.mean(episodes.lengths)),
+        "mean_agreement": float(np.mean(episodes.agreements)),
+        "actions": steps,
+        "seconds": episodes.seconds,
+        "actions_per_s": steps / episodes.seconds if episodes.seconds > 0 else 0.0,
+    }
 
 
 def evaluate(backend: Backend, config: EvalConfig, *, source: dict | None = None) -> dict:
-    """Run every row and return the evaluation document (what ``--json`` writes)."""
+    """Run every row and return the evaluation document (what ``--json`` writes).
+
+    The episodes are played by the core's one evaluator (``seerl.episodes.play``): episode i of
+    every row starts from reset seed ``config.seed + i``, and its requests carry
+    ``seerl.episodes.request_seed`` of that seed and the step, as in the trainer's decision.
+    """
     if config.episodes < 1:
         raise ValueError(f"--episodes must be at least 1, got {config.episodes}")
     if config.n_envs < 1:
@@ -225,17 +148,24 @@ def evaluate(backend: Backend, config: EvalConfig, *, source: dict | None = None
     info = backend.info()
     plans, skipped = plan_rows(info, config)
     spec = env_spec_for(info, config.env_id)
-    env = make_checked_vec_env(info, config.env_id, min(config.n_envs, config.episodes))
-    rows: list[dict] = []
-    done: dict[tuple, dict] = {}  # (strategy, members) -> row: the last snapshot is often a member
-    try:
-        for plan in plans:
-            key = (plan.strategy, tuple(plan.members or ()))
-            if key not in done:
-                done[key] = run_row(backend, env, plan, config).to_json()
-            rows.append({**done[key], "name": plan.name, "kind": plan.kind})
-    finally:
-        env.close()
+    make_checked_env(info, config.env_id).close()  # a space mismatch fails here, named
+    unique: dict[tuple, Candidate] = {}  # (strategy, members) -> one candidate, played once
+    for plan in plans:
+        key = (plan.strategy, tuple(plan.members or ()))
+        unique.setdefault(key, Candidate(plan.name, plan.strategy, _members(plan), plan.kind))
+    played = play(
+        backend,
+        spec,
+        list(unique.values()),
+        [config.seed + i for i in range(config.episodes)],
+        max_episode_steps=config.max_episode_steps,
+        in_flight=config.n_envs,
+        env_factory=build_env,
+        progress=config.progress,
+        desc="evaluation episodes",
+    )
+    by_key = dict(zip(unique, played, strict=True))
+    rows = [_row(p, by_key[(p.strategy, tuple(p.members or ()))]) for p in plans]
     return {
         "format": EVAL_FORMAT,
         "seerl_version": __version__,
@@ -251,6 +181,10 @@ def evaluate(backend: Backend, config: EvalConfig, *, source: dict | None = None
         "results": rows,
         "skipped": skipped,
     }
+
+
+def _members(plan: RowPlan) -> tuple[int, ...] | None:
+    return None if plan.members is None else tuple(int(k) for k in plan.members)
 
 
 def format_table(document: dict) -> str:

@@ -217,3 +217,40 @@ def plot_evaluation(document: dict, path: str | os.PathLike) -> Path:
     ax.legend(handles=handles, loc="best")
     ax.grid(axis="y", alpha=0.3)
     return _save(plt, fig, path)
+
+
+def plot_decision(decision: dict, path: str | os.PathLike) -> Path:
+    """The decision's candidates: mean return with its 95 % interval over the decision episodes,
+    the winner highlighted, the confirmation's means marked beside them."""
+    rows = [r for r in decision.get("candidates") or [] if r.get("mean") is not None]
+    if not rows:
+        raise ValueError("the decision has no candidate with a mean return")
+    winner = (decision.get("winner") or {}).get("name")
+    plt, fig, ax = _figure()
+    means = np.array([float(r["mean"]) for r in rows])
+    ci = np.array([[float(v) for v in (r.get("ci95") or [r["mean"], r["mean"]])] for r in rows])
+    err = np.abs(np.stack([means - ci[:, 0], ci[:, 1] - means]))
+    colors = [CHOSEN_COLOR if r["name"] == winner else OTHER_COLOR for r in rows]
+    x = np.arange(len(rows))
+    ax.bar(x, means, yerr=err, color=colors, capsize=3)
+    confirmed = {r["name"]: float(r["mean"]) for r in decision.get("confirmation") or []}
+    for i, r in enumerate(rows):
+        if r["name"] in confirmed:
+            ax.plot([i], [confirmed[r["name"]]], marker="D", color="black", linestyle="none")
+    ax.set_xticks(x, [str(r["name"]) for r in rows], rotation=30, ha="right")
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    ax.legend(
+        handles=[
+            Patch(color=CHOSEN_COLOR, label="served by default"),
+            Patch(color=OTHER_COLOR, label="other candidates"),
+            Line2D([], [], marker="D", color="black", linestyle="none", label="confirmation mean"),
+        ]
+    )
+    ax.set(
+        ylabel="return (mean, 95 % interval)",
+        title=f"Decision: {decision.get('decide_episodes')} paired episodes per candidate",
+    )
+    ax.grid(axis="y", alpha=0.3)
+    return _save(plt, fig, path)

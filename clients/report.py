@@ -18,7 +18,7 @@ import numpy as np
 
 from clients import plots
 from seerl.lr_schedule import LrSchedule
-from seerl.rundir import RunDir, read_json
+from seerl.rundir import RunDir, measured_return, read_json
 from seerl.selection_table import format_selection_table
 
 STEP_COL, LR_COL, RETURN_COL = "time/total_timesteps", "train/learning_rate", "rollout/ep_rew_mean"
@@ -30,6 +30,10 @@ PLOTS = {  # file -> what it shows (the markdown caption)
     "selection_weights.png": (
         "QP selection weights per snapshot; chosen members in orange, hatched where chosen at "
         "weight 0 (filled by rank: weighted_average ignores them, every other strategy uses them)."
+    ),
+    "decision.png": (
+        "The decision: each candidate's mean return over the paired decision episodes with its "
+        "95 % interval; the one served by default in orange, confirmation means as diamonds."
     ),
     "evaluation.png": "Evaluation return per strategy and reference (mean ± std, same seeds).",
 }
@@ -91,9 +95,9 @@ def _snapshot_steps(run: RunData) -> list[float]:
 
 
 def _eq1_schedule(run: RunData) -> tuple[np.ndarray, np.ndarray] | None:
-    """Eq. 1 from config.json's timesteps (T), cycles (M) and lr_max (alpha0), when all are set."""
+    """Eq. 1 from config.json's timesteps (T), cycles (M) and alpha0 (alpha0), when all are set."""
     config = run.config or {}
-    total, cycles, alpha0 = (config.get(k) for k in ("timesteps", "cycles", "lr_max"))
+    total, cycles, alpha0 = (config.get(k) for k in ("timesteps", "cycles", "alpha0"))
     if not (
         isinstance(total, int | float)
         and isinstance(cycles, int | float)
@@ -116,7 +120,7 @@ def _lr_plot(run: RunData, path: Path) -> Path:
         return plots.plot_lr_schedule(*logged, path, snapshot_steps=marks, schedule=schedule)
     if schedule is None:
         raise LookupError(
-            f"no {LR_COL!r} in progress.csv and no timesteps/cycles/lr_max in config.json"
+            f"no {LR_COL!r} in progress.csv and no timesteps/cycles/alpha0 in config.json"
         )
     return plots.plot_lr_schedule(*schedule, path, snapshot_steps=marks, source="Eq. 1")
 
@@ -172,6 +176,13 @@ def _weights_plot(run: RunData, path: Path) -> Path:
     return plots.plot_selection_weights(_floats(weights).tolist(), labels, flags, path)
 
 
+def _decision_plot(run: RunData, path: Path) -> Path:
+    decision = (run.selection or {}).get("decision") or (run.manifest or {}).get("decision")
+    if not decision:
+        raise LookupError("the bundle has no decision (written with --decide-episodes 0)")
+    return plots.plot_decision(decision, path)
+
+
 def _eval_plot(run: RunData, path: Path) -> Path:
     if not run.evaluation or not run.evaluation.get("results"):
         raise LookupError(
@@ -185,6 +196,7 @@ BUILDERS: dict[str, Callable[[RunData, Path], Path]] = {
     "training_curve.png": _training_plot,
     "kl_heatmap.png": _kl_plot,
     "selection_weights.png": _weights_plot,
+    "decision.png": _decision_plot,
     "evaluation.png": _eval_plot,
 }
 
@@ -199,13 +211,15 @@ def _summary_lines(run: RunData) -> list[str]:
     if run.snapshots:
         lines.append(f"- snapshots: {len(run.snapshots)} (one per cycle)")
         lines.append("")
-        lines.append("| snapshot | cycle | env step | train return |")
-        lines.append("|---:|---:|---:|---:|")
+        lines.append("| snapshot | cycle | env step | train return | measured return |")
+        lines.append("|---:|---:|---:|---:|---:|")
         for s in run.snapshots:
-            ret = s.get("train_return")
+            ret, measured = s.get("train_return"), measured_return(s)
             ret_text = f"{ret:.2f}" if isinstance(ret, int | float) else "?"
+            measured_text = "?" if measured is None else f"{measured:.2f}"
             lines.append(
-                f"| {s.get('index', '?')} | {s.get('cycle', '?')} | {s.get('step', '?')} | {ret_text} |"
+                f"| {s.get('index', '?')} | {s.get('cycle', '?')} | {s.get('step', '?')} "
+                f"| {ret_text} | {measured_text} |"
             )
         lines.append("")
     chosen = (run.selection or {}).get("chosen")

@@ -2,8 +2,8 @@
 
 Each strategy's video replays the first episode of its evaluation row: the env starts from seed
 ``SEED`` and request ``i`` carries the same seed as step ``i`` of the row
-(:func:`clients.evaluate.request_seed`), so with ``--n-envs 1`` the video shows the episode whose
-return the table reports. The env is rebuilt from the bundle (Atari wrappers included) with
+(:func:`seerl.episodes.request_seed` of the reset seed and the step), so the video shows the
+episode whose return the table reports. The env is rebuilt from the bundle (Atari wrappers included) with
 ``render_mode="rgb_array"`` and checked against the bundle's spaces; the frames come from the
 unwrapped env's renderer (full-colour Atari screens, MuJoCo's offscreen camera). RecordVideo
 keeps an episode's frames in memory until it writes the file, hence ``max_steps``.
@@ -18,8 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from clients.envs import env_spec_for, make_checked_env
-from clients.evaluate import EvalConfig, RowPlan, plan_rows, request_seed
+from clients.evaluate import EvalConfig, RowPlan, plan_rows
 from clients.remote import Backend
+from seerl.episodes import request_seed
 
 VIDEO_MAX_STEPS = 3_000  # env steps recorded per video, at most (frames are held in memory)
 ALE_FPS = 60  # the Atari emulator's frame rate: one env step shows `frame_skip` of its frames

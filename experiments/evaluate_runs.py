@@ -8,15 +8,21 @@ with **all** M snapshots and these policies are stepped through the bundle's own
 reset seeds (episode k of every policy resets with ``--seed + k``: paired evaluation), greedy
 actions:
 
+- ``default``: the bundle's default answer (its decision's winner; what ``POST /act`` answers
+  when a request names neither strategy nor members);
 - ``ensemble/<strategy>``: the m selected members under each strategy of the action kind;
 - ``member/<k>``: snapshot k alone (``member/<M-1>`` is the last snapshot);
+- ``weight-average/<k>``: the weight-average member, when the bundle has one;
 - with ``--subsets``: ``subset/<i,j,..>/<strategy>``: every m-subset of the M snapshots under the
   subset strategies (RQ3: where each selector's choice ranks among all subsets);
 - with ``--selectors``: the members each selector picks on this run (the run's own sampled
   transitions; no new env samples), recorded beside the returns.
 
-All policies step in lockstep: one fused forward of the M members per step over every live
-episode, so evaluating 20 policies costs little more than evaluating one. One JSON per run is
+All policies are played by the project's one evaluator (``seerl.episodes.play``): one fused
+forward of the members per step over every live episode, so evaluating 20 policies costs little
+more than evaluating one, and vote ties draw from each episode's own request seeds. The JSON
+keeps the selection's diagnostics (B, E, T_err, error and match rates, the QP's w, measured
+returns) and the decision record, so every claim about them can be checked from the repo. One JSON per run is
 written to ``--out`` (``<run>.json``); ``experiments/summarize.py`` turns them into tables.
 """
 
@@ -27,7 +33,6 @@ import itertools
 import json
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -38,45 +43,42 @@ if str(ROOT) not in sys.path:
 
 from seerl.atomic import write_text_atomic  # noqa: E402
 from seerl.bundle import load_bundle  # noqa: E402
-from seerl.combine import MemberOutputs, combine, member_outputs  # noqa: E402
-from seerl.ensemble import action_kind  # noqa: E402
-from seerl.envspec import make_env  # noqa: E402
-from seerl.spaces import BoxSpace, check_observations  # noqa: E402
-from seerl.strategies import strategies_for  # noqa: E402
+from seerl.episodes import Candidate, play  # noqa: E402
+from seerl.served import ServedEnsemble  # noqa: E402
 
-VOTES = ("majority_vote", "soft_vote")  # the strategies whose ties draw from the seed
-
-
-@dataclass(frozen=True)
-class Policy:
-    label: str
-    rows: tuple[int, ...]  # positions of the bundle's members (all M loaded, in index order)
-    strategy: str
+# Manifest / selection.json entries every per-run JSON keeps, so a claim about the selection
+# (L ~ 0, which snapshot the QP weighted, how the decision chose) can be checked from the repo.
+SELECTION_KEYS = (
+    "selector", "chosen", "weights", "w", "w_diverse", "B", "E", "kl_mean", "t_err", "epsilon",
+    "error_rate", "match_rate", "match_rate_overall", "error_median_abs", "pi_loss_median_abs",
+    "v_loss_median_abs", "returns", "measured_returns", "objective", "n_states",
+)  # fmt: skip
 
 
-@dataclass
-class Episode:
-    policy: int
-    k: int
-    env: object
-    obs: np.ndarray
-    total: float = 0.0
-    steps: int = 0
-
-
-def _policies(bundle, kind: str, subsets: bool, subset_strategies: list[str]) -> list[Policy]:
-    indices = bundle.member_indices  # all M
-    selected = tuple(i for i, r in enumerate(bundle.members) if r.get("selected"))
-    strategies = strategies_for(kind)
+def _candidates(served: ServedEnsemble, subsets: bool, subset_strategies: list[str]):
+    """(main candidates, subset candidates) by label; see the module docstring."""
+    records = served.bundle.members
+    snapshots = [int(r["index"]) for r in records if r.get("kind", "snapshot") == "snapshot"]
+    selected = tuple(int(r["index"]) for r in records if r.get("selected"))
+    strategies = list(served.strategies)
     single = strategies[0]
-    out = [Policy(f"ensemble/{s}", selected, s) for s in strategies]
-    out += [Policy(f"member/{indices[i]}", (i,), single) for i in range(len(indices))]
+    main = [Candidate("default", None, None, "default")]
+    main += [Candidate(f"ensemble/{s}", s, selected, "strategy") for s in strategies]
+    main += [Candidate(f"member/{k}", single, (k,), "snapshot") for k in snapshots]
+    main += [
+        Candidate(f"weight-average/{int(r['index'])}", single, (int(r["index"]),), "weight-average")
+        for r in records
+        if r.get("kind") == "weight-average"
+    ]
+    extra = []
     m = len(selected)
-    if subsets and 1 < m < len(indices):
-        for rows in itertools.combinations(range(len(indices)), m):
-            name = ",".join(str(indices[i]) for i in rows)
-            out += [Policy(f"subset/{name}/{s}", rows, s) for s in subset_strategies]
-    return out
+    if subsets and 1 < m < len(snapshots):
+        for combo in itertools.combinations(snapshots, m):
+            name = ",".join(str(k) for k in combo)
+            extra += [
+                Candidate(f"subset/{name}/{s}", s, combo, "strategy") for s in subset_strategies
+            ]
+    return main, extra
 
 
 def evaluate_policies(
@@ -89,109 +91,48 @@ def evaluate_policies(
     subset_episodes: int | None = None,
     max_live: int = 512,
     max_episode_steps: int | None = None,
+    extra: list[Candidate] | None = None,
 ) -> dict:
-    """Returns {label: [return per episode]} plus what was evaluated; see the module docstring."""
-    bundle = load_bundle(bundle_dir, members="all")
-    ensemble = bundle.ensemble()
-    kind = action_kind(bundle.action_space)
-    space = bundle.action_space
-    box = isinstance(space, BoxSpace)
-    sub = subset_strategies or strategies_for(kind)[:1]
-    policies = _policies(bundle, kind, subsets, sub)
-    weights = np.asarray(bundle.weights, dtype=np.float64)  # (M,)
-    heads = tuple(spec.head for spec in bundle.specs)
-    returns: dict[str, list[float | None]] = {p.label: [] for p in policies}
-    slots: dict[str, dict[int, float]] = {p.label: {} for p in policies}
-    lengths: dict[str, int] = {p.label: 0 for p in policies}  # env steps spent on each policy
+    """Returns {label: [return per episode]} plus what was evaluated; see the module docstring.
+
+    Played by the project's one evaluator (``seerl.episodes.play``) on a ServedEnsemble of all
+    the bundle's members: ``default`` is exactly what ``POST /act`` answers with no strategy and
+    no members; ``extra`` adds candidates (e.g. a selector's pick).
+    """
+    served = ServedEnsemble.from_bundle(load_bundle(bundle_dir, members="all"))
+    sub = subset_strategies or list(served.strategies)[:1]
+    main, subset_candidates = _candidates(served, subsets, sub)
+    main += extra or []
+    env = served.bundle.manifest["env"]
+    seeds = [seed + k for k in range(episodes)]
     n_sub = episodes if subset_episodes is None else min(subset_episodes, episodes)
-    queue = [
-        (p, k)
-        for k in range(episodes)
-        for p in range(len(policies))
-        if k < n_sub or not policies[p].label.startswith("subset/")
-    ]
-    live: list[Episode] = []
-    spare: list = []
-    steps_total = 0
-
-    def start(p: int, k: int) -> Episode:
-        env = spare.pop() if spare else make_env(bundle.manifest["env"])
-        obs, _ = env.reset(seed=seed + k)
-        return Episode(p, k, env, np.asarray(obs))
-
-    while queue or live:
-        while queue and len(live) < max_live:
-            live.append(start(*queue.pop(0)))
-        batch = check_observations(
-            np.stack([e.obs for e in live]), bundle.observation_space, batched=True
-        )
-        out = member_outputs(ensemble, batch)  # every member on every live episode
-        actions: list = [None] * len(live)
-        by_policy: dict[int, list[int]] = {}
-        for j, e in enumerate(live):
-            by_policy.setdefault(e.policy, []).append(j)
-        for p, js in by_policy.items():
-            pol = policies[p]
-            rows = np.asarray(pol.rows)
-            w = weights[rows]
-            w = w / w.sum() if w.sum() > 0 else np.full(len(rows), 1.0 / len(rows))
-            # Vote ties draw from the request seed, one uniform per row of a call: each episode
-            # gets its own call seeded by (episode, step), so paired episodes of two policies
-            # break their ties alike whatever else is in the batch.
-            vote = pol.strategy in VOTES
-            calls = [[j] for j in js] if vote else [js]
-            for call in calls:
-                cols = np.asarray(call)
-                part = MemberOutputs(*(None if f is None else f[:, cols] for f in out))
-                e0 = live[call[0]]
-                combined = combine(
-                    part,
-                    kind=kind,
-                    head=heads,  # one per loaded member (a mixed bundle has several)
-                    action_shape=tuple(space.shape),
-                    rows=rows,
-                    strategy=pol.strategy,
-                    weights=w,
-                    low=space.low if box else None,
-                    high=space.high if box else None,
-                    seed=(e0.k * 1_000_003 + e0.steps) % 2**31,
-                )
-                for c, j in enumerate(call):
-                    actions[j] = combined.actions[c]
-        still = []
-        for e, a in zip(live, actions, strict=True):
-            obs, reward, terminated, truncated, _ = e.env.step(a if box else int(a))
-            e.total += float(reward)
-            e.steps += 1
-            steps_total += 1
-            lengths[policies[e.policy].label] += 1
-            limit = max_episode_steps is not None and e.steps >= max_episode_steps
-            if terminated or truncated or limit:
-                slots[policies[e.policy].label][e.k] = e.total
-                spare.append(e.env)
-            else:
-                e.obs = np.asarray(obs)
-                still.append(e)
-        live = still
-    for env in spare:
-        env.close()
-    for label, by_k in slots.items():
-        returns[label] = [by_k[k] for k in sorted(by_k)]
-    indices = bundle.member_indices
+    played = play(served, env, main, seeds, max_episode_steps=max_episode_steps, in_flight=max_live)
+    if subset_candidates:
+        played += play(
+            served, env, subset_candidates, seeds[:n_sub], max_episode_steps=max_episode_steps,
+            in_flight=max_live,
+        )  # fmt: skip
+    returns = {p.candidate.name: p.returns for p in played}
+    indices = list(served.member_indices)
+    records = served.bundle.members
     return {
         "bundle": str(bundle_dir),
-        "bundle_id": bundle.id,
-        "kind": kind,
+        "bundle_id": served.id,
+        "kind": served.kind,
         "members": indices,
-        "selected": [indices[i] for i, r in enumerate(bundle.members) if r.get("selected")],
-        "weights": [float(w) for w in weights],
-        "last_member": indices[-1],
+        "selected": [int(r["index"]) for r in records if r.get("selected")],
+        "weights": [float(w) for w in served.weights],
+        "last_member": max(
+            int(r["index"]) for r in records if r.get("kind", "snapshot") == "snapshot"
+        ),
+        "default": {"strategy": played[0].strategy, "members": played[0].members},
         "episodes": episodes,
         "subset_episodes": n_sub,
         "seed": seed,
-        "env_steps": steps_total,
-        "env_steps_per_policy": lengths,
+        "env_steps": sum(p.env_steps for p in played),
+        "env_steps_per_policy": {p.candidate.name: p.env_steps for p in played},
         "returns": returns,
+        "lengths": {p.candidate.name: p.lengths for p in played},
         "mean": {k: float(np.mean(v)) for k, v in returns.items()},
     }
 
@@ -275,8 +216,9 @@ def main(argv: list[str] | None = None) -> int:
         doc["spec"] = done["spec"]
         doc["train_seconds"] = done.get("seconds")
         selection = json.loads((run_dir / "bundle" / "selection.json").read_text())
-        doc["selection"] = {k: selection.get(k) for k in ("selector", "chosen", "weights", "w")}
+        doc["selection"] = {k: selection.get(k) for k in SELECTION_KEYS}
         doc["kl_mean"] = selection.get("kl_mean")
+        doc["decision"] = selection.get("decision")
         if args.selectors and len(doc["members"]) > 1:  # a single policy has nothing to select
             doc["selectors"] = selector_choices(run_dir, args.selectors.split(","))
         doc["eval_seconds"] = time.monotonic() - start

@@ -4,13 +4,14 @@
     .venv/bin/python scripts/make_embedded_bundles.py pendulum-sac
     .venv/bin/python scripts/make_embedded_bundles.py --refresh-manifests   # no training
 
-Each is a real SEERL run (cyclic cosine LR, M = 5 snapshots, QP selection of m = 3) at a size
-that trains in a few minutes on 2 CPU cores. The run directories go to ``runs/embedded/``
+Each is a real SEERL run with the shipped defaults (cyclic cosine LR at the alpha0 rule's rate,
+M = 5 snapshots, each measured on 10 greedy episodes, eval-return selection of m = 3, the weight
+average, and the decision on 20 paired episodes) at a size that trains in minutes on 2 CPU cores. The run directories go to ``runs/embedded/``
 (not committed); only the bundles are copied into the package.
 
 ``--refresh-manifests`` retrains nothing: it adds to each shipped manifest the fields that newer
 exporters write and that follow from the manifest itself (``schedule``, from ``algorithm``'s
-``lr_max``/``timesteps``/``cycles``/``baseline``). The manifest is not among the hashed files and
+``alpha0``/``timesteps``/``cycles``/``baseline``). The manifest is not among the hashed files and
 the bundle id hashes only the files, so every sha256 and the id stay as they were (checked).
 """
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import sys
@@ -82,8 +84,24 @@ RECIPE_KEYS = {"--timesteps": "timesteps", "--cycles": "cycles", "--seed": "seed
 
 
 def check_run_matches(name: str, run_dir: Path) -> None:
-    """Refuse to adopt a run that is not the recipe's: env, learner, T, M and seed must match."""
-    config = json.loads((run_dir / "config.json").read_text())
+    """Refuse to adopt a run that is not the recipe's: env, learner, T, M, seed and alpha0 (the
+    one the recipe resolves to today, by the alpha0 rule) must match."""
+    from trainer.run import load_config
+    from trainer.train import resolve_config
+
+    config = load_config(run_dir).to_json()  # reads run directories that still say lr_max
+    recipe_args = dict(zip(RECIPES[name][1::2], RECIPES[name][2::2], strict=True))
+    today = resolve_config(
+        RECIPES[name][0],
+        recipe_args["--algo"],
+        int(recipe_args["--timesteps"]),
+        cycles=int(recipe_args["--cycles"]),
+        progress_bar=False,
+    )
+    if not math.isclose(float(config["alpha0"]), float(today.alpha0), rel_tol=1e-9):
+        raise SystemExit(
+            f"{run_dir} trained at alpha0 = {config['alpha0']}, the recipe's is {today.alpha0}"
+        )
     recipe = RECIPES[name]
     want = {"env_id": recipe[0]}
     want |= {
@@ -109,8 +127,9 @@ def build(name: str, from_run: Path | None = None) -> Path:
         check_run_matches(name, run_dir)
         members = RECIPES[name][RECIPES[name].index("--members") + 1]
         code = seerl_main(
-            ["select", str(run_dir), "--members", members, "--out", str(run_dir / "bundle")]
-        )
+            ["select", str(run_dir), "--members", members, "--selector", "eval-return",
+             "--out", str(run_dir / "bundle")]
+        )  # fmt: skip
         if code:
             raise SystemExit(f"selection on {run_dir} failed with exit status {code}")
     verify_bundle(run_dir / "bundle")

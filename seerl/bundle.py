@@ -334,11 +334,23 @@ def _load_safetensors(root: Path, name: str) -> dict[str, Tensor]:
         raise BundleError(f"{name}: not a valid safetensors file ({exc})") from exc
 
 
+def _default_members(manifest: Mapping[str, Any]) -> set[int]:
+    """The manifest's ``default_members`` (the decision's), as a set; empty when absent."""
+    value = manifest.get("default_members")
+    if value is None:
+        return set()
+    if not isinstance(value, list) or not all(
+        isinstance(i, int) and not isinstance(i, bool) for i in value
+    ):
+        raise BundleError(f"{MANIFEST}: 'default_members' must be a list of member indices")
+    return set(value)
+
+
 def load_bundle(path: str | os.PathLike, members: str | Iterable[int] = "selected") -> Bundle:
     """Verify and load a bundle.
 
-    ``members``: ``"selected"`` (the selection's members; all when none is marked), ``"all"``, or
-    an iterable of snapshot indices.
+    ``members``: ``"selected"`` (the selection's members and the decision's ``default_members``;
+    all when none is marked), ``"all"``, or an iterable of snapshot indices.
     """
     root = Path(path)
     manifest = verify_bundle(root)
@@ -346,7 +358,11 @@ def load_bundle(path: str | os.PathLike, members: str | Iterable[int] = "selecte
     if members == "all":
         chosen = list(records)
     elif members == "selected":
-        chosen = [r for r in records if r.get("selected")] or list(records)
+        # the decision's members too: the default answer may be one snapshot the QP left out
+        default = _default_members(manifest)
+        chosen = [r for r in records if r.get("selected") or int(r["index"]) in default] or list(
+            records
+        )
     else:
         wanted = [int(i) for i in members]
         by_index = {int(r["index"]): r for r in records}

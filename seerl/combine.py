@@ -119,6 +119,7 @@ def combine(
     deterministic: bool = True,
     seed: int | None = None,
     checked_bounds: tuple[np.ndarray, np.ndarray] | None = None,
+    row_seeds: Sequence[int] | None = None,
 ) -> Combined:
     """Aggregate the members ``rows`` of one forward with ``strategy``.
 
@@ -126,7 +127,9 @@ def combine(
     ``heads``; only sampled actions need it). ``weights`` are the selection weights of those
     rows. Raises ``ValueError`` (from the core's checks) for strategy parameters it does not
     accept. ``checked_bounds``: ``check_bounds(low, high, action_shape)`` computed once by a
-    caller that combines often (the server, per bundle).
+    caller that combines often (the server, per bundle). ``row_seeds`` (deterministic only):
+    one seed per observation instead of ``seed``, row n answering exactly as a one-row call with
+    seed ``row_seeds[n]`` (the episode evaluator batches paired episodes with it).
 
     The member outputs come from this package's own forward, so their shapes and dtypes are known;
     only what can vary is checked (params, weights, bounds, finite actions), once, and the
@@ -135,6 +138,9 @@ def combine(
     """
     strategy_ = STRATEGIES[strategy]
     resolved = resolve_params(strategy_, params)
+    per_row = None if row_seeds is None else tuple(int(r) for r in row_seeds)
+    if per_row is not None and not deterministic:
+        raise ValueError("row_seeds applies to deterministic actions only")
     if deterministic:
         member_actions = out.action[rows]
         tie_seed: int | None = 0 if seed is None else seed
@@ -162,6 +168,7 @@ def combine(
             weights=checked_weights,
             params=resolved,
             seed=tie_seed,
+            row_seeds=per_row,
         )
         return Combined(actions, agreement_checked(kind, member_actions, actions), member_actions)
     if not np.isfinite(member_actions).all():
@@ -175,6 +182,7 @@ def combine(
         weights=checked_weights,
         params=resolved,
         seed=tie_seed,
+        row_seeds=per_row,
     )
     agreement = agreement_checked(kind, member_actions, actions, low=low_flat, high=high_flat)
     return Combined(actions, agreement, member_actions)

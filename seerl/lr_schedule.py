@@ -10,9 +10,12 @@ added, see docs/page.md)::
     "schedule": {"type": "cyclic_cosine", "alpha0": 0.001, "timesteps": 15000, "cycles": 5,
                  "cycle_length": 3000}
 
-``type`` is ``cyclic_cosine`` (Eq. 1; SEERL and the random-perturbation baseline) or ``constant``
-(alpha0 throughout; the independent-runs baseline, one run per cycle). Bundles written before the
-field existed are read from ``algorithm.lr_max``, ``algorithm.timesteps``, ``algorithm.cycles``
+``type`` is ``cyclic_cosine`` (Eq. 1; SEERL and its cyclic ablation), ``constant`` (alpha0
+throughout: the random-perturbation baseline, and the independent runs of a constant preset) or
+``linear`` (RL Zoo's ``lin_`` decay from alpha0 to 0 over each cycle: the independent runs, one
+run per cycle, of a linear preset; a plain run is one cycle). Bundles written before the
+field existed are read from ``algorithm.alpha0`` (``algorithm.lr_max`` before alpha_0 had one
+name), ``algorithm.timesteps``, ``algorithm.cycles``
 and ``algorithm.baseline``; :func:`read_schedule` says which keys are missing when neither is there.
 """
 
@@ -23,7 +26,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-SCHEDULE_TYPES = ("cyclic_cosine", "constant")
+SCHEDULE_TYPES = ("cyclic_cosine", "constant", "linear")
 # Which schedule each training baseline ran (trainer.train): B1 trains one run per cycle at the
 # learner's constant rate; SEERL and B3 share the cyclic one.
 BASELINE_SCHEDULES = {
@@ -78,6 +81,9 @@ class LrSchedule:
         """The rate at env step ``t``."""
         if self.type == "constant":
             return self.alpha0
+        if self.type == "linear":  # RL Zoo's alpha0 * progress_remaining, restarted per cycle
+            c = self.cycle_length
+            return self.alpha0 * (1.0 - ((max(int(t), 1) - 1) % c) / c)
         return cyclic_cosine_lr(t, alpha0=self.alpha0, total=self.timesteps, cycles=self.cycles)
 
     def curve(self, points_per_cycle: int = 48) -> list[tuple[int, float]]:
@@ -117,8 +123,10 @@ def read_schedule(manifest: Mapping[str, Any]) -> tuple[LrSchedule | None, str |
     else:
         algorithm = manifest.get("algorithm")
         algorithm = algorithm if isinstance(algorithm, Mapping) else {}
-        fields = {"alpha0": "lr_max", "timesteps": "timesteps", "cycles": "cycles"}
+        rate_key = "alpha0" if algorithm.get("alpha0") is not None else "lr_max"
+        fields = {"alpha0": rate_key, "timesteps": "timesteps", "cycles": "cycles"}
         missing = [f"algorithm.{key}" for key in fields.values() if algorithm.get(key) is None]
+        missing = ["algorithm.alpha0" if k == "algorithm.lr_max" else k for k in missing]
         if missing:
             return None, f"the manifest has no 'schedule' and lacks {', '.join(missing)}"
         values = {name: algorithm[key] for name, key in fields.items()}

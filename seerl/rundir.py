@@ -21,6 +21,7 @@ import csv
 import json
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -121,3 +122,13 @@ class RunDir:
     def manifest(self) -> dict | None:
         """The bundle's manifest.json."""
         return read_json(self.bundle / MANIFEST) if self.bundle is not None else None
+
+
+def measured_return(record: Mapping[str, Any]) -> float | None:
+    """The mean of a snapshot's measured episode returns (snapshot.json ``eval``: greedy
+    episodes played when it was written), or None when it was not measured."""
+    measured = record.get("eval")
+    if not isinstance(measured, Mapping) or not measured.get("returns"):
+        return None
+    returns = [float(r) for r in measured["returns"]]
+    return sum(returns) / len(returns)

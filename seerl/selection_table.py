@@ -22,6 +22,7 @@ ZERO_WEIGHT = 1e-9
 
 # selector -> why a chosen member is in (besides the QP's own reasons below)
 CHOSEN_BECAUSE = {
+    "eval-return": "top-m measured return",
     "top-return": "top-m training return",
     "last-m": "one of the last m snapshots",
     "all": "all snapshots kept",
@@ -37,6 +38,7 @@ class MemberRow:
     cycle: int | None
     step: int | None
     train_return: float | None
+    measured_return: float | None  # mean of its greedy episodes (None: not measured)
     weight: float
     chosen: bool
     why: str
@@ -49,7 +51,9 @@ def member_rows(manifest: Mapping[str, Any]) -> list[MemberRow]:
     for member in manifest.get("members") or []:
         weight = float(member.get("weight") or 0.0)
         chosen = bool(member.get("selected"))
-        if not chosen:
+        if member.get("kind") == "weight-average":
+            why = f"weight average of {_listing(member.get('averages') or [], 'member')}"
+        elif not chosen:
             why = "not chosen"
         elif selector != "qp":
             why = CHOSEN_BECAUSE.get(selector, f"chosen by {selector}")
@@ -58,12 +62,14 @@ def member_rows(manifest: Mapping[str, Any]) -> list[MemberRow]:
         else:
             why = "weight 0: filled by rank (ties go to the later snapshot)"
         ret = member.get("train_return")
+        measured = member.get("measured_return")
         rows.append(
             MemberRow(
                 index=int(member["index"]),
                 cycle=None if member.get("cycle") is None else int(member["cycle"]),
                 step=None if member.get("step") is None else int(member["step"]),
                 train_return=float(ret) if isinstance(ret, int | float) else None,
+                measured_return=float(measured) if isinstance(measured, int | float) else None,
                 weight=weight,
                 chosen=chosen,
                 why=why,
@@ -111,13 +117,20 @@ def format_selection_table(manifest: Mapping[str, Any]) -> str:
     selector = str(summary.get("selector", "qp"))
     rows = member_rows(manifest)
     n_chosen = sum(r.chosen for r in rows)
+    n_snapshots = sum(
+        m.get("kind", "snapshot") == "snapshot" for m in manifest.get("members") or []
+    )
     title = (
-        f"selection: {selector}, m = {n_chosen} of M = {len(rows)} "
-        f"snapshot{'' if len(rows) == 1 else 's'}"
+        f"selection: {selector}, m = {n_chosen} of M = {n_snapshots} "
+        f"snapshot{'' if n_snapshots == 1 else 's'}"
     )
     if selector == "qp" and summary.get("beta") is not None:
         title += f", beta = {float(summary['beta']):g}"
-    header = ("member", "cycle", "step", "train return", "weight", "chosen", "why")
+    if selector != "qp":
+        title += "; weight = the QP's w (Eq. 8), solved and kept beside the selector's choice"
+    header = (
+        "member", "cycle", "step", "train return", "measured return", "weight", "chosen", "why",
+    )  # fmt: skip
     shown = rows
     if len(rows) > MAX_ROWS:
         shown = [r for r in rows if r.chosen or r.weight > ZERO_WEIGHT]
@@ -127,6 +140,7 @@ def format_selection_table(manifest: Mapping[str, Any]) -> str:
             _text(r.cycle, "d"),
             _text(r.step, "d"),
             _text(r.train_return, ".2f"),
+            _text(r.measured_return, ".2f"),
             f"{r.weight:.3f}",
             "yes" if r.chosen else "no",
             r.why,
@@ -144,4 +158,59 @@ def format_selection_table(manifest: Mapping[str, Any]) -> str:
     if len(shown) < len(rows):
         body.append(f"({len(rows) - len(shown)} more snapshots: weight 0, not chosen)")
     note = zero_weight_note(rows, selector)
-    return "\n".join([title, *body, *([note] if note else [])])
+    decision = manifest.get("decision")
+    tail = [format_decision_table(decision)] if isinstance(decision, Mapping) else []
+    return "\n".join([title, *body, *([note] if note else []), *tail])
+
+
+def _row_text(row: Mapping[str, Any]) -> tuple[str, ...]:
+    ci = row.get("ci95") or [None, None]
+    return (
+        str(row.get("name")),
+        ",".join(str(i) for i in row.get("members") or []),
+        _text(row.get("mean"), ".2f"),
+        _text(row.get("std"), ".2f"),
+        f"[{_text(ci[0], '.2f')}, {_text(ci[1], '.2f')}]",
+    )
+
+
+def _aligned(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
+    lines = [header, *rows]
+    widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
+    return [
+        "  ".join(
+            cell.ljust(w) if i < 2 else cell.rjust(w)
+            for i, (cell, w) in enumerate(zip(line, widths, strict=True))
+        ).rstrip()
+        for line in lines
+    ]
+
+
+def format_decision_table(decision: Mapping[str, Any]) -> str:
+    """The decision (``trainer.decision``): every candidate's decision episodes, the winner, and
+    the confirmation of the winner and the last snapshot on fresh episodes."""
+    winner = decision.get("winner") or {}
+    header = ("candidate", "members", "mean", "std", "95 % interval")
+    seeds = decision.get("decision_seeds") or ["?", "?"]
+    lines = [
+        f"decision: {decision.get('decide_episodes')} paired episodes per candidate (reset seeds "
+        f"{seeds[0]}..{seeds[-1]}), the best mean is served by default"
+    ]
+    rows = []
+    for row in decision.get("candidates") or []:
+        text = _row_text(row)
+        mark = "  <- served by default" if row.get("name") == winner.get("name") else ""
+        rows.append((text[0] + mark, *text[1:]))
+    lines += _aligned(header, rows)
+    confirmation = decision.get("confirmation") or []
+    if confirmation:
+        seeds = decision.get("confirmation_seeds") or ["?", "?"]
+        lines.append(
+            f"confirmation: {decision.get('confirm_episodes')} fresh episodes (reset seeds "
+            f"{seeds[0]}..{seeds[-1]}, disjoint from the decision's)"
+        )
+        lines += _aligned(header, [_row_text(r) for r in confirmation])
+    steps, seconds = decision.get("env_steps"), decision.get("seconds")
+    if isinstance(steps, int) and isinstance(seconds, int | float):
+        lines.append(f"decision cost: {steps:,} env steps, {seconds:.1f} s")
+    return "\n".join(lines)

@@ -17,6 +17,14 @@ The default strategy follows one rule (:func:`resolve_default_strategy`):
 2. otherwise the manifest's ``default_strategy`` when it fits the action kind;
 3. otherwise the first strategy of the action kind, with the reason in
    ``ServedEnsemble.default_strategy_note`` (the server logs it).
+
+The default answer (a request that names neither ``strategy`` nor ``members``) is the bundle's
+decision (``trainer.decision``, docs/selection.md): the winning strategy over the winning members,
+which may be one member alone (a snapshot, or the weight average of several). A request that names
+a strategy but no members aggregates the *ensemble members* (the selected ones that are loaded; all
+loaded snapshots when the bundle is served with ``members="all"`` or an explicit list); a request that
+names members and no strategy combines them with the default strategy. An explicit ``strategy``
+at load time replaces the decision: that strategy over the ensemble members.
 """
 
 from __future__ import annotations
@@ -38,7 +46,7 @@ from seerl.strategies.checks import check_bounds
 if TYPE_CHECKING:
     from typing import Unpack  # Python 3.11; only an annotation here, so 3.10 imports the module
 
-_RECORD_KEYS = ("index", "cycle", "step", "weight", "selected")
+_RECORD_KEYS = ("index", "cycle", "step", "weight", "selected", "kind", "averages")
 
 
 class ActOptions(TypedDict, total=False):
@@ -134,6 +142,27 @@ def resolve_default_strategy(
     )
 
 
+def resolve_default_members(
+    manifest_members: Any, loaded: Sequence[int], *, explicit_strategy: bool
+) -> tuple[tuple[int, ...] | None, str | None]:
+    """(the default answer's members, note): the manifest's ``default_members`` (the decision's)
+    when every one of them is loaded; None (the ensemble members) otherwise, or when a strategy
+    was chosen at load time."""
+    if manifest_members is None or explicit_strategy:
+        return None, None
+    try:
+        wanted = tuple(int(i) for i in manifest_members)
+    except (TypeError, ValueError):
+        return None, f"default_members {manifest_members!r} is not a list of member indices"
+    missing = [i for i in wanted if i not in loaded]
+    if not wanted or missing:
+        return None, (
+            f"the decision's members {list(wanted)} are not all loaded (loaded: {list(loaded)}); "
+            "the default answer aggregates the ensemble members"
+        )
+    return wanted, None
+
+
 def compact_space(space: dict) -> dict:
     """A space's JSON; more than 64 equal bounds (an image's 28k) become one number.
 
@@ -163,6 +192,10 @@ class ServedEnsemble:
     default_strategy: str
     default_strategy_note: str | None = None  # why the manifest's default was not used
     flat_bounds: tuple[np.ndarray, np.ndarray] | None = None  # check_bounds(low, high), once
+    # what a request with no `members` aggregates (snapshot indices, in stack order)
+    ensemble_members: tuple[int, ...] = ()
+    # the decision's members: what a request naming neither strategy nor members answers with
+    default_members: tuple[int, ...] | None = None
 
     @classmethod
     def load(
@@ -173,18 +206,38 @@ class ServedEnsemble:
     ) -> ServedEnsemble:
         """Load and verify the bundle at ``path`` (``seerl.bundle.load_bundle``) and serve it.
 
-        ``members``: "selected", "all" or snapshot indices. ``strategy``: the default strategy
-        (see the module's rule). Raises ``BundleError``/``ValueError`` saying what is wrong.
+        ``members``: "selected" (the selection's members, and the decision's when it chose
+        another), "all" or snapshot indices. ``strategy``: the default strategy (see the module's
+        rule). Raises ``BundleError``/``ValueError`` saying what is wrong.
         """
-        return cls.from_bundle(load_bundle(path, members), strategy=strategy)
+        bundle = load_bundle(path, members)
+        return cls.from_bundle(bundle, strategy=strategy, selected_only=members == "selected")
 
     @classmethod
-    def from_bundle(cls, bundle: Bundle, strategy: str | None = None) -> ServedEnsemble:
-        """Serve an already loaded bundle (builds its stacked ensemble)."""
+    def from_bundle(
+        cls, bundle: Bundle, strategy: str | None = None, *, selected_only: bool = True
+    ) -> ServedEnsemble:
+        """Serve an already loaded bundle (builds its stacked ensemble).
+
+        ``selected_only``: the ensemble members are the loaded members the selection chose (all
+        loaded snapshots when none is marked); False: every loaded snapshot (a weight-average
+        member is aggregated only when a request names it).
+        """
         kind = action_kind(bundle.action_space)
         default, note = resolve_default_strategy(
             kind, bundle.manifest.get("default_strategy"), strategy
         )
+        loaded = tuple(bundle.member_indices)
+        chosen = tuple(int(r["index"]) for r in bundle.members if r.get("selected"))
+        # a weight-average member is aggregated only when asked for by index
+        snapshots = tuple(
+            int(r["index"]) for r in bundle.members if r.get("kind", "snapshot") == "snapshot"
+        )
+        ensemble_members = chosen if selected_only and chosen else (snapshots or loaded)
+        default_members, members_note = resolve_default_members(
+            bundle.manifest.get("default_members"), loaded, explicit_strategy=strategy is not None
+        )
+        note = "; ".join(n for n in (note, members_note) if n) or None
         low = high = None
         if isinstance(bundle.action_space, BoxSpace):
             low, high = bundle.action_space.low, bundle.action_space.high
@@ -201,6 +254,8 @@ class ServedEnsemble:
             default_strategy=default,
             default_strategy_note=note,
             flat_bounds=None if low is None else check_bounds(low, high, tuple(low.shape)),
+            ensemble_members=ensemble_members,
+            default_members=default_members,
         )
 
     @property
@@ -240,11 +295,23 @@ class ServedEnsemble:
             )
         return name
 
+    def resolve(
+        self, strategy: str | None, members: Sequence[int] | None
+    ) -> tuple[str, np.ndarray, list[int]]:
+        """A request's (strategy, rows of the stack, snapshot indices) by the module's rule:
+        neither given is the default answer (the decision); ValueError naming the valid ones."""
+        if strategy is None and members is None and self.default_members is not None:
+            members = self.default_members
+        name = self.strategy(strategy)
+        rows, used = self.rows(members)
+        return name, rows, used
+
     def rows(self, members: Sequence[int] | None) -> tuple[np.ndarray, list[int]]:
-        """Snapshot indices (None: every loaded member) -> (rows of the stack, the indices)."""
+        """Snapshot indices (None: the ensemble members) -> (rows of the stack, the indices)."""
         loaded = list(self.member_indices)
         if members is None:
-            return np.arange(len(loaded)), loaded
+            members = self.ensemble_members or loaded
+            return np.array([self.position[i] for i in members]), [int(i) for i in members]
         members = list(members)
         if not members:
             raise ValueError(f"members must not be empty; loaded members: {loaded}")
@@ -264,6 +331,7 @@ class ServedEnsemble:
         params: dict[str, Any] | None = None,
         deterministic: bool = True,
         seed: int | None = None,
+        row_seeds: Sequence[int] | None = None,
     ) -> Combined:
         """Aggregate rows ``rows`` of one forward with ``strategy`` (``seerl.combine.combine``).
 
@@ -284,6 +352,7 @@ class ServedEnsemble:
             deterministic=deterministic,
             seed=seed,
             checked_bounds=self.flat_bounds,
+            row_seeds=row_seeds,
         )
 
     def act_batch(self, observations: Any, **opts: Unpack[ActOptions]) -> ActBatchResult:
@@ -293,9 +362,8 @@ class ServedEnsemble:
         ``TypeError`` for an option that does not exist (:func:`act_options`).
         """
         options = act_options(opts)
-        name = self.strategy(options["strategy"])
+        name, rows, used = self.resolve(options["strategy"], options["members"])
         obs = check_observations(observations, self.observation_space, batched=True)
-        rows, used = self.rows(options["members"])
         actions, agreement, member_actions = self.combine(
             self.forward(obs),
             strategy=name,
@@ -349,6 +417,9 @@ class ServedEnsemble:
                     "algorithm": member_algorithm(manifest, r),
                     "policy": spec.to_json(),
                     "source": r.get("source") if isinstance(r.get("source"), dict) else None,
+                    "kind": r.get("kind", "snapshot"),
+                    "averages": r.get("averages"),
+                    "measured_return": r.get("measured_return"),
                 }
                 for r, spec in zip(self.bundle.members, specs, strict=True)
             ],
@@ -362,4 +433,26 @@ class ServedEnsemble:
                 for name in self.strategies
             ],
             "default_strategy": self.default_strategy,
+            "default_members": None if self.default_members is None else list(self.default_members),
+            "ensemble_members": list(self.ensemble_members),
+            "decision": decision_summary(manifest.get("decision")),
         }
+
+
+def decision_summary(decision: Any) -> dict[str, Any] | None:
+    """The manifest's decision as ``/info`` shows it: the winner, the settings and both tables
+    (mean, std, 95 % interval per candidate; the episodes themselves are in selection.json)."""
+    if not isinstance(decision, Mapping):
+        return None
+    keys = ("mean", "std", "ci95", "episodes", "name", "kind", "strategy", "members")
+
+    def rows(table: Any) -> list[dict[str, Any]]:
+        if not isinstance(table, list):
+            return []
+        return [{k: r.get(k) for k in keys} for r in table if isinstance(r, Mapping)]
+
+    return {
+        **{k: v for k, v in decision.items() if k not in ("candidates", "confirmation")},
+        "candidates": rows(decision.get("candidates")),
+        "confirmation": rows(decision.get("confirmation")),
+    }

@@ -125,13 +125,6 @@ def _observations(
     return checked
 
 
-def _strategy(name: str | None, loaded: LoadedBundle) -> str:
-    try:
-        return loaded.strategy(name)
-    except ValueError as exc:  # unknown, or not of this action kind: the valid ones are named
-        raise ApiError(422, str(exc)) from None
-
-
 def _params(strategy: str, params: dict[str, Any] | None) -> dict[str, Any] | None:
     if not params:
         return None
@@ -145,10 +138,14 @@ def _params(strategy: str, params: dict[str, Any] | None) -> dict[str, Any] | No
     return dict(params)
 
 
-def _members(members: list[int] | None, loaded: LoadedBundle) -> tuple[np.ndarray, list[int]]:
+def _resolve(
+    strategy: str | None, members: list[int] | None, loaded: LoadedBundle
+) -> tuple[str, np.ndarray, list[int]]:
+    """The request's strategy and members by the served ensemble's rule (the default answer
+    when it names neither); ApiError(422) naming the valid ones otherwise."""
     try:
-        return loaded.rows(members)
-    except ValueError as exc:  # empty, repeated or not loaded: the loaded ones are named
+        return loaded.resolve(strategy, members)
+    except ValueError as exc:  # unknown strategy or member, empty or repeated members
         raise ApiError(422, str(exc)) from None
 
 
@@ -181,8 +178,7 @@ def parse_act(
         max_batch=max_batch,
         max_abs=max_observation_abs,
     )
-    strategy = _strategy(request.strategy, loaded)
-    rows, members = _members(request.members, loaded)
+    strategy, rows, members = _resolve(request.strategy, request.members, loaded)
     return ActQuery(
         observations=obs,
         batched=has_batch,

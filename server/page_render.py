@@ -214,6 +214,7 @@ def summary_html(manifest: Mapping[str, Any], default_strategy: str) -> str:
         ("observations", _space(manifest.get("observation_space", {}))),
         ("actions", _space(manifest.get("action_space", {}))),
         ("default strategy", default_strategy),
+        ("default answer", _default_answer(manifest)),
         ("selector", selection.get("selector")),
         ("m (selected)", selection.get("m")),
         ("beta", selection.get("beta")),
@@ -226,6 +227,85 @@ def summary_html(manifest: Mapping[str, Any], default_strategy: str) -> str:
     return f'<dl class="summary" id="bundle-summary">{items}</dl>'
 
 
+def _default_answer(manifest: Mapping[str, Any]) -> str | None:
+    decision = manifest.get("decision")
+    if not isinstance(decision, Mapping) or not isinstance(decision.get("winner"), Mapping):
+        return None
+    winner = decision["winner"]
+    members = ", ".join(f"#{fmt(i)}" for i in winner.get("members") or [])
+    return f"{fmt(winner.get('name'))} ({members}), decided on measured episodes"
+
+
+def _decision_rows(table: Any, winner: str | None, table_id: str) -> str:
+    rows = []
+    for row in table if isinstance(table, list) else []:
+        if not isinstance(row, Mapping):
+            continue
+        raw = row.get("ci95")
+        ci: list[Any] = raw if isinstance(raw, list) and len(raw) == 2 else [None, None]
+        cells = [
+            fmt(row.get("name")),
+            ", ".join(f"#{fmt(i)}" for i in row.get("members") or []),
+            fmt(row.get("episodes")),
+            fmt(_number(row.get("mean"))),
+            fmt(_number(row.get("std"))),
+            f"[{fmt(_number(ci[0]))}, {fmt(_number(ci[1]))}]",
+        ]
+        css = ' class="selected"' if winner is not None and row.get("name") == winner else ""
+        rows.append(
+            f'<tr data-candidate="{_e(row.get("name"))}"{css}>'
+            + "".join(f"<td>{escape(c)}</td>" for c in cells)
+            + "</tr>"
+        )
+    head = ["candidate", "members", "episodes", "mean return", "std", "95 % interval"]
+    return _table_html(head, rows, table_id)
+
+
+def _table_html(head: Sequence[str], rows: Sequence[str], table_id: str | None = None) -> str:
+    """A table of escaped header cells over already rendered ``<tr>`` rows."""
+    attribute = f' id="{table_id}"' if table_id else ""
+    return (
+        f"<table{attribute}><thead><tr>"
+        + "".join(f"<th>{escape(h)}</th>" for h in head)
+        + "</tr></thead><tbody>"
+        + "".join(rows)
+        + "</tbody></table>"
+    )
+
+
+def decision_html(manifest: Mapping[str, Any]) -> str:
+    """The decision section: every candidate on the decision episodes (the winner highlighted)
+    and the confirmation on fresh ones, or why the bundle has none."""
+    decision = manifest.get("decision")
+    if not isinstance(decision, Mapping):
+        return (
+            '<section id="decision-panel"><h2>Decision</h2>'
+            + missing("decision", "this bundle was written without one (--decide-episodes 0)")
+            + "</section>"
+        )
+    winner = decision.get("winner") if isinstance(decision.get("winner"), Mapping) else {}
+    name = winner.get("name") if isinstance(winner, Mapping) else None
+    seeds = decision.get("decision_seeds") or ["?", "?"]
+    intro = (
+        f"Every candidate played {fmt(decision.get('decide_episodes'))} paired greedy episodes "
+        f"(reset seeds {fmt(seeds[0])}..{fmt(seeds[-1])}); the best mean, {fmt(name)}, answers "
+        "a request that names neither strategy nor members. Members chosen by "
+        f"{fmt(decision.get('selector'))}; the QP's weights are in the selection section."
+    )
+    part = f'<p class="note">{escape(intro)}</p>' + _decision_rows(
+        decision.get("candidates"), name, "decision-candidates"
+    )
+    if decision.get("confirmation"):
+        cseeds = decision.get("confirmation_seeds") or ["?", "?"]
+        part += (
+            f'<p class="note">Confirmation on {fmt(decision.get("confirm_episodes"))} fresh '
+            f"episodes (reset seeds {fmt(cseeds[0])}..{fmt(cseeds[-1])}): the winner beside the "
+            "last snapshot.</p>"
+            + _decision_rows(decision.get("confirmation"), None, "decision-confirmation")
+        )
+    return f'<section id="decision-panel"><h2>Decision</h2>{part}</section>'
+
+
 def members_table(manifest: Mapping[str, Any], loaded: Sequence[int]) -> str:
     """One row per member of the manifest: cycle, step, weight, training return, selected, loaded
     (and its learner in a mixed bundle, its file in an imported one)."""
@@ -234,7 +314,10 @@ def members_table(manifest: Mapping[str, Any], loaded: Sequence[int]) -> str:
     names = {str(m["algorithm"]) for m in members if m.get("algorithm") is not None}
     own_algo = len(names) > 1
     imported = any(isinstance(m.get("source"), Mapping) for m in members)  # seerl import
-    head = ["member", "cycle", "step", "weight w", "training return", "selected", "serving"]
+    head = [
+        "member", "cycle", "step", "weight w", "training return", "measured return", "selected",
+        "serving",
+    ]  # fmt: skip
     if own_algo:
         head.insert(1, "algorithm")
     if imported:
@@ -248,6 +331,7 @@ def members_table(manifest: Mapping[str, Any], loaded: Sequence[int]) -> str:
             fmt(m.get("step")),
             fmt(_number(m.get("weight"))),
             fmt(_number(m.get("train_return"))),
+            fmt(_number(m.get("measured_return"))),
             "yes" if m.get("selected") else "no",
             "yes" if index in loaded else "no",
         ]
@@ -263,13 +347,7 @@ def members_table(manifest: Mapping[str, Any], loaded: Sequence[int]) -> str:
             + "".join(f"<td>{escape(c)}</td>" for c in cells)
             + "</tr>"
         )
-    return (
-        '<table id="members-table"><thead><tr>'
-        + "".join(f"<th>{escape(h)}</th>" for h in head)
-        + "</tr></thead><tbody>"
-        + "".join(rows)
-        + "</tbody></table>"
-    )
+    return _table_html(head, rows, "members-table")
 
 
 def kl_matrix(
@@ -293,6 +371,13 @@ def kl_matrix(
     return [f"#{fmt(s)}" for s in snapshots], [[float(v) for v in r] for r in matrix]
 
 
+SCHEDULE_CAPTIONS = {
+    "cyclic_cosine": "alpha(t) = alpha0/2 (cos(pi ((t-1) mod c)/c) + 1), c = ceil(T/M) (Eq. 1)",
+    "constant": "constant alpha0",
+    "linear": "alpha0 decaying linearly to 0 over each cycle (RL Zoo's lin_ schedule)",
+}
+
+
 def bundle_panel(
     manifest: Mapping[str, Any],
     selection: Mapping[str, Any] | None,
@@ -302,10 +387,12 @@ def bundle_panel(
 ) -> str:
     """The whole bundle fragment of the page."""
     members = _members(manifest)
-    labels = [f"#{fmt(m.get('index'))}" for m in members]
-    selected = [bool(m.get("selected")) for m in members]
-    weights = [_number(m.get("weight")) for m in members]
-    if members and all(w is not None for w in weights):
+    # the QP's weights and the schedule's marks are the snapshots' (not a weight average's)
+    snapshots = [m for m in members if m.get("kind", "snapshot") == "snapshot"]
+    labels = [f"#{fmt(m.get('index'))}" for m in snapshots]
+    selected = [bool(m.get("selected")) for m in snapshots]
+    weights = [_number(m.get("weight")) for m in snapshots]
+    if snapshots and all(w is not None for w in weights):
         weights_part = weights_svg(labels, [float(w) for w in weights], selected)  # type: ignore[arg-type]
     else:
         weights_part = missing("selection weights", "a member has no numeric 'weight'")
@@ -315,20 +402,16 @@ def bundle_panel(
     if schedule is not None:
         marks = [
             (f"#{fmt(m.get('index'))}", int(m["step"]), bool(m.get("selected")))
-            for m in members
+            for m in snapshots
             if _number(m.get("step")) is not None
         ]
         lr_part = schedule_svg(schedule, marks)
-        equation = (
-            "alpha(t) = alpha0/2 (cos(pi ((t-1) mod c)/c) + 1), c = ceil(T/M) (Eq. 1)"
-            if schedule.type == "cyclic_cosine"
-            else "constant alpha0: one independent run per cycle"
-        )
+        equation = SCHEDULE_CAPTIONS[schedule.type]
         lr_part += (
             f'<p class="note">{escape(equation)}; alpha0 = {fmt(schedule.alpha0)}, '
             f"T = {schedule.timesteps}, M = {schedule.cycles}, c = {schedule.cycle_length}</p>"
         )
-        if len(marks) < len(members):
+        if len(marks) < len(snapshots):
             lr_part += missing("snapshot marks", "some members have no 'step'")
     else:
         lr_part = missing("learning-rate schedule", why or "unknown")
@@ -336,7 +419,9 @@ def bundle_panel(
         '<section id="bundle-panel"><h2>Bundle</h2><div class="row">'
         + summary_html(manifest, default_strategy)
         + members_table(manifest, loaded)
-        + '</div></section><section id="selection-panel"><h2>Selection</h2>'
+        + "</div></section>"
+        + decision_html(manifest)
+        + '<section id="selection-panel"><h2>Selection</h2>'
         '<div class="charts"><figure><figcaption>selection weights w (QP, Eq. 10); selected in '
         f'<span style="color:{SELECTED}">orange</span></figcaption>{weights_part}</figure>'
         "<figure><figcaption>mean KL(π<sub>i</sub> ‖ π<sub>k</sub>) over the sampled states"

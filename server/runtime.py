@@ -64,7 +64,9 @@ def load(path: str | Path, members: str = "selected", strategy: str | None = Non
     except (KeyError, TypeError, ValueError, OSError) as exc:  # a manifest of the wrong shape
         raise BundleError(f"{path}: cannot load the bundle: {type(exc).__name__}: {exc}") from exc
     try:
-        loaded = ServedEnsemble.from_bundle(bundle, strategy=strategy)
+        loaded = ServedEnsemble.from_bundle(
+            bundle, strategy=strategy, selected_only=members == "selected"
+        )
     except BundleError:
         raise
     except ValueError as exc:  # an unsupported action space, a strategy that does not fit

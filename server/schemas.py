@@ -131,6 +131,18 @@ class MemberInfo(BaseModel):
         description="where an imported member came from (seerl import): its file, sha256, "
         "algorithm; null for a member trained by seerl train",
     )
+    kind: str = Field(
+        default="snapshot",
+        description="'snapshot' (one cycle's policy) or 'weight-average' (the uniform average "
+        "of the weights of the snapshots in `averages`)",
+    )
+    averages: list[int] | None = Field(
+        default=None, description="the snapshots a weight-average member averages"
+    )
+    measured_return: float | None = Field(
+        default=None,
+        description="mean return of the member's greedy episodes when it was written",
+    )
 
 
 class InfoResponse(BaseModel):
@@ -152,7 +164,26 @@ class InfoResponse(BaseModel):
     )
     members: list[MemberInfo]
     strategies: list[StrategyInfo]
-    default_strategy: str
+    default_strategy: str = Field(
+        description="the strategy of a request that names none (the decision's, when the "
+        "bundle has one)"
+    )
+    default_members: list[int] | None = Field(
+        default=None,
+        description="the members a request naming neither strategy nor members is answered "
+        "with (the decision's winner: a strategy over members, or one member alone); null: the "
+        "ensemble members",
+    )
+    ensemble_members: list[int] = Field(
+        default_factory=list,
+        description="the members a request that names a strategy but no members aggregates",
+    )
+    decision: dict[str, Any] | None = Field(
+        default=None,
+        description="how the default answer was decided: every candidate's mean, std and 95 % "
+        "interval over paired episodes, the winner, and its confirmation on fresh episodes "
+        "beside the last snapshot; null for a bundle without a decision",
+    )
     limits: dict[str, int]
 
 

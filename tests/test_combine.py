@@ -156,3 +156,35 @@ def test_what_can_vary_is_still_checked() -> None:
     bad.action[2, 0, 0] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
         combine(bad, strategy="average", weights=None, **common)
+
+
+def test_row_seeds_break_each_rows_ties_as_that_row_alone() -> None:
+    """One combine over N episodes with one seed per row = N one-row calls with those seeds."""
+    from seerl.combine import MemberOutputs, combine
+
+    rng = np.random.default_rng(0)
+    m, n, n_actions = 4, 200, 3
+    logits = rng.integers(0, 2, size=(m, n, n_actions)).astype(np.float32)  # many exact ties
+    actions = logits.argmax(-1).astype(np.int64)
+    out = MemberOutputs(action=actions, logits=logits, mean=None, log_std=None)
+    seeds = [int(s) for s in rng.integers(0, 2**31, size=n)]
+    rows = np.arange(m)
+    for strategy in ("majority_vote", "soft_vote"):
+        batched = combine(
+            out, kind="discrete", head="categorical", action_shape=(), rows=rows,
+            strategy=strategy, weights=np.ones(m), row_seeds=seeds,
+        )  # fmt: skip
+        for i in range(n):
+            one = MemberOutputs(action=actions[:, i : i + 1], logits=logits[:, i : i + 1],
+                                mean=None, log_std=None)  # fmt: skip
+            alone = combine(
+                one, kind="discrete", head="categorical", action_shape=(), rows=rows,
+                strategy=strategy, weights=np.ones(m), seed=seeds[i],
+            )  # fmt: skip
+            assert batched.actions[i] == alone.actions[0], (strategy, i)
+        # the ties are real: without per-row seeds one seed decides them all differently
+        shared = combine(
+            out, kind="discrete", head="categorical", action_shape=(), rows=rows,
+            strategy=strategy, weights=np.ones(m), seed=seeds[0],
+        )  # fmt: skip
+        assert (shared.actions != batched.actions).any()

@@ -68,7 +68,7 @@ def test_read_schedule_prefers_the_record_then_the_algorithm_fields():
 def test_read_schedule_says_what_is_missing():
     s, why = read_schedule({"algorithm": {"name": "test"}})
     assert s is None
-    assert "algorithm.lr_max" in why and "algorithm.timesteps" in why and "algorithm.cycles" in why
+    assert "algorithm.alpha0" in why and "algorithm.timesteps" in why and "algorithm.cycles" in why
     s, why = read_schedule({"schedule": {"type": "cyclic_cosine", "alpha0": 0.1}})
     assert s is None and "timesteps" in why and "cycles" in why
     s, why = read_schedule(

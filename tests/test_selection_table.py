@@ -36,8 +36,9 @@ def test_weight_zero_members_filled_by_rank_are_named_and_explained() -> None:
     lines = text.splitlines()
     assert lines[0] == "selection: qp, m = 2 of M = 3 snapshots, beta = 1"
     assert lines[1].split()[:4] == ["member", "cycle", "step", "train"]
-    assert lines[3].split()[:6] == ["1", "2", "200", "20.00", "0.000", "yes"]
-    assert lines[4].split()[:6] == ["2", "3", "300", "30.00", "1.000", "yes"]
+    # the measured return column: "?" for members measured before it existed
+    assert lines[3].split()[:7] == ["1", "2", "200", "20.00", "?", "0.000", "yes"]
+    assert lines[4].split()[:7] == ["2", "3", "300", "30.00", "?", "1.000", "yes"]
     note = lines[-1]
     assert note.startswith("note: the QP put all its weight on 1 of the m = 2 chosen members (2)")
     assert "member 1 was filled in by rank at weight 0" in note

@@ -4,7 +4,7 @@ Run directory layout (the contract between training, selection and export; the n
 in ``seerl/rundir.py``)::
 
     RUN_DIR/
-      config.json                 the full TrainConfig (env spec, algo, T, M, lr_max, seed, n_envs,
+      config.json                 the full TrainConfig (env spec, algo, T, M, alpha0, seed, n_envs,
                                   hyperparameters, each setting's source: resolved_settings) and
                                   the SEERL version that wrote it
       progress.csv                SB3's CSV logger (time/total_timesteps, train/learning_rate, ...)

@@ -10,6 +10,7 @@ import json
 import shlex
 import shutil
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from trainer.config import BASELINES, coerce_value
 from trainer.indicator import check_epsilon
 from trainer.learners import ALGOS
 from trainer.presets import Layer, set_nested
+from trainer.select_run import add_episode_arguments
 from trainer.selection import SELECTORS
 
 PRESETS_EPILOG = (
@@ -85,7 +87,7 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
             + " `seerl presets ENV_ID --algo ALGO` prints them; the run logs them and keeps them "
             "in RUN_DIR/config.json. A zoo schedule lin_A gives alpha_0 = A for SEERL; plain and "
             "B1 runs keep the schedule. Default alpha_0 without a preset: "
-            + ", ".join(f"{name} {spec.lr_max:g}" for name, spec in sorted(ALGOS.items()))
+            + ", ".join(f"{name} {spec.alpha0:g}" for name, spec in sorted(ALGOS.items()))
             + "."
         ),
     )
@@ -122,7 +124,7 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         help="M, cycles = snapshots; with --baseline mixed, the members of --algos (default: 5)",
     )
     parser.add_argument(
-        "--lr-max",
+        "--alpha0",
         type=float,
         default=None,
         help="alpha_0 of Eq. 1, and the constant rate of B1 and B3 (default: the preset's rate)",
@@ -158,8 +160,11 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument(
-        "--selector", choices=sorted(SELECTORS), default="qp", help="policy selection at the end"
-    )
+        "--selector", choices=sorted(SELECTORS), default="eval-return",
+        help="policy selection at the end: eval-return = the m highest measured returns; qp = "
+        "the paper's QP (Eq. 8), solved and kept in the bundle whichever selector chose",
+    )  # fmt: skip
+    add_episode_arguments(parser)
     parser.add_argument(
         "--epsilon",
         type=float,
@@ -222,8 +227,17 @@ def run_presets(args: argparse.Namespace) -> int:
     from trainer.presets import resolve_settings
 
     layers = parse_setting_layers(args.config, args.set)
-    resolved = resolve_settings(args.env_id, args.algo, env_family(args.env_id), layers)
+    family = env_family(args.env_id)
+    resolved = resolve_settings(args.env_id, args.algo, family, layers, cyclic=True)
+    preset = resolve_settings(args.env_id, args.algo, family, layers).values
     print(json.dumps(resolved.table(), indent=2))
+    print(
+        f"alpha0 rule: a SEERL run's alpha0 is {resolved.values['alpha0']:g} (2x a constant "
+        "preset rate, 1x a linear one, so that Eq. 1's mean over a cycle equals the preset's "
+        f"mean rate over the run; --alpha0 overrides); plain, B1 and B3 runs train at the "
+        f"preset's {preset.get('lr_schedule', 'constant')} rate {preset['alpha0']:g}",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -237,6 +251,22 @@ def log_settings(config) -> None:
             + format_table(config.resolved_settings),
             file=sys.stderr,
         )
+
+
+def measuring_cost(run_dir: Path, seconds: float) -> str:
+    """One line: what measuring the snapshots cost, against this process's training time."""
+    from trainer.run import list_snapshots
+
+    measured = [r["eval"] for r in list_snapshots(run_dir) if isinstance(r.get("eval"), dict)]
+    if not measured:
+        return "measured returns: none (--eval-episodes 0)"
+    steps = sum(int(m["env_steps"]) for m in measured)
+    spent = sum(float(m["seconds"]) for m in measured)
+    share = f", {100 * spent / seconds:.1f} % of this training's {seconds:.0f} s" if seconds else ""
+    return (
+        f"measured returns: {len(measured)} snapshots x {measured[0]['episodes']} episodes, "
+        f"{steps:,} env steps, {spent:.1f} s{share}"
+    )
 
 
 def _check_out(out: Path, force: bool) -> None:
@@ -317,12 +347,15 @@ def run(command: str, args: argparse.Namespace) -> int:
             args.algo,
             args.timesteps,
             cycles=args.cycles,
-            lr_max=args.lr_max,
+            alpha0=args.alpha0,
             members=args.members,
             seed=args.seed,
             n_envs=args.n_envs,
             baseline=args.baseline,
             selector=args.selector,
+            eval_episodes=args.eval_episodes,
+            decide_episodes=args.decide_episodes,
+            confirm_episodes=args.confirm_episodes,
             layers=parse_setting_layers(args.config, args.set),
             tensorboard=args.tensorboard,
             progress_bar=not args.no_progress,
@@ -335,7 +368,9 @@ def run(command: str, args: argparse.Namespace) -> int:
     log_settings(config)
     torch.set_num_threads(args.torch_threads)
     with _disk_full_is_a_user_error(run_dir), _interrupt_says_how_to_resume(run_dir):
+        started = time.perf_counter()
         train(config, run_dir, resume=args.resume is not None)
+        print(measuring_cost(run_dir, time.perf_counter() - started), file=sys.stderr)
         bundle = select_and_export(
             run_dir,
             members=members,

@@ -18,6 +18,8 @@ from seerl.rundir import CONFIG_FILE
 # cyclic-gradient-noise: ablation, SEERL's cyclic rate with random gradients at each cycle start.
 # (trainer/train.py and trainer/perturbation.py describe each.)
 BASELINES = ("none", "independent", "mixed", "random-perturbation", "cyclic-gradient-noise")
+# The ones that train at Eq. 1's cyclic rate (their default alpha0 follows trainer.presets' rule)
+CYCLIC_BASELINES = ("none", "cyclic-gradient-noise")
 # The baseline of a run directory `seerl import` writes (trainer/importer.py): one snapshot per SB3
 # model trained elsewhere, nothing trained here; not a choice of `seerl train`.
 IMPORTED = "imported"
@@ -31,13 +33,18 @@ class TrainConfig:
     algo: str  # key of trainer.learners.ALGOS; "mixed" for B2 (the members' are in member_configs)
     timesteps: int  # T, env steps of the whole run (all cycles)
     cycles: int = 5  # M, cycles = snapshots
-    lr_max: float | None = None  # alpha_0 of Eq. 1; None: the preset's rate
-    lr_schedule: str = "constant"  # the preset's own schedule of lr_max (plain/B1): constant|linear
+    alpha0: float | None = None  # alpha_0 of Eq. 1; None: the preset's rate
+    lr_schedule: str = "constant"  # the preset's own schedule of alpha0 (plain/B1): constant|linear
     members: int = 3  # m, members the selection keeps
     seed: int = 0  # seeds learner, envs, reservoir; B1 derives member seeds (trainer.seeds)
     n_envs: int | None = None  # parallel envs (DummyVecEnv); None: the preset's
     baseline: str = "none"  # one of BASELINES above ("none": SEERL itself), or IMPORTED
-    selector: str = "qp"  # selection run at the end (trainer.selection)
+    selector: str = "eval-return"  # selection run at the end (trainer.selection)
+    # greedy episodes per snapshot (its measured return), per candidate of the decision, and
+    # of the decision's confirmation; None: the env family's (trainer.evaluation), 0: none
+    eval_episodes: int | None = None
+    decide_episodes: int | None = None
+    confirm_episodes: int | None = None
     epsilon: float = 0.01  # Eq. 4's match radius on actions rescaled to [-1, 1] (selection)
     env: dict = field(default_factory=dict)  # env spec (seerl.envspec) the manifest records
     family: str = "classic"  # preset family: classic | mujoco | atari
@@ -67,6 +74,9 @@ class TrainConfig:
 
     @classmethod
     def from_json(cls, data: dict) -> TrainConfig:
+        data = dict(data)
+        if "lr_max" in data:  # run directories written before alpha_0 had one name
+            data.setdefault("alpha0", data.pop("lr_max"))
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:

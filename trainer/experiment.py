@@ -15,7 +15,7 @@ Grid file (see ``experiments/grids/tiny.toml``)::
     algos = ["ppo"]
     seeds = [0, 1]
     methods = ["seerl", "plain"]
-    [train]          # seerl train's arguments: timesteps, cycles, members, n_envs, lr_max, selector
+    [train]          # seerl train's arguments: timesteps, cycles, members, n_envs, alpha0, selector
     timesteps = 4096
     [eval]           # episodes, seed, strategy, max_episode_steps
     episodes = 5
@@ -27,7 +27,7 @@ Method ``b2`` (B2, ``seerl train --baseline mixed``) trains several learners int
 is the grid key ``[train] algos = "a2c:2,acer:2,acktr:1"`` (required with ``b2``, refused
 without it). A b2 run is one cell per env and seed (named ``ENV__mixed__b2__seedS``), whatever
 the grid's ``algos`` list (which may be left out when b2 is the only method); its M is the sum
-of the counts (``cycles`` and ``lr_max`` apply to the other methods: each member keeps its
+of the counts (``cycles`` and ``alpha0`` apply to the other methods: each member keeps its
 preset's rate), and ``[algo_settings.X]`` applies to its X members.
 """
 
@@ -80,7 +80,10 @@ METHODS: dict[str, Method] = {
     ),
 }
 
-TRAIN_KEYS = {"timesteps", "cycles", "members", "n_envs", "lr_max", "selector", "algos"}
+TRAIN_KEYS = {
+    "timesteps", "cycles", "members", "n_envs", "alpha0", "selector", "algos", "eval_episodes",
+    "decide_episodes", "confirm_episodes",
+}  # fmt: skip
 MIXED_ALGO = "mixed"  # the algo of a b2 cell
 EVAL_KEYS = {"episodes", "seed", "strategy", "max_episode_steps"}
 GRID_KEYS = {"envs", "algos", "seeds", "methods", "train", "eval", "settings", "algo_settings"}
@@ -98,8 +101,11 @@ class RunSpec:
     cycles: int = 5  # M for seerl/b1/b3/b3-cyclic; plain always trains one cycle
     members: int | None = None  # m; default min(3, cycles), as seerl train
     n_envs: int | None = None
-    lr_max: float | None = None
-    selector: str = "qp"
+    alpha0: float | None = None
+    selector: str = "eval-return"  # as seerl train; a plain run keeps its one policy
+    eval_episodes: int | None = None  # None: seerl train's defaults (the env family's)
+    decide_episodes: int | None = None
+    confirm_episodes: int | None = None
     settings: dict = field(default_factory=dict)  # preset overrides (--set)
     episodes: int = 10  # evaluation episodes of the bundle
     eval_seed: int = 10_000  # first evaluation reset seed (disjoint from training seeds)
@@ -121,7 +127,7 @@ class RunSpec:
             return {
                 "cycles": None,
                 "members": self.members,
-                "lr_max": None,
+                "alpha0": None,
                 "seed": self.seed,
                 "n_envs": self.n_envs,
                 "baseline": method.baseline,
@@ -129,17 +135,27 @@ class RunSpec:
                 "settings": self.settings,
                 "progress_bar": False,
                 "algos": self.algos,
+                **self.episode_arguments(),
             }
         return {
             "cycles": 1 if single else self.cycles,
             "members": 1 if single else self.members or min(3, self.cycles),
-            "lr_max": self.lr_max,
+            "alpha0": self.alpha0,
             "seed": self.seed,
             "n_envs": self.n_envs,
             "baseline": method.baseline,
             "selector": "last-m" if single else self.selector,
             "settings": self.settings,
             "progress_bar": False,
+            **self.episode_arguments(),
+        }
+
+    def episode_arguments(self) -> dict[str, int | None]:
+        """The measuring, deciding and confirming episodes, as seerl train takes them."""
+        return {
+            "eval_episodes": self.eval_episodes,
+            "decide_episodes": self.decide_episodes,
+            "confirm_episodes": self.confirm_episodes,
         }
 
 
@@ -183,7 +199,9 @@ def load_grid(path: str | os.PathLike) -> Grid:
     for method in methods:
         if method not in METHODS:
             raise ValueError(f"grid: unknown method {method!r}; choose from {sorted(METHODS)}")
-    train, evaluation = table.get("train", {}), table.get("eval", {})
+    train, evaluation = dict(table.get("train", {})), table.get("eval", {})
+    if "lr_max" in train:  # grids written before alpha_0 had one name
+        train.setdefault("alpha0", train.pop("lr_max"))
     for label, given, known in (("train", train, TRAIN_KEYS), ("eval", evaluation, EVAL_KEYS)):
         extra = sorted(set(given) - known)
         if extra:

@@ -18,6 +18,7 @@ Mapping per learner (SB3 module -> seerl tensor names):
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ from torch import Tensor, nn
 
 from seerl.bundle_write import write_bundle
 from seerl.lr_schedule import BASELINE_SCHEDULES, LrSchedule
+from seerl.rundir import measured_return
 from seerl.spaces import space_to_json
 from trainer.config import IMPORTED
 from trainer.learners import action_space_kind, exploration_sigma, get_algo
@@ -188,15 +190,17 @@ def run_schedule(config) -> LrSchedule | None:
 
     None for a mixed run (B2): each learner trained at its own preset's rate.
     """
-    if config.baseline == "mixed" or config.lr_max is None:
+    if config.baseline == "mixed" or config.alpha0 is None:
         return None
     kind = BASELINE_SCHEDULES.get(config.baseline)
+    if kind == "constant" and config.baseline == "independent" and config.lr_schedule == "linear":
+        kind = "linear"  # plain and B1 follow the preset's own schedule (trainer.members)
     if kind is None:
         raise ValueError(
             f"no schedule known for baseline {config.baseline!r}; known: {sorted(BASELINE_SCHEDULES)}"
         )
     return LrSchedule(
-        type=kind, alpha0=float(config.lr_max), timesteps=config.timesteps, cycles=config.cycles
+        type=kind, alpha0=float(config.alpha0), timesteps=config.timesteps, cycles=config.cycles
     )
 
 
@@ -219,7 +223,7 @@ def _algorithm_manifest(config) -> dict:
         "name": config.algo,
         "policy": config.policy,
         "hyperparameters": config.hyperparameters,
-        "lr_max": config.lr_max,
+        "alpha0": config.alpha0,
         "timesteps": config.timesteps,
         "cycles": config.cycles,
         "baseline": config.baseline,
@@ -227,6 +231,28 @@ def _algorithm_manifest(config) -> dict:
         "n_envs": config.n_envs,
         "seerl_version": config.seerl_version,
     }
+
+
+@dataclass
+class BundleContent:
+    """A bundle in memory, before it is written (``write``): what the decision plays first."""
+
+    manifest: dict
+    tensors: dict[int, dict[str, Tensor]]  # member index -> policy tensors
+    normalization: dict[int, tuple[Tensor, Tensor]] | None
+    normalization_params: dict[str, float]
+    selection: dict
+
+    def write(self, out_dir: str | os.PathLike) -> Path:
+        """Write it atomically at ``out_dir`` (``seerl.bundle_write.write_bundle``)."""
+        return write_bundle(
+            out_dir,
+            self.manifest,
+            self.tensors,
+            normalization=self.normalization,
+            normalization_params=self.normalization_params,
+            selection=dict(self.selection),
+        )
 
 
 def write_run_bundle(
@@ -239,7 +265,30 @@ def write_run_bundle(
     default_strategy: str | None = None,
     members: str = "all",
 ) -> Path:
-    """Export a run's snapshots into a bundle; return its path.
+    """Export a run's snapshots into a bundle at ``out_dir``; return its path
+    (:func:`build_run_bundle`, then written)."""
+    content = build_run_bundle(
+        run_dir,
+        chosen=chosen,
+        weights=weights,
+        selection=selection,
+        default_strategy=default_strategy,
+        members=members,
+    )
+    return content.write(out_dir)
+
+
+def build_run_bundle(
+    run_dir: str | os.PathLike,
+    *,
+    chosen: list[int],
+    weights: list[float],
+    selection: dict,
+    default_strategy: str | None = None,
+    members: str = "all",
+    weight_average: bool = True,
+) -> BundleContent:
+    """Export a run's snapshots into a bundle in memory.
 
     ``chosen``: selected member indices (index = cycle - 1). ``weights``: one per snapshot (the
     QP's w), or one per chosen member. ``members``: "all" exports every snapshot, "selected" only
@@ -250,6 +299,11 @@ def write_run_bundle(
     one's (``seerl import``) also carries its own ``policy`` spec (bundle format 2), and the
     top-level ``policy`` is the spec they share, or None when they differ. A snapshot record's
     ``source`` (an imported model's file, sha256, learner) is copied into its member record.
+    A snapshot's measured return (``eval`` in snapshot.json) becomes ``measured_return``.
+
+    ``weight_average``: when the members share one architecture and at least two are chosen,
+    one more member of kind ``weight-average``: the uniform average of the chosen snapshots'
+    weights (:func:`average_member`), never selected itself.
     """
     config = load_config(run_dir)
     schedule = run_schedule(config)
@@ -306,6 +360,43 @@ def write_run_bundle(
     summary.update(chosen=[int(i) for i in chosen], weights=[weight_of[i] for i in indices])
     # per-member signs of life of Eq. 4, one entry per snapshot (selection.json has the rest)
     summary.update({k: selection[k] for k in SUMMARY_PER_MEMBER if k in selection})
+    member_records = [
+        {
+            "index": int(r["index"]),
+            "cycle": int(r["cycle"]),
+            "step": int(r["step"]),
+            "train_return": r.get("train_return"),
+            "measured_return": measured_return(r),
+            "weight": weight_of[int(r["index"])],
+            "selected": int(r["index"]) in chosen,
+            "algorithm": algos[int(r["index"])],
+            **({"policy": specs[int(r["index"])]} if own_specs else {}),
+            **({"source": r["source"]} if isinstance(r.get("source"), dict) else {}),
+        }
+        for r in exported
+    ]
+    if weight_average and shared_spec is not None and len(set(algos.values())) == 1:
+        averaged = [i for i in sorted(chosen) if i in tensors]
+        if len(averaged) >= 2:
+            index = max(indices) + 1
+            tensors[index] = average_member([tensors[i] for i in averaged])
+            if averaged[-1] in norm:  # the last averaged snapshot's statistics (a copy)
+                norm[index] = tuple(t.clone() for t in norm[averaged[-1]])  # type: ignore[assignment]
+            last = next(r for r in member_records if r["index"] == averaged[-1])
+            member_records.append(
+                {
+                    "index": index,
+                    "kind": "weight-average",
+                    "averages": averaged,
+                    "cycle": None,
+                    "step": last["step"],
+                    "train_return": None,
+                    "measured_return": None,
+                    "weight": 0.0,
+                    "selected": False,
+                    "algorithm": last["algorithm"],
+                }
+            )
     manifest = {
         "env": config.env,
         "observation_space": space_to_json(obs_space),
@@ -313,28 +404,20 @@ def write_run_bundle(
         "algorithm": _algorithm_manifest(config),
         "schedule": None if schedule is None else schedule.to_json(),
         "policy": shared_spec,
-        "members": [
-            {
-                "index": int(r["index"]),
-                "cycle": int(r["cycle"]),
-                "step": int(r["step"]),
-                "train_return": r.get("train_return"),
-                "weight": weight_of[int(r["index"])],
-                "selected": int(r["index"]) in chosen,
-                "algorithm": algos[int(r["index"])],
-                **({"policy": specs[int(r["index"])]} if own_specs else {}),
-                **({"source": r["source"]} if isinstance(r.get("source"), dict) else {}),
-            }
-            for r in exported
-        ],
+        "members": member_records,
         "selection": summary,
         "default_strategy": default_strategy or default_strategy_for(action_space),
     }
-    return write_bundle(
-        out_dir,
-        manifest,
-        tensors,
-        normalization=norm or None,
-        normalization_params=norm_params,
-        selection=dict(selection),
-    )
+    return BundleContent(manifest, tensors, norm or None, norm_params, dict(selection))
+
+
+def average_member(members: list[dict[str, Tensor]]) -> dict[str, Tensor]:
+    """The uniform average of members' weights, tensor by tensor (one architecture): the
+    snapshot-ensemble / SWA idea applied to SEERL's cycle ends (Izmailov et al. 2018)."""
+    names = set(members[0])
+    if any(set(m) != names for m in members[1:]):
+        raise ValueError("only members with the same tensors can be averaged")
+    return {
+        name: torch.stack([m[name].to(torch.float64) for m in members]).mean(0).to(torch.float32)
+        for name in members[0]
+    }

@@ -3,7 +3,7 @@
 RL Zoo's tuned entries per env id come first (``trainer.zoo``); these are the only presets of
 Rainbow, ACER and ACKTR (their records' ``presets``, absent from the zoo) and the fallback of
 the zoo's learners on an env the zoo has no entry for. Keys as in ``trainer.presets``: SB3 kwargs
-plus TrainConfig fields (``lr_max``, ``n_envs``, ``policy``, ...).
+plus TrainConfig fields (``alpha0``, ``n_envs``, ``policy``, ...).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ _ATARI = {"policy": "CnnPolicy", "clip_reward": True}
 
 PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     # --- on-policy ---
-    ("a2c", "classic"): {"n_envs": 8, "n_steps": 5, "ent_coef": 0.0, "lr_max": 7e-4},
+    ("a2c", "classic"): {"n_envs": 8, "n_steps": 5, "ent_coef": 0.0, "alpha0": 7e-4},
     ("a2c", "mujoco"): {
         "n_envs": 4,
         "normalize": True,
@@ -29,7 +29,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "vf_coef": 0.4,
         "max_grad_norm": 0.5,
         "ent_coef": 0.0,
-        "lr_max": 9.6e-4,
+        "alpha0": 9.6e-4,
         "policy_kwargs": {"log_std_init": -2.0, "ortho_init": False},
     },
     ("a2c", "atari"): {
@@ -38,7 +38,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "n_steps": 5,
         "ent_coef": 0.01,
         "vf_coef": 0.25,
-        "lr_max": 7e-4,
+        "alpha0": 7e-4,
     },
     ("ppo", "classic"): {
         "n_envs": 8,
@@ -49,7 +49,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "n_epochs": 20,
         "ent_coef": 0.0,
         "clip_range": 0.2,
-        "lr_max": 1e-3,
+        "alpha0": 1e-3,
     },
     ("ppo", "mujoco"): {
         "n_envs": 1,
@@ -63,7 +63,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "max_grad_norm": 0.8,
         "vf_coef": 0.58,
         "ent_coef": 0.0004,
-        "lr_max": 3e-4,
+        "alpha0": 3e-4,
         "policy_kwargs": {
             "log_std_init": -2.0,
             "ortho_init": False,
@@ -80,7 +80,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "clip_range": 0.1,
         "vf_coef": 0.5,
         "ent_coef": 0.01,
-        "lr_max": 2.5e-4,
+        "alpha0": 2.5e-4,
     },
     ("trpo", "classic"): {
         "n_envs": 2,
@@ -91,7 +91,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "n_critic_updates": 20,
         "cg_damping": 0.1,
         "target_kl": 0.01,
-        "lr_max": 1e-3,
+        "alpha0": 1e-3,
     },
     ("trpo", "mujoco"): {
         "n_envs": 2,
@@ -103,26 +103,26 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "n_critic_updates": 20,
         "cg_damping": 0.1,
         "target_kl": 0.01,
-        "lr_max": 1e-3,
+        "alpha0": 1e-3,
     },
-    ("trpo", "atari"): {**_ATARI, "n_envs": 8, "n_steps": 128, "target_kl": 0.01, "lr_max": 1e-3},
+    ("trpo", "atari"): {**_ATARI, "n_envs": 8, "n_steps": 128, "target_kl": 0.01, "alpha0": 1e-3},
     # --- off-policy ---
-    ("sac", "classic"): {"n_envs": 1, "learning_starts": 100, "lr_max": 1e-3},
-    ("sac", "mujoco"): {"n_envs": 1, "learning_starts": 10_000, "lr_max": 3e-4},
+    ("sac", "classic"): {"n_envs": 1, "learning_starts": 100, "alpha0": 1e-3},
+    ("sac", "mujoco"): {"n_envs": 1, "learning_starts": 10_000, "alpha0": 3e-4},
     ("td3", "classic"): {
         "n_envs": 1,
         "gamma": 0.98,
         "buffer_size": 200_000,
         "learning_starts": 10_000,
         "action_noise_sigma": 0.1,
-        "lr_max": 1e-3,
+        "alpha0": 1e-3,
         "policy_kwargs": {"net_arch": [400, 300]},
     },
     ("td3", "mujoco"): {
         "n_envs": 1,
         "learning_starts": 10_000,
         "action_noise_sigma": 0.1,
-        "lr_max": 1e-3,
+        "alpha0": 1e-3,
     },
     ("ddpg", "classic"): {
         "n_envs": 1,
@@ -130,14 +130,14 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "buffer_size": 200_000,
         "learning_starts": 10_000,
         "action_noise_sigma": 0.1,
-        "lr_max": 1e-3,
+        "alpha0": 1e-3,
         "policy_kwargs": {"net_arch": [400, 300]},
     },
     ("ddpg", "mujoco"): {
         "n_envs": 1,
         "learning_starts": 10_000,
         "action_noise_sigma": 0.1,
-        "lr_max": 1e-3,
+        "alpha0": 1e-3,
     },
     ("dqn", "classic"): {
         "n_envs": 1,
@@ -150,7 +150,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "gradient_steps": 128,
         "exploration_fraction": 0.16,
         "exploration_final_eps": 0.04,
-        "lr_max": 2.3e-3,
+        "alpha0": 2.3e-3,
         "policy_kwargs": {"net_arch": [256, 256]},
     },
     ("dqn", "atari"): {
@@ -164,7 +164,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "gradient_steps": 1,
         "exploration_fraction": 0.1,
         "exploration_final_eps": 0.01,
-        "lr_max": 1e-4,
+        "alpha0": 1e-4,
     },
     ("qrdqn", "classic"): {
         "n_envs": 1,
@@ -177,7 +177,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "gradient_steps": 128,
         "exploration_fraction": 0.16,
         "exploration_final_eps": 0.04,
-        "lr_max": 2.3e-3,
+        "alpha0": 2.3e-3,
         "policy_kwargs": {"net_arch": [256, 256], "n_quantiles": 10},
     },
     ("qrdqn", "atari"): {
@@ -190,7 +190,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "train_freq": 4,
         "exploration_fraction": 0.025,
         "exploration_final_eps": 0.01,
-        "lr_max": 5e-5,
+        "alpha0": 5e-5,
         "policy_kwargs": {"n_quantiles": 200},
     },
 }

@@ -11,6 +11,7 @@ transitions.npz), so ``seerl select`` and the trainer's export read it as any ru
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from tqdm import tqdm
 
 from trainer.config import IMPORTED, TrainConfig
 from trainer.envs import build_vec_env, normalization_state
+from trainer.evaluation import episode_defaults, format_measure, measure_model
 from trainer.reservoir import Reservoir
 from trainer.run import save_snapshot
 from trainer.sb3_load import ImportedModel
@@ -94,7 +96,7 @@ def import_config(
         algo=algos[0] if len(counts) == 1 else "mixed",
         timesteps=sum(m.num_timesteps or 0 for m in models),
         cycles=len(models),
-        lr_max=None,
+        alpha0=None,
         members=members,
         seed=seed,
         n_envs=1,
@@ -136,11 +138,19 @@ def write_import_run(
             "seed": m.seed,
             "source": m.source(),
         }
+        normalization = None if m.vecnormalize is None else normalization_state(m.vecnormalize)
+        episodes = config.eval_episodes
+        if episodes is None:
+            episodes = episode_defaults(config.family).measure
+        if episodes > 0:  # every imported model is measured like a trained snapshot
+            measured = measure_model(m.model, m.algo, config.env, normalization, episodes=episodes)
+            record["eval"] = measured
+            print(format_measure(record, measured), file=sys.stderr)
         save_snapshot(
             run_dir,
             record,
             m.model,
-            normalization=None if m.vecnormalize is None else normalization_state(m.vecnormalize),
+            normalization=normalization,
             reservoir=reservoir if i == len(models) - 1 else None,  # transitions.npz links it
             save_replay=False,
         )

@@ -23,12 +23,19 @@ from pathlib import Path
 from seerl.cli import HelpFormatter
 from trainer.config import TrainConfig
 from trainer.envs import default_env_spec, env_family
-from trainer.export import default_strategy_for, write_run_bundle
+from trainer.evaluation import check_episode_counts, episode_defaults
+from trainer.export import build_run_bundle, default_strategy_for
 from trainer.import_run import ROLLOUT_SWITCHES, import_config, rollout, write_import_run
 from trainer.learners import ALGOS, action_space_kind
 from trainer.sb3_load import ImportedModel, load_models, parse_model_arg
 from trainer.seeds import check_run_seed
-from trainer.select_run import _check_out_dir, _check_strategy, select_and_export
+from trainer.select_run import (
+    _check_out_dir,
+    _check_strategy,
+    add_episode_arguments,
+    decide_into,
+    select_and_export,
+)
 from trainer.selection import BETA_RANGE, SELECTORS
 
 DEFAULT_ROLLOUT_STEPS = 10_000  # K, as the trainer's reservoir
@@ -58,7 +65,7 @@ def import_models(
     out_dir: str | os.PathLike,
     algo: str | None = None,
     members: int | None = None,
-    selector: str = "qp",
+    selector: str = "eval-return",
     rollout_steps: int | None = None,
     rollout_switch: str = "episode",
     vecnormalize: Sequence[str | os.PathLike] = (),
@@ -66,6 +73,9 @@ def import_models(
     strategy: str | None = None,
     beta: float = 1.0,
     run_dir: str | os.PathLike | None = None,
+    eval_episodes: int | None = None,
+    decide_episodes: int | None = None,
+    confirm_episodes: int | None = None,
     progress: bool = True,
     note: Callable[[str], None] | None = None,
 ) -> Path:
@@ -86,10 +96,18 @@ def import_models(
         strategy, beta: as ``seerl select``.
         run_dir: keep the run directory there (``seerl select RUN_DIR`` then selects again);
             default a temporary one, removed at the end.
+        eval_episodes, decide_episodes, confirm_episodes: as ``seerl train``: every model is
+            measured on N greedy episodes, and the decision between the candidates (each
+            model, each strategy over the selected ones) sets the default answer.
         note: receives advice that is not an error (an RL Zoo VecNormalize file left unused).
     """
     # --- every argument first, before a model is loaded
     seed = check_run_seed(seed)
+    check_episode_counts(
+        eval_episodes=eval_episodes,
+        decide_episodes=decide_episodes,
+        confirm_episodes=confirm_episodes,
+    )
     if selector not in SELECTORS:
         raise ValueError(f"unknown selector {selector!r}; choose from {sorted(SELECTORS)}")
     if algo is not None and algo.lower() not in ALGOS:
@@ -137,6 +155,9 @@ def import_models(
         rollout_steps=rollout_steps,
         switch=rollout_switch,
     )
+    config.eval_episodes = eval_episodes
+    config.decide_episodes = decide_episodes
+    config.confirm_episodes = confirm_episodes
 
     # --- the rollout, the run directory, selection and export
     reservoir = None
@@ -154,7 +175,9 @@ def import_models(
     try:
         write_import_run(work, config, models, reservoir=reservoir, returns=returns)
         if reservoir is None:
-            return _export_all(work, config, models, out, strategy=strategy, seed=seed)
+            return _export_all(
+                work, config, models, out, strategy=strategy, seed=seed, progress=progress
+            )
         return select_and_export(
             work,
             members=m,
@@ -163,6 +186,9 @@ def import_models(
             out_dir=out,
             strategy=strategy,
             seed=seed,
+            eval_episodes=eval_episodes,
+            decide_episodes=decide_episodes,
+            confirm_episodes=confirm_episodes,
             progress=progress,
         )
     finally:
@@ -178,8 +204,10 @@ def _export_all(
     *,
     strategy: str | None,
     seed: int,
+    progress: bool,
 ) -> Path:
-    """``--selector all`` without states: every member, equal weights, no QP."""
+    """``--selector all`` without states: every member, equal weights, no QP; then the
+    decision, as after any selection."""
     indices = list(range(len(models)))
     weights = [1.0 / len(models)] * len(models)
     strategy = strategy or default_strategy_for(models[0].model.action_space)
@@ -197,14 +225,15 @@ def _export_all(
         "snapshots": indices,
         "seed": seed,
     }
-    return write_run_bundle(
-        run_dir,
-        chosen=indices,
-        weights=weights,
-        selection=selection,
-        out_dir=out,
-        default_strategy=strategy,
+    content = build_run_bundle(
+        run_dir, chosen=indices, weights=weights, selection=selection, default_strategy=strategy
     )
+    defaults = episode_defaults(config.family)
+    decide = defaults.decide if config.decide_episodes is None else config.decide_episodes
+    confirm = defaults.confirm if config.confirm_episodes is None else config.confirm_episodes
+    if decide > 0:
+        decide_into(content, out, decide, confirm, progress=progress)
+    return content.write(out)
 
 
 # --------------------------------------------------------------------------- CLI
@@ -249,9 +278,11 @@ def build_parser(command: str = "import") -> argparse.ArgumentParser:
         help=f"m, members to select (default: min({DEFAULT_MEMBERS}, number of models))",
     )  # fmt: skip
     parser.add_argument(
-        "--selector", choices=sorted(SELECTORS), default="qp",
-        help="how members are chosen: qp = the paper's QP (Eq. 8), qp-diverse its convex "
-        "variant, all = every model at equal weight (needs no rollout), or a baseline",
+        "--selector", choices=sorted(SELECTORS), default="eval-return",
+        help="how members are chosen: eval-return = the m highest measured returns; qp = the "
+        "paper's QP (Eq. 8; always solved and shown, but the error terms of different learners "
+        "are not on one scale), qp-diverse its convex variant, all = every model at equal "
+        "weight (needs no rollout), or a baseline",
     )  # fmt: skip
     parser.add_argument(
         "--rollout-steps", type=int, default=None, metavar="K",
@@ -284,11 +315,15 @@ def build_parser(command: str = "import") -> argparse.ArgumentParser:
     parser.add_argument(
         "--out", required=True, metavar="BUNDLE_DIR", help="bundle directory to write"
     )
+    add_episode_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
 def run(command: str, args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(1)  # small forwards of the decision's episodes: one thread is fastest
     path = import_models(
         args.env_id,
         args.models,
@@ -303,8 +338,15 @@ def run(command: str, args: argparse.Namespace) -> int:
         strategy=args.strategy,
         beta=args.beta,
         run_dir=args.run_dir,
+        eval_episodes=args.eval_episodes,
+        decide_episodes=args.decide_episodes,
+        confirm_episodes=args.confirm_episodes,
         progress=not args.quiet,
         note=lambda text: print(f"seerl {command}: note: {text}", file=sys.stderr),
     )
+    from seerl.bundle import read_manifest
+    from seerl.selection_table import format_selection_table
+
+    print(format_selection_table(read_manifest(path)))
     print(f"bundle written to {path}")
     return 0

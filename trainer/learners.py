@@ -61,10 +61,6 @@ class Learner:
         return "box" in self.actions
 
     @property
-    def lr_max(self) -> float:
-        return self.alpha0
-
-    @property
     def head(self) -> str:
         return "|".join(self.heads)
 

@@ -80,8 +80,8 @@ def train_members(
         offset = ends[k - 2] if k > 1 else 0
         budget = ends[k - 1] - offset
         venv = _build_env(own, reservoir, seed=plan.seed)
-        assert own.lr_max is not None  # every learner's preset has a rate
-        rate = usual_rate(own.lr_max, own.lr_schedule)  # the preset's own schedule
+        assert own.alpha0 is not None  # every learner's preset has a rate
+        rate = usual_rate(own.alpha0, own.lr_schedule)  # the preset's own schedule
         model = _new_model(own, venv, rate, plan.seed, usual=True)
         logger = _logger(own, run_dir, resume_from=offset if k > 1 else None, offset=offset)
         model.set_logger(logger)
@@ -98,8 +98,9 @@ def train_members(
                 "seed": plan.seed,
             }
             _snapshot(
-                run_dir, model, venv, reservoir, record, on_snapshot, save_replay=plan.save_replay
-            )
+                run_dir, model, venv, reservoir, record, on_snapshot,
+                save_replay=plan.save_replay, config=config, algo=plan.config.algo,
+            )  # fmt: skip
 
         callback = SeerlCallback(
             cycle_ends=[budget],

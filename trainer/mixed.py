@@ -5,7 +5,9 @@ The mix ``ALGO:COUNT[,ALGO:COUNT...]`` expands, in the order written, into M = s
 members (``a2c:2,acer:1`` -> a2c, a2c, acer). The total budget T is split as for B1: member k
 (k = 1..M) trains the env steps of cycle k, ``ends[k-1] - ends[k-2]`` with ``ends[k] = k * c``,
 c = ceil(T/M) (the last one ends at T), at its own preset's usual constant rate, from its own
-seed: ``SeedSequence(seed).spawn(M)[k-1]``, so two run seeds never share a member. Member k
+seed, drawn from a branch of ``SeedSequence(seed)`` that B1's members do not use
+(``trainer.seeds.mixed_member_seeds``), so two run seeds never share a member and B2 never
+repeats B1's. Member k
 becomes snapshot k (``snapshots/cycle-k``, its ``snapshot.json`` naming its ``algo``), so
 selection and export see one run whose snapshots each load with their own learner class. The
 loop over members is B1's (:func:`trainer.members.train_members`, with :func:`mixed_member`).
@@ -13,7 +15,7 @@ loop over members is B1's (:func:`trainer.members.train_members`, with :func:`mi
 Settings (``--config`` / ``--set``): a top-level key applies to every member (``reservoir_size``,
 ``policy_kwargs.net_arch``, ...); a table named after a learner of the mix applies to that learner
 alone and wins (``--set acer.replay_start=100``, or ``[acer]`` in the TOML file). The per-member
-rate comes from the presets (``--set a2c.lr_max=...``), never from one ``--lr-max``: the learners'
+rate comes from the presets (``--set a2c.alpha0=...``), never from one ``--alpha0``: the learners'
 rates differ by orders of magnitude (ACKTR's K-FAC step 0.25, A2C's 7e-4).
 
 Transitions for selection: ONE reservoir (K transitions, seeded with the run seed) is offered every
@@ -35,7 +37,7 @@ from trainer.envs import default_env_spec, env_family
 from trainer.learners import ALGOS, check_algo_fits, get_algo
 from trainer.members import Member, final_rate
 from trainer.presets import merge
-from trainer.seeds import member_seeds
+from trainer.seeds import mixed_member_seeds
 from trainer.train import cycle_ends, resolve_config
 
 ALGOS_EXAMPLE = "a2c:2,acer:2,acktr:1"
@@ -126,7 +128,7 @@ def resolve_mixed_config(
     algo: str | None = None,
     baseline: str = "mixed",
     cycles: int | None = None,
-    lr_max: float | None = None,
+    alpha0: float | None = None,
     members: int | None = None,
     seed: int = 0,
     n_envs: int | None = None,
@@ -148,10 +150,10 @@ def resolve_mixed_config(
         raise ValueError(f"--baseline mixed needs --algos, e.g. --algos {ALGOS_EXAMPLE}")
     if algo not in (None, "mixed"):
         raise ValueError(f"--baseline mixed takes its learners from --algos; drop --algo {algo}")
-    if lr_max is not None:
+    if alpha0 is not None:
         raise ValueError(
-            "--lr-max does not apply to --baseline mixed: each member keeps its preset's rate "
-            "(set one learner's with --set ALGO.lr_max=...)"
+            "--alpha0 does not apply to --baseline mixed: each member keeps its preset's rate "
+            "(set one learner's with --set ALGO.alpha0=...)"
         )
     entries = parse_algos(algos)
     names = member_algos(entries)
@@ -182,7 +184,7 @@ def resolve_mixed_config(
         env.close()
     probe = TrainConfig(env_id=env_id, algo=names[0], timesteps=timesteps, cycles=m_total)
     ends = cycle_ends(probe)
-    seeds = member_seeds(seed, m_total)
+    seeds = mixed_member_seeds(seed, m_total)
     configs: list[TrainConfig] = []
     for k, name in enumerate(names):
         budget = ends[k] - (ends[k - 1] if k else 0)
@@ -212,7 +214,7 @@ def resolve_mixed_config(
         algo="mixed",
         timesteps=int(timesteps),
         cycles=m_total,
-        lr_max=None,
+        alpha0=None,
         members=members,
         seed=int(seed),
         n_envs=n_envs,
@@ -252,7 +254,7 @@ def algorithm_manifest(config: TrainConfig) -> dict:
                 "name": m.algo,
                 "policy": m.policy,
                 "hyperparameters": m.hyperparameters,
-                "lr_max": m.lr_max,
+                "alpha0": m.alpha0,
                 "timesteps": m.timesteps,
                 "seed": m.seed,
                 "n_envs": m.n_envs,

@@ -6,12 +6,12 @@ Resolution order, later ones winning (:func:`resolve_settings`):
 2. RL Zoo's tuned entry of the env id (``rl_zoo3/hyperparams/{algo}.yml``, :mod:`trainer.zoo`) for
    the learners the zoo covers; the project's own preset of (learner, env family) for Rainbow,
    ACER and ACKTR, and for an env the zoo has no entry for (said so in the log);
-3. ``--config FILE.toml``, then ``--set KEY=VALUE``, then ``--lr-max`` / ``--n-envs``.
+3. ``--config FILE.toml``, then ``--set KEY=VALUE``, then ``--alpha0`` / ``--n-envs``.
 
 A setting is an SB3 constructor kwarg or one of :data:`CONFIG_KEYS` (TrainConfig fields and the
 Atari ``frame_stack``); every one carries its source (``seerl presets``, ``config.json``).
-RL Zoo's schedules (``learning_rate: lin_8.3e-4``) give ``lr_max`` (alpha_0 of Eq. 1) and
-``lr_schedule``: SEERL runs cycle ``lr_max`` by Eq. 1, plain and B1 runs follow the zoo's
+RL Zoo's schedules (``learning_rate: lin_8.3e-4``) give ``alpha0`` (alpha_0 of Eq. 1) and
+``lr_schedule``: SEERL runs cycle ``alpha0`` by Eq. 1, plain and B1 runs follow the zoo's
 schedule; ``clip_range: lin_0.2`` is kept as written: plain/B1 runs decay it, SEERL runs hold it
 at 0.2 (``trainer.schedule.scheduled_setting``).
 """
@@ -43,7 +43,7 @@ CONFIG_KEYS = (
     "clip_reward",
     "action_noise_sigma",
     "action_noise_type",
-    "lr_max",
+    "alpha0",
     "lr_schedule",
     "reservoir_size",
     "perturb_scale",
@@ -53,7 +53,7 @@ CONFIG_KEYS = (
 )
 NOISE_ALGOS = ("td3", "ddpg")  # the learners action_noise_* apply to
 RESERVED = {
-    "learning_rate": "--lr-max / --set lr_max=... (and lr_schedule)",
+    "learning_rate": "--alpha0 / --set alpha0=... (and lr_schedule)",
     "seed": "--seed",
     "env": "ENV_ID",
 }
@@ -118,7 +118,7 @@ def constructor_arguments(spec: Learner) -> set[str]:
 def project_defaults(spec: Learner, family: str) -> dict[str, Any]:
     """TrainConfig's defaults of the CONFIG_KEYS that apply to this learner and env family."""
     defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.name in CONFIG_KEYS}
-    defaults.update(lr_max=spec.lr_max, n_envs=1)
+    defaults.update(alpha0=spec.alpha0, n_envs=1)
     if spec.name not in NOISE_ALGOS:
         defaults.pop("action_noise_sigma")
         defaults.pop("action_noise_type")
@@ -166,11 +166,36 @@ def check_settings(spec: Learner, values: dict) -> None:
             parse_schedule(hyper[key], what=key)
 
 
+ALPHA0_RULE = {
+    "constant": (
+        2.0,
+        "x 2 for Eq. 1: its mean over a cycle, alpha0/2, equals the preset's constant rate",
+    ),
+    "linear": (
+        1.0,
+        "x 1 for Eq. 1: its mean over a cycle, alpha0/2, equals the linear preset's mean "
+        "over the run",
+    ),
+}
+
+
+def apply_alpha0_rule(values: dict, sources: dict) -> None:
+    """SEERL's default alpha_0: the value whose Eq. 1 mean over a cycle equals the preset's mean
+    rate over the run (:data:`ALPHA0_RULE`: 2x a constant preset, 1x a linear one)."""
+    factor, why = ALPHA0_RULE[values.get("lr_schedule", "constant")]
+    values["alpha0"] = float(values["alpha0"]) * factor
+    sources["alpha0"] = f"{sources['alpha0']}; {why}"
+
+
 def resolve_settings(
-    env_id: str, algo: str, family: str, layers: Sequence[Layer] = ()
+    env_id: str, algo: str, family: str, layers: Sequence[Layer] = (), *, cyclic: bool = False
 ) -> ResolvedSettings:
     """The settings of ``algo`` on ``env_id`` (of ``family``): defaults <- RL Zoo entry or project
-    preset <- ``layers`` in order. A ValueError names what cannot be honoured."""
+    preset <- ``layers`` in order. A ValueError names what cannot be honoured.
+
+    ``cyclic``: the run cycles its rate by Eq. 1 (SEERL): the preset's rate becomes alpha_0 by
+    :func:`apply_alpha0_rule`, unless a layer sets ``alpha0`` itself.
+    """
     spec = get_algo(algo)
     values = project_defaults(spec, family)
     sources = dict.fromkeys(values, PROJECT_DEFAULT)
@@ -195,6 +220,8 @@ def resolve_settings(
                 f"version of it): using {fallback}"
             )
         _apply(values, sources, ignored, own, f"project preset ({spec.name}, {family})")
+    if cyclic and values.get("lr_schedule", "constant") in ALPHA0_RULE:  # else refused below
+        apply_alpha0_rule(values, sources)
     for label, layer in layers:
         _apply(values, sources, ignored, layer, label)
     check_settings(spec, values)

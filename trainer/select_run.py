@@ -19,12 +19,13 @@ import numpy as np
 from tqdm import tqdm
 
 from seerl.cli import HelpFormatter
+from seerl.rundir import measured_return
 from seerl.strategies import get_strategy, strategies_for
 from trainer.indicator import DEFAULT_EPSILON, check_epsilon
 from trainer.selection import BETA_RANGE, SELECTORS, SelectionResult, select, validate
 
 if TYPE_CHECKING:
-    pass
+    from trainer.export import BundleContent
 
 DEFAULT_BUNDLE = "bundle"
 
@@ -73,14 +74,20 @@ def run_selection(
     seed: int | None = None,
     t_err: float | None = None,
     epsilon: float | None = None,
+    eval_episodes: int | None = None,
     progress: bool = True,
 ) -> tuple[SelectionResult, list[dict], Any]:
     """Evaluate every snapshot of a run and select; returns (result, snapshot records, config).
 
     ``seed`` (default: the run's own seed) seeds a_e's vote ties, SAC's sampled actions and the
-    random selector, so runs of different seeds draw different random subsets.
+    random selector, so runs of different seeds draw different random subsets. A snapshot's
+    measured return is read from its record (``eval``, written at training time); when the
+    selector is ``eval-return`` and a snapshot has none, it is measured here on
+    ``eval_episodes`` episodes (default: the run's, else the env family's) and put in the
+    returned record, never in the run directory.
     """
     from trainer.error_terms import evaluate_snapshot  # torch + SB3: only when selection runs
+    from trainer.evaluation import episode_defaults, measure_model
     from trainer.run import (
         TRANSITIONS,
         list_snapshots,
@@ -118,8 +125,16 @@ def run_selection(
         disable=None if progress else True,
         leave=False,
     )
+    n_measure = eval_episodes if eval_episodes is not None else config.eval_episodes
+    if not n_measure:
+        n_measure = episode_defaults(config.family).measure
     for record in bar:
         model, normalization = load_snapshot_model(run_dir, int(record["cycle"]))
+        if selector == "eval-return" and measured_return(record) is None:
+            algo = snapshot_algo(config, record)
+            record["eval"] = measure_model(
+                model, algo, config.env, normalization, episodes=n_measure
+            )
         if not evaluations:
             low, high, discrete = _box_bounds(model.action_space)
             _check_strategy(strategy, discrete)
@@ -132,6 +147,7 @@ def run_selection(
     result = select(
         evaluations,
         returns=[r.get("train_return") for r in records],
+        measured=[measured_return(r) for r in records],
         m=m,
         beta=float(beta),
         selector=selector,
@@ -157,24 +173,34 @@ def select_and_export(
     seed: int | None = None,
     t_err: float | None = None,
     epsilon: float | None = None,
+    eval_episodes: int | None = None,
+    decide_episodes: int | None = None,
+    confirm_episodes: int | None = None,
     progress: bool = True,
 ) -> Path:
-    """Select m members of RUN_DIR's snapshots and write the bundle; returns its path.
+    """Select m members of RUN_DIR's snapshots, decide the default answer, write the bundle.
 
     Args:
-        run_dir: a run directory written by ``seerl train``.
+        run_dir: a run directory written by ``seerl train`` (or ``seerl import``).
         members: m; default the run's own setting (config ``members``, 3 unless changed).
-        selector: a key of SELECTORS; default the run's (``qp`` unless changed).
+        selector: a key of SELECTORS; default the run's (``eval-return`` unless changed).
         beta: diversity weight of Eq. 10, in [0, 10].
         out_dir: bundle directory; default RUN_DIR/bundle (replaced atomically).
-        strategy: ensemble strategy for a_e and the bundle's default strategy.
+        strategy: ensemble strategy for a_e, the first candidate strategy of the decision, and
+            the default strategy when there is no decision.
         seed: seeds a_e's vote ties, SAC's sampled actions and the random selector (default:
             the run's seed).
         t_err: Eq. 4's threshold (default: median |L'| over members and states).
         epsilon: Eq. 4's match radius on actions rescaled to [-1, 1] per dimension (default:
             the run's ``epsilon``, 0.01 unless changed).
+        eval_episodes: episodes that measure a snapshot that has no measured return yet.
+        decide_episodes: D, episodes per candidate of the decision (``trainer.decision``);
+            0 keeps the selection's default (``strategy`` over the selected members).
+        confirm_episodes: F, fresh episodes that re-measure the winner and the last snapshot.
+        (The three default to the run's settings, else the env family's.)
     """
-    from trainer.export import write_run_bundle
+    from trainer.evaluation import check_episode_counts, episode_defaults
+    from trainer.export import build_run_bundle
 
     run_dir = Path(run_dir)
     if selector is not None and selector not in SELECTORS:
@@ -185,6 +211,11 @@ def select_and_export(
         get_strategy(strategy)  # unknown name: ValueError listing the strategies
     if epsilon is not None:
         check_epsilon(epsilon)
+    check_episode_counts(
+        eval_episodes=eval_episodes,
+        decide_episodes=decide_episodes,
+        confirm_episodes=confirm_episodes,
+    )
     out = Path(out_dir) if out_dir is not None else run_dir / DEFAULT_BUNDLE
     _check_out_dir(run_dir, out)
     result, records, config = run_selection(
@@ -196,6 +227,7 @@ def select_and_export(
         seed=seed,
         t_err=t_err,
         epsilon=epsilon,
+        eval_episodes=eval_episodes,
         progress=progress,
     )
     selection = result.to_json()
@@ -211,14 +243,64 @@ def select_and_export(
         chosen=[indices[p] for p in result.chosen],
         seed=run_seed(config, seed),
     )
-    return write_run_bundle(
+    content = build_run_bundle(
         run_dir,
         chosen=selection["chosen"],
         weights=[float(x) for x in result.weights],
         selection=selection,
-        out_dir=out,
         default_strategy=strategy,
     )
+    for member in content.manifest["members"]:  # measured here when the run had none
+        if member.get("kind", "snapshot") == "snapshot":
+            position = indices.index(int(member["index"]))
+            member["measured_return"] = measured_return(records[position])
+    defaults = episode_defaults(config.family)
+    d = _episodes(decide_episodes, config.decide_episodes, defaults.decide)
+    f = _episodes(confirm_episodes, config.confirm_episodes, defaults.confirm)
+    if d > 0:
+        decide_into(content, out, d, f, progress=progress)
+    return content.write(out)
+
+
+def _episodes(given: int | None, run: int | None, family: int) -> int:
+    """An episode count: the flag's, else the run's, else the env family's default."""
+    for value in (given, run):
+        if value is not None:
+            return int(value)
+    return family
+
+
+def decide_into(
+    content: BundleContent, out: Path, decide_episodes: int, confirm_episodes: int, *,
+    progress: bool,
+) -> None:  # fmt: skip
+    """Play the decision on a scratch copy of the bundle (beside ``out``) and record it in
+    ``content``: the manifest's ``decision``, ``default_strategy`` and ``default_members``, and
+    the full tables in selection.json."""
+    import shutil
+    import tempfile
+
+    from trainer.decision import decide
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(prefix=f".{out.name}.decision-", dir=out.parent))
+    try:
+        path = content.write(scratch / "bundle")
+        record, full = decide(
+            path,
+            chosen=list(content.selection["chosen"]),
+            selector=str(content.selection["selector"]),
+            decide_episodes=decide_episodes,
+            confirm_episodes=confirm_episodes,
+            progress=progress,
+        )
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    winner = record["winner"]
+    content.manifest["decision"] = record
+    content.manifest["default_strategy"] = winner["strategy"]
+    content.manifest["default_members"] = winner["members"]
+    content.selection["decision"] = full
 
 
 # --------------------------------------------------------------------------- CLI
@@ -227,8 +309,9 @@ def select_and_export(
 def build_parser(command: str = "select") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=f"seerl {command}",
-        description="Re-run SEERL's policy selection (the QP of Eq. 2-10) on a finished run and "
-        "write a new bundle; the run's snapshots and transitions are not modified.",
+        description="Re-run SEERL's policy selection on a finished run, decide the default "
+        "answer on measured episodes, and write a new bundle; the run's snapshots and "
+        "transitions are not modified.",
         formatter_class=HelpFormatter,
     )
     parser.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by seerl train")
@@ -241,14 +324,15 @@ def build_parser(command: str = "select") -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--selector", choices=sorted(SELECTORS), default=None,
-        help="how members are chosen: qp = the paper's QP (Eq. 8), qp-diverse = its convex "
-        "variant that rewards diversity (docs/selection.md), or a baseline (default: the run's "
-        "selector, qp unless changed)",
+        help="how members are chosen: eval-return = the m highest measured returns, qp = the "
+        "paper's QP (Eq. 8, always solved and kept), qp-diverse = its convex variant that "
+        "rewards diversity (docs/selection.md), or a baseline (default: the run's selector, "
+        "eval-return unless changed)",
     )  # fmt: skip
     parser.add_argument(
         "--strategy", default=None,
-        help="ensemble strategy for the ensemble action a_e and the bundle default (default: "
-        "majority_vote for discrete, average for continuous actions)",
+        help="ensemble strategy for the ensemble action a_e, and the bundle default when there "
+        "is no decision (default: majority_vote for discrete, average for continuous actions)",
     )  # fmt: skip
     parser.add_argument(
         "--seed", type=int, default=None,
@@ -269,13 +353,38 @@ def build_parser(command: str = "select") -> argparse.ArgumentParser:
         metavar="BUNDLE_DIR",
         help="bundle directory (default: RUN_DIR/bundle)",
     )
+    add_episode_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
+def add_episode_arguments(parser: argparse.ArgumentParser) -> None:
+    """--eval-episodes, --decide-episodes, --confirm-episodes (train, select and import)."""
+    parser.add_argument(
+        "--eval-episodes", type=int, default=None, metavar="N",
+        help="greedy episodes that measure each snapshot (its measured return; eval-return "
+        "ranks by it); default: the run's, else 10 (3 for Atari); 0: none",
+    )  # fmt: skip
+    parser.add_argument(
+        "--decide-episodes", type=int, default=None, metavar="D",
+        help="paired episodes per candidate (each snapshot, the weight average, each strategy "
+        "over the selected members): the best mean becomes the default answer; default: the "
+        "run's, else 20 (5 for Atari); 0: no decision, the strategy over the selected members",
+    )  # fmt: skip
+    parser.add_argument(
+        "--confirm-episodes", type=int, default=None, metavar="F",
+        help="fresh episodes that re-measure the winner and the last snapshot; default: the "
+        "run's, else 20 (5 for Atari)",
+    )  # fmt: skip
+
+
 def run(command: str, args: argparse.Namespace) -> int:
+    import torch
+
     from seerl.bundle import read_manifest
     from seerl.selection_table import format_selection_table
+
+    torch.set_num_threads(1)  # small forwards of the decision's episodes: one thread is fastest
 
     path = select_and_export(
         args.run_dir,
@@ -287,6 +396,9 @@ def run(command: str, args: argparse.Namespace) -> int:
         seed=args.seed,
         t_err=args.t_err,
         epsilon=args.epsilon,
+        eval_episodes=args.eval_episodes,
+        decide_episodes=args.decide_episodes,
+        confirm_episodes=args.confirm_episodes,
         progress=not args.quiet,
     )
     print(format_selection_table(read_manifest(path)))

@@ -7,7 +7,8 @@ Pipeline (``select``): the ensemble action a_e(s) of all M snapshots under the c
 the indicator L_i(s) (Eq. 4), the pairwise KL_ik(s), the vectors b_i(s) (Eq. 10), the matrix
 B = bᵀb/|S| (Eq. 9), the weights w = argmin wᵀBw on the simplex (Eq. 8), then the m members with
 the largest w (ties to the later snapshot). ``qp-diverse`` solves the convex variant of
-``diverse_weights`` instead; the other alternatives of RQ3 live in ``SELECTORS``.
+``diverse_weights`` instead; ``eval-return`` (the default of a run) takes the m snapshots with
+the highest measured return; the other alternatives of RQ3 live in ``SELECTORS``.
 """
 
 from __future__ import annotations
@@ -167,6 +168,7 @@ class SelectorInput:
     seed: int
     w_diverse: np.ndarray  # (M,) qp-diverse's weights (``diverse_weights``)
     gradient_diverse: np.ndarray  # (M,) its objective's gradient at w_diverse (ranks w = 0 ties)
+    measured: np.ndarray  # (M,) mean measured (greedy episode) return per snapshot, NaN unknown
 
 
 def _select_qp(x: SelectorInput) -> list[int]:
@@ -179,6 +181,15 @@ def _select_qp_diverse(x: SelectorInput) -> list[int]:
 
 def _select_top_return(x: SelectorInput) -> list[int]:
     return top_m(np.nan_to_num(x.returns, nan=-np.inf), x.m)  # unknown return ranks last
+
+
+def _select_eval_return(x: SelectorInput) -> list[int]:
+    if np.isnan(x.measured).all():
+        raise ValueError(
+            "selector 'eval-return' needs the snapshots' measured returns; none has one "
+            "(train with --eval-episodes N > 0, or choose another --selector)"
+        )
+    return top_m(np.nan_to_num(x.measured, nan=-np.inf), x.m)  # ties to the later snapshot
 
 
 def _select_last_m(x: SelectorInput) -> list[int]:
@@ -195,6 +206,7 @@ def _select_random(x: SelectorInput) -> list[int]:
 
 
 SELECTORS: dict[str, Callable[[SelectorInput], list[int]]] = {
+    "eval-return": _select_eval_return,
     "qp": _select_qp,
     "qp-diverse": _select_qp_diverse,
     "top-return": _select_top_return,
@@ -255,7 +267,8 @@ class SelectionResult:
     m: int
     beta: float
     chosen: list[int]  # selected snapshot indices (cycle - 1), ascending
-    weights: np.ndarray  # (M,) bundle weights: w (qp), w_diverse (qp-diverse), else 1/m on chosen
+    weights: np.ndarray  # (M,) bundle weights: w (qp, eval-return), w_diverse (qp-diverse), else
+    # 1/m on the chosen
     w: np.ndarray  # (M,) QP solution of Eq. 8 (computed for every selector, for comparison)
     w_diverse: np.ndarray  # (M,) qp-diverse's solution (computed for every selector, likewise)
     B: np.ndarray  # (M, M) Eq. 9
@@ -269,6 +282,7 @@ class SelectionResult:
     match_rate: np.ndarray  # (M,) share of states where a_i matches a_e
     terms: ErrorTerms  # medians of |L'|, |pi_loss|, |V_loss|
     returns: np.ndarray  # (M,) recent training return per snapshot
+    measured: np.ndarray  # (M,) mean measured return per snapshot (NaN where not measured)
     n_states: int
     objective: float  # wᵀBw at the QP solution
 
@@ -303,6 +317,7 @@ class SelectionResult:
             "match_rate": _floats(self.match_rate),
             "error_rate": _floats(self.error_rate),
             "returns": _floats(self.returns),
+            "measured_returns": _floats(self.measured),
             "mean_return": float(finite.mean()) if finite.size else None,
             "n_states": self.n_states,
             "objective": self.objective,
@@ -344,6 +359,7 @@ def select(
     m: int,
     beta: float = 1.0,
     selector: str = "qp",
+    measured: Sequence[float | None] | None = None,
     strategy: str | None = None,
     low: Any = None,
     high: Any = None,
@@ -358,6 +374,8 @@ def select(
     Args:
         evaluations: per snapshot, its actions, action distribution and errors L' (and terms).
         returns: per snapshot, its recent training return (None where unknown).
+        measured: per snapshot, its mean measured return (greedy episodes; None where unknown),
+            what ``eval-return`` ranks.
         m: members to select; beta: diversity weight of Eq. 10 in [0, 10].
         selector: a key of SELECTORS; strategy: the ensemble strategy for a_e (default
             majority_vote for discrete actions, average for continuous ones).
@@ -391,8 +409,16 @@ def select(
     w = solve_weights(B)
     w_diverse, gradient = diverse_weights(L, kl_mean, beta, ridge)
     returns_arr = np.array([np.nan if r is None else float(r) for r in returns], dtype=np.float64)
-    chosen = SELECTORS[selector](SelectorInput(w, returns_arr, m, seed, w_diverse, gradient))
-    if selector == "qp":
+    measured_arr = np.array(
+        [np.nan if r is None else float(r) for r in (measured or [None] * n_members)],
+        dtype=np.float64,
+    )
+    if measured_arr.shape != (n_members,):
+        raise ValueError(f"measured has {measured_arr.size} entries for {n_members} snapshots")
+    chosen = SELECTORS[selector](
+        SelectorInput(w, returns_arr, m, seed, w_diverse, gradient, measured_arr)
+    )
+    if selector in ("qp", "eval-return"):  # weighted_average uses the QP's w over the chosen
         weights = w.copy()
     elif selector == "qp-diverse":
         weights = w_diverse.copy()
@@ -419,6 +445,7 @@ def select(
         match_rate=match.mean(axis=1),
         terms=error_terms(evaluations),
         returns=returns_arr,
+        measured=measured_arr,
         n_states=int(errors.shape[1]),
         objective=objective(B, w),
     )

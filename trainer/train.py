@@ -22,7 +22,9 @@ the same budget of T env steps and M snapshots:
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,7 +33,7 @@ from stable_baselines3.common.logger import Logger
 
 from seerl.envspec import make_env
 from trainer.callbacks import SeerlCallback, recent_return
-from trainer.config import BASELINES, TrainConfig
+from trainer.config import BASELINES, CYCLIC_BASELINES, TrainConfig
 from trainer.cycle_checks import check_cycle_fits
 from trainer.envs import (
     build_vec_env,
@@ -41,6 +43,7 @@ from trainer.envs import (
     normalization_state,
     restore_normalization,
 )
+from trainer.evaluation import check_episode_counts, episode_defaults, format_measure, measure_model
 from trainer.learners import check_algo_fits, get_algo, sb3_kwargs
 from trainer.logs import STEP_COLUMN, make_logger
 from trainer.perturbation import GradientPerturbation, check_perturbation_settings, perturb_learner
@@ -71,12 +74,15 @@ def resolve_config(
     timesteps: int,
     *,
     cycles: int | None = None,
-    lr_max: float | None = None,
+    alpha0: float | None = None,
     members: int | None = None,
     seed: int = 0,
     n_envs: int | None = None,
     baseline: str = "none",
-    selector: str = "qp",
+    selector: str = "eval-return",
+    eval_episodes: int | None = None,
+    decide_episodes: int | None = None,
+    confirm_episodes: int | None = None,
     settings: dict | None = None,
     layers: Sequence[Layer] = (),
     tensorboard: bool = False,
@@ -84,12 +90,25 @@ def resolve_config(
     algos: str | None = None,
 ) -> TrainConfig:
     """RL Zoo's entry of ``env_id`` (else the project's preset) <- ``settings`` <- ``layers``
-    (``[("--config F", {...}), ("--set", {...})]``) <- ``lr_max`` / ``n_envs``
+    (``[("--config F", {...}), ("--set", {...})]``) <- ``alpha0`` / ``n_envs``
     (:func:`trainer.presets.resolve_settings`; the table of sources lands in config.json).
 
     ``cycles`` None: 5; ``members`` None: min(3, cycles). ``baseline="mixed"`` (B2) takes its
     learners from ``algos`` (``trainer.mixed``), and its cycles are the members of ``algos``.
+    ``eval_episodes``, ``decide_episodes``, ``confirm_episodes``: episodes that measure each
+    snapshot, decide between candidates and confirm the winner (None: the env family's
+    defaults, ``trainer.evaluation``; 0: none).
     """
+    check_episode_counts(
+        eval_episodes=eval_episodes,
+        decide_episodes=decide_episodes,
+        confirm_episodes=confirm_episodes,
+    )
+    episodes: dict[str, Any] = {
+        "eval_episodes": eval_episodes,
+        "decide_episodes": decide_episodes,
+        "confirm_episodes": confirm_episodes,
+    }
     if baseline == "mixed" or algos is not None:
         from trainer.mixed import resolve_mixed_config
         from trainer.presets import merge
@@ -97,11 +116,12 @@ def resolve_config(
         merged = dict(settings or {})
         for _source, layer in layers:  # --config then --set: each member resolves its own sources
             merged = merge(merged, layer)
-        return resolve_mixed_config(
+        mixed = resolve_mixed_config(
             env_id, algos, timesteps, algo=algo, baseline=baseline, cycles=cycles,
-            lr_max=lr_max, members=members, seed=seed, n_envs=n_envs, selector=selector,
+            alpha0=alpha0, members=members, seed=seed, n_envs=n_envs, selector=selector,
             settings=merged, tensorboard=tensorboard, progress_bar=progress_bar,
         )  # fmt: skip
+        return dataclasses.replace(mixed, **episodes)
     cycles = 5 if cycles is None else cycles
     members = min(3, cycles) if members is None else members
     spec = get_algo(algo)
@@ -122,11 +142,14 @@ def resolve_config(
     family = env_family(env_id)
     given = [("settings", settings)] if settings else []
     explicit: list[tuple[str, dict[str, Any]]] = [
-        ("--lr-max", {"lr_max": lr_max}),
+        ("--alpha0", {"alpha0": alpha0}),
         ("--n-envs", {"n_envs": n_envs}),
     ]
     explicit = [layer for layer in explicit if None not in layer[1].values()]
-    resolved = resolve_settings(env_id, spec.name, family, [*given, *layers, *explicit])
+    cyclic = baseline in CYCLIC_BASELINES  # Eq. 1's rate: alpha0 by the rule of trainer.presets
+    resolved = resolve_settings(
+        env_id, spec.name, family, [*given, *layers, *explicit], cyclic=cyclic
+    )
     fields, hyper = split_settings(resolved.values)
     frame_stack = fields.pop("frame_stack", None)
     n_envs = int(fields.pop("n_envs"))  # every preset has one: config.n_envs is never None
@@ -135,12 +158,13 @@ def resolve_config(
         algo=spec.name,
         timesteps=int(timesteps),
         cycles=int(cycles),
-        lr_max=float(fields.pop("lr_max")),
+        alpha0=float(fields.pop("alpha0")),
         members=int(members),
         seed=int(seed),
         n_envs=n_envs,
         baseline=baseline,
         selector=selector,
+        **episodes,
         env=default_env_spec(env_id, family, frame_stack=frame_stack),
         family=family,
         hyperparameters=hyper,
@@ -264,13 +288,35 @@ def train(
     return run_dir
 
 
-def _snapshot(run_dir, model, venv, reservoir, record, on_snapshot, *, save_replay: bool) -> None:
+def _snapshot(
+    run_dir,
+    model,
+    venv,
+    reservoir,
+    record,
+    on_snapshot,
+    *,
+    save_replay: bool,
+    config: TrainConfig,
+    algo: str,
+) -> None:
+    """Measure the snapshot's greedy return (``config.eval_episodes``), then write it."""
     vn = find_vec_normalize(venv)
+    normalization = normalization_state(vn) if vn is not None else None
+    episodes = config.eval_episodes
+    if episodes is None:
+        episodes = episode_defaults(config.family).measure
+    if episodes > 0:
+        record["eval"] = measure_model(model, algo, config.env, normalization, episodes=episodes)
+        if config.progress_bar:
+            from tqdm import tqdm
+
+            tqdm.write(format_measure(record, record["eval"]), file=sys.stderr)
     save_snapshot(
         run_dir,
         record,
         model,
-        normalization=normalization_state(vn) if vn is not None else None,
+        normalization=normalization,
         reservoir=reservoir,
         save_replay=save_replay,
     )
@@ -282,8 +328,8 @@ def _train_cyclic(config, run_dir, reservoir, last, on_snapshot) -> None:
     """SEERL (Eq. 1), and the one-learner baselines: B3 (constant rate) and its cyclic ablation."""
     spec = get_algo(config.algo)
     b3 = config.baseline == "random-perturbation"
-    cyclic = None if b3 else CyclicSchedule(config.lr_max, config.timesteps, config.cycles)
-    schedule = ConstantRate(config.lr_max) if cyclic is None else cyclic
+    cyclic = None if b3 else CyclicSchedule(config.alpha0, config.timesteps, config.cycles)
+    schedule = ConstantRate(config.alpha0) if cyclic is None else cyclic
     start_cycle = 1 if last is None else int(last["cycle"]) + 1
     venv = _build_env(config, reservoir, seed=config.seed + 1000 * (start_cycle - 1))
     if last is None:
@@ -343,7 +389,10 @@ def _train_cyclic(config, run_dir, reservoir, last, on_snapshot) -> None:
             record["perturbation"] = opened_by  # the noise that opened this interval (None: 1st)
         if perturbation is not None:  # ablation: this cycle's optimizer steps with random grads
             record["noisy_updates"] = perturbation.take_perturbed()
-        _snapshot(run_dir, model, venv, reservoir, record, on_snapshot, save_replay=spec.off_policy)
+        _snapshot(
+            run_dir, model, venv, reservoir, record, on_snapshot,
+            save_replay=spec.off_policy, config=config, algo=spec.name,
+        )  # fmt: skip
         opened_by = perturb(cycle + 1, t)  # the next interval starts now
 
     callback = SeerlCallback(

@@ -177,7 +177,7 @@ Translator = Callable[[ZooEntry, str, Any, str], dict[str, Any]]
 def _learning_rate(entry: ZooEntry, key: str, value: Any, family: str) -> dict[str, Any]:
     # lin_<a>: a is alpha_0 of Eq. 1 for SEERL runs; plain and B1 runs keep the linear decay.
     schedule, alpha0 = parse_schedule(value, what=f"{entry.source}: {key}")
-    return {"lr_max": alpha0, "lr_schedule": schedule}
+    return {"alpha0": alpha0, "lr_schedule": schedule}
 
 
 def _scheduled(entry: ZooEntry, key: str, value: Any, family: str) -> dict[str, Any]:

@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     kwargs = sb3_kwargs(hyper, algo="rainbow", action_space=venv.action_space)
     model = Rainbow(
-        fields["policy"], venv, learning_rate=float(fields["lr_max"]), seed=args.seed,
+        fields["policy"], venv, learning_rate=float(fields["alpha0"]), seed=args.seed,
         device="cpu", **kwargs,
     )  # fmt: skip
     starts = int(hyper["learning_starts"])

@@ -42,7 +42,7 @@ Q_LEARNERS = ("rainbow", "dqn", "qrdqn")
 # 100k-step entry) and QR-DQN (hyperparams/qrdqn.yml: the same, plus
 # 25 quantiles): one gradient step per env step, like Rainbow's classic preset.
 _ZOO_ACROBOT_Q = {
-    "lr_max": 6.3e-4,
+    "alpha0": 6.3e-4,
     "batch_size": 128,
     "buffer_size": 50_000,
     "learning_starts": 0,
@@ -67,7 +67,7 @@ ENV_OVERRIDES: dict[tuple[str, str], dict] = {
         "n_steps": 5,
         "gamma": 0.995,
         "ent_coef": 1e-5,
-        "lr_max": 8.3e-4,
+        "alpha0": 8.3e-4,
     },
     ("acer", "LunarLander-v3"): {"gamma": 0.995},
     ("acktr", "LunarLander-v3"): {"gamma": 0.995},
@@ -87,7 +87,7 @@ def run_one(algo: str, env_id: str, steps: int, seed: int, eval_episodes: int) -
     env = make_vec_env(env_id, n_envs=int(fields.get("n_envs", 1)), seed=seed)
     kwargs = sb3_kwargs(hyper, algo=algo, action_space=env.action_space)
     model = CLASSES[algo](
-        "MlpPolicy", env, learning_rate=float(fields["lr_max"]), seed=seed, device="cpu", **kwargs
+        "MlpPolicy", env, learning_rate=float(fields["alpha0"]), seed=seed, device="cpu", **kwargs
     )
     start, cpu_start = time.time(), time.process_time()
     model.learn(total_timesteps=steps)

@@ -100,6 +100,7 @@ def aggregate_checked(
     weights: np.ndarray | None = None,
     params: Mapping[str, Any],
     seed: int | None = None,
+    row_seeds: tuple[int, ...] | None = None,
 ) -> np.ndarray:
     """The kernel of ``aggregate_batch`` for inputs that were checked already; no checks here.
 
@@ -108,9 +109,11 @@ def aggregate_checked(
     ``low``/``high`` (D,) float64 with +-inf where unbounded (continuous only); ``probs``
     (m, N, n_actions) float64 or None; ``weights`` (m,) float64 >= 0 or None; ``params`` resolved
     by ``resolve_params(strategy, ...)``. Wrong inputs give wrong answers, not errors: anything
-    that did not come through those checks goes through ``aggregate_batch``.
+    that did not come through those checks goes through ``aggregate_batch``. ``row_seeds``
+    (one per observation) replaces ``seed``: row n breaks its ties as a one-row call with seed
+    ``row_seeds[n]`` would.
     """
-    ctx = Context(low, high, probs, weights, params, seed)
+    ctx = Context(low, high, probs, weights, params, seed, row_seeds)
     if strategy.kind == "discrete":
         return strategy.fn(actions, ctx)
     m, n_obs = actions.shape[:2]

@@ -41,9 +41,9 @@ def _member_mean(actions: np.ndarray, w: np.ndarray) -> np.ndarray:
     return ref + _sorted_sum(w * dev) / _sorted_sum(w)
 
 
-def _uniform_index(rng: np.random.Generator, n_tied: np.ndarray) -> np.ndarray:
+def _uniform_index(ctx: Context, n_tied: np.ndarray) -> np.ndarray:
     """For each observation a uniform index in [0, n_tied); one draw per observation always."""
-    k = (rng.random(n_tied.shape[0]) * n_tied).astype(np.int64)
+    k = (ctx.uniforms(n_tied.shape[0]) * n_tied).astype(np.int64)
     return np.minimum(k, n_tied - 1)
 
 
@@ -62,7 +62,7 @@ def _majority_vote(actions: np.ndarray, ctx: Context) -> np.ndarray:
     # Sorting the tied actions makes the pick depend on the seed, not on the order of members.
     sentinel = np.iinfo(np.int64).max
     tied_sorted = np.sort(np.where(top, actions, sentinel), axis=0)
-    k = _uniform_index(ctx.rng, n_tied)
+    k = _uniform_index(ctx, n_tied)
     return tied_sorted[k * top_votes, np.arange(n_obs)]
 
 
@@ -72,7 +72,7 @@ def _soft_vote(actions: np.ndarray, ctx: Context) -> np.ndarray:
     mean_probs = _sorted_sum(ctx.probs) / ctx.probs.shape[0]  # (N, n_actions)
     best = mean_probs.max(axis=-1, keepdims=True)
     tied = np.isclose(mean_probs, best, rtol=_TIE_RTOL, atol=0.0)  # (N, n_actions)
-    k = _uniform_index(ctx.rng, tied.sum(axis=-1))
+    k = _uniform_index(ctx, tied.sum(axis=-1))
     rank = np.cumsum(tied, axis=-1) - 1  # rank of each tied action among the tied, in index order
     return np.argmax(tied & (rank == k[:, None]), axis=-1).astype(np.int64)
 

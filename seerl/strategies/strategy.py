@@ -26,11 +26,23 @@ class Context:
     weights: np.ndarray | None  # (m,) float64 >= 0: the members' selection weights
     params: Mapping[str, Any]  # the strategy's defaults updated with the caller's params
     seed: int | None = None  # seeds ``rng``
+    # one seed per observation: row n draws as a one-row call with seed row_seeds[n] would
+    row_seeds: tuple[int, ...] | None = None
 
     @cached_property
     def rng(self) -> np.random.Generator:
         """np.random.default_rng(seed), built on first use (only vote tie breaks draw from it)."""
         return np.random.default_rng(self.seed)
+
+    def uniforms(self, n: int) -> np.ndarray:
+        """(n,) uniform draws in [0, 1), one per observation: from ``rng``, or with
+        ``row_seeds`` the first draw of ``default_rng(row_seeds[i])`` for row i (so a batch of
+        episodes breaks each row's ties as that row alone, seeded, would)."""
+        if self.row_seeds is None:
+            return self.rng.random(n)
+        if len(self.row_seeds) != n:
+            raise ValueError(f"row_seeds has {len(self.row_seeds)} seeds for {n} observations")
+        return np.array([np.random.default_rng(s).random() for s in self.row_seeds])
 
 
 # A kernel gets checked actions, (m, N) int64 (discrete) or (m, N, D) float64 (continuous), and

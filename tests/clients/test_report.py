@@ -38,7 +38,7 @@ def make_run_dir(root: Path, bundle: Path) -> Path:
         "algo": "sac",
         "timesteps": TOTAL,
         "cycles": CYCLES,
-        "lr_max": LR_MAX,
+        "alpha0": LR_MAX,
     }
     (run / "config.json").write_text(json.dumps(config))
     for i in range(1, CYCLES + 1):
@@ -53,6 +53,21 @@ def make_run_dir(root: Path, bundle: Path) -> Path:
         }
         (snap / "snapshot.json").write_text(json.dumps(record))
     shutil.copytree(bundle, run / "bundle")
+    # a decision as trainer.decision records it (selection.json's form, episodes included)
+    selection_path = run / "bundle" / "selection.json"
+    selection = json.loads(selection_path.read_text())
+    rows = [
+        {"name": name, "kind": kind, "members": members, "episodes": 3, "mean": mean,
+         "std": 5.0, "ci95": [mean - 12.4, mean + 12.4], "returns": [mean] * 3}
+        for name, kind, members, mean in [("average", "strategy", [2, 3, 4], -300.0),
+                                          ("snapshot 4", "snapshot", [4], -250.0)]
+    ]  # fmt: skip
+    selection["decision"] = {
+        "winner": {"name": "snapshot 4", "kind": "snapshot", "members": [4]},
+        "decide_episodes": 3, "confirm_episodes": 3, "candidates": rows,
+        "confirmation": [{**rows[1], "mean": -260.0}],
+    }  # fmt: skip
+    selection_path.write_text(json.dumps(selection))
     results = [
         {"name": name, "kind": kind, "mean_return": mean, "std_return": 20.0, "mean_length": 200.0, "mean_agreement": 0.9}
         for name, kind, mean in [("average", "strategy", -300.0), ("density", "strategy", -280.0),

@@ -21,6 +21,7 @@ from trainer.selection import solve_weights
 def a2c_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     run_dir = tmp_path_factory.mktemp("runs") / "a2c-cartpole"
     argv = ["train", "CartPole-v1", "--algo", "a2c", "--timesteps", "2000", "--cycles", "5"]
+    argv += ["--selector", "qp", "--eval-episodes", "2", "--decide-episodes", "2"]
     assert main([*argv, "--seed", "0", "--no-progress", "--out", str(run_dir)]) == 0
     return run_dir
 
@@ -70,9 +71,11 @@ def test_train_writes_a_qp_selection(a2c_run: Path) -> None:
     assert selection["mean_return"] is not None
     selected = [m["index"] for m in manifest["members"] if m["selected"]]
     assert selected == selection["chosen"]
-    assert [m["weight"] for m in manifest["members"]] == pytest.approx(selection["w"])
+    snapshots = [m for m in manifest["members"] if m.get("kind", "snapshot") == "snapshot"]
+    assert [m["weight"] for m in snapshots] == pytest.approx(selection["w"])
     bundle = load_bundle(a2c_run / "bundle")  # sha256 and format verified
-    assert [m["index"] for m in bundle.members] == selection["chosen"]
+    winner = manifest["decision"]["winner"]["members"]
+    assert [m["index"] for m in bundle.members] == sorted(set(selection["chosen"]) | set(winner))
 
 
 def test_select_rewrites_only_the_bundle(a2c_run: Path, tmp_path: Path) -> None:
@@ -100,11 +103,15 @@ def test_select_ends_with_the_selection_table(a2c_run: Path, tmp_path: Path, cap
     assert "selection: qp, m = 5 of M = 5 snapshots" in printed
     rows = {int(r[0]): r for r in (line.split() for line in printed.splitlines()) if r[0].isdigit()}
     assert sorted(rows) == [m["index"] for m in manifest["members"]]
-    zero = [m["index"] for m in manifest["members"] if m["weight"] <= 1e-9]
+    zero = [m["index"] for m in manifest["members"] if m["weight"] <= 1e-9 and "kind" not in m]
     for member in manifest["members"]:
         row = rows[member["index"]]
-        assert row[4] == f"{member['weight']:.3f}" and row[5] == "yes"  # m = M: all chosen
-        why = " ".join(row[6:])
+        if member.get("kind") == "weight-average":  # the weight average of the five
+            assert " ".join(row).endswith("no weight average of members 0, 1, 2, 3, 4")
+            continue
+        assert row[5] == f"{member['weight']:.3f}" and row[6] == "yes"  # m = M: all chosen
+        assert row[4] == f"{member['measured_return']:.2f}"
+        why = " ".join(row[7:])
         assert why == ("weight 0: filled by rank (ties go to the later snapshot)"
                        if member["index"] in zero else "top-m weight")  # fmt: skip
     # Where the QP puts weight 0 on snapshots, m = M chooses them by rank and the note says so.
@@ -218,7 +225,10 @@ def test_every_learner_end_to_end(algo: str, tmp_path: Path) -> None:
     selection = json.loads((out / "selection.json").read_text())
     assert selection["algo"] == algo and len(selection["chosen"]) == 1
     assert np.isfinite(selection["B"]).all() and sum(selection["w"]) == pytest.approx(1.0)
-    assert len(load_bundle(out).members) == 1
+    bundle = load_bundle(out)
+    winner = bundle.manifest["decision"]["winner"]["members"]
+    # the selected member, and the decision's winner when it is the other snapshot
+    assert bundle.member_indices == sorted(set(selection["chosen"]) | set(winner))
 
 
 def check_error_terms(selection: dict, n_members: int) -> None:
@@ -297,7 +307,8 @@ def test_qp_diverse_end_to_end(run: str, tmp_path: Path, request: pytest.Fixture
     assert selection["selector"] == "qp-diverse" and len(selection["chosen"]) == 2
     assert w.min() >= 0 and w.sum() == pytest.approx(1.0)
     assert selection["weights"] == selection["w_diverse"]
-    assert [m["weight"] for m in manifest["members"]] == pytest.approx(selection["w_diverse"])
+    snapshots = [m for m in manifest["members"] if m.get("kind", "snapshot") == "snapshot"]
+    assert [m["weight"] for m in snapshots] == pytest.approx(selection["w_diverse"])
     assert [m["index"] for m in manifest["members"] if m["selected"]] == selection["chosen"]
     # the weights are the convex QP's solution on the written E and KL
     kl_mean, E = np.array(selection["kl_mean"]), np.array(selection["E"])

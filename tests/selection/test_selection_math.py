@@ -124,11 +124,14 @@ def synthetic(
 def test_select_every_selector(discrete: bool, selector: str) -> None:
     evaluations = synthetic(5, 40, discrete=discrete)
     returns = [1.0, 5.0, 3.0, None, 4.0]
+    measured = [2.0, None, 7.0, 7.0, 1.0]  # a tie at 7: the later snapshot ranks first
     bounds = {} if discrete else {"low": -np.ones(2), "high": np.ones(2)}
     result = select(
-        evaluations, returns=returns, m=3, selector=selector, discrete=discrete, **bounds
-    )
+        evaluations, returns=returns, measured=measured, m=3, selector=selector,
+        discrete=discrete, **bounds,
+    )  # fmt: skip
     expected = {
+        "eval-return": [0, 2, 3],  # unmeasured snapshot 1 ranks last
         "top-return": [1, 2, 4],
         "last-m": [2, 3, 4],
         "all": [0, 1, 2, 3, 4],
@@ -142,7 +145,7 @@ def test_select_every_selector(discrete: bool, selector: str) -> None:
     data = json.loads(json.dumps(result.to_json(), allow_nan=False))
     assert data["chosen"] == result.chosen
     assert np.array(data["B"]).shape == (5, 5) and np.array(data["kl_mean"]).shape == (5, 5)
-    assert data["returns"][3] is None
+    assert data["returns"][3] is None and data["measured_returns"][1] is None
     assert len(data["error_rate"]) == 5 and data["t_err"] >= 0
     assert data["strategy"] == ("majority_vote" if discrete else "average")
 
@@ -224,3 +227,16 @@ def test_select_rejects_a_strategy_of_the_other_kind() -> None:
     with pytest.raises(ValueError):
         select(synthetic(3, 5, discrete=True), returns=[0.0] * 3, m=2, discrete=True,
                strategy="average")  # fmt: skip
+
+
+def test_eval_return_needs_measured_returns_and_ties_go_to_the_later() -> None:
+    evaluations = synthetic(4, 30, discrete=True)
+    with pytest.raises(ValueError, match="needs the snapshots' measured returns"):
+        select(evaluations, returns=[None] * 4, m=2, selector="eval-return", discrete=True)
+    result = select(
+        evaluations, returns=[None] * 4, measured=[5.0, 5.0, 5.0, 1.0], m=2,
+        selector="eval-return", discrete=True,
+    )  # fmt: skip
+    assert result.chosen == [1, 2]
+    # eval-return keeps the QP's weights (weighted_average uses them); the QP is solved anyway
+    np.testing.assert_allclose(result.weights, result.w)

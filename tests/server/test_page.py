@@ -34,7 +34,7 @@ class PageParser(HTMLParser):
         self.elements.append((tag, attributes))
         if tag == "table":
             self._table.append(attributes.get("id", ""))
-        elif tag == "tr" and self._table and "data-member" in attributes:
+        elif tag == "tr" and self._table and ({"data-member", "data-candidate"} & set(attributes)):
             self.rows.setdefault(self._table[-1], []).append([])
         elif tag == "td" and self._table:
             self._cell = []
@@ -83,13 +83,25 @@ def test_page_shows_the_embedded_bundle(name):
     # the members table: one row per manifest member, in order, with what the manifest says
     rows = page.rows["members-table"]
     assert len(rows) == len(manifest["members"])
+    serving = {m["index"] for m in manifest["members"] if m["selected"]}
+    serving |= set(manifest.get("default_members") or [])  # the decision's winner is loaded too
+    snapshots = [m for m in manifest["members"] if m.get("kind", "snapshot") == "snapshot"]
     for row, member in zip(rows, manifest["members"], strict=True):
         assert row[0] == f"#{member['index']}"
-        assert (int(row[1]), int(row[2])) == (member["cycle"], member["step"])
+        if member.get("kind") == "weight-average":
+            assert row[1] == "—" and int(row[2]) == member["step"]
+        else:
+            assert (int(row[1]), int(row[2])) == (member["cycle"], member["step"])
+            assert float(row[4]) == pytest.approx(member["train_return"], rel=1e-3)
+            assert float(row[5]) == pytest.approx(member["measured_return"], rel=1e-3)
         assert float(row[3]) == pytest.approx(member["weight"], rel=1e-3, abs=1e-12)
-        assert float(row[4]) == pytest.approx(member["train_return"], rel=1e-3)
-        assert row[5] == ("yes" if member["selected"] else "no")
-        assert row[6] == ("yes" if member["selected"] else "no")  # serving: the selected ones
+        assert row[6] == ("yes" if member["selected"] else "no")
+        assert row[7] == ("yes" if member["index"] in serving else "no")
+
+    # the decision: every candidate, the winner named
+    decision = manifest["decision"]
+    assert len(page.rows["decision-candidates"]) == len(decision["candidates"])
+    assert f"the best mean, {decision['winner']['name']}, answers" in response.text
 
     summary = response.text[response.text.index('id="bundle-summary"') :]
     for text in (manifest["env"]["id"], manifest["algorithm"]["name"], manifest["bundle_id"]):
@@ -97,7 +109,7 @@ def test_page_shows_the_embedded_bundle(name):
 
     # the weights as bars: one bar per member, the widest one the largest weight
     bars = re.findall(r'<rect x="\d+" y="[\d.]+" width="([\d.]+)"', _svg(response.text, "weights"))
-    weights = [m["weight"] for m in manifest["members"]]
+    weights = [m["weight"] for m in snapshots]
     assert len(bars) == len(weights)
     assert max(range(len(bars)), key=lambda k: float(bars[k])) == weights.index(max(weights))
 
@@ -110,10 +122,8 @@ def test_page_shows_the_embedded_bundle(name):
 
     # the schedule of Eq. 1 with a mark at each snapshot's step
     marks = page.classed("snapshot-mark")
-    assert [int(m["data-step"]) for m in marks] == [m["step"] for m in manifest["members"]]
-    assert [m["data-selected"] == "true" for m in marks] == [
-        m["selected"] for m in manifest["members"]
-    ]
+    assert [int(m["data-step"]) for m in marks] == [m["step"] for m in snapshots]
+    assert [m["data-selected"] == "true" for m in marks] == [m["selected"] for m in snapshots]
     schedule, _ = read_schedule(manifest)
     assert f"c = {schedule.cycle_length}" in response.text
     assert not page.classed("missing")
@@ -151,8 +161,8 @@ def test_page_says_what_an_older_bundle_lacks(tmp_path):
         html = client.get("/").text
     page = parse(html)
     missing = {m["data-missing"] for m in page.classed("missing")}
-    assert missing == {"KL matrix", "learning-rate schedule"}
-    assert "algorithm.lr_max" in html and "selection.json has no kl_mean" in html
+    assert missing == {"KL matrix", "learning-rate schedule", "decision"}
+    assert "algorithm.alpha0" in html and "selection.json has no kl_mean" in html
     assert len(page.rows["members-table"]) == 5  # the rest is still there
     assert page.having(id="weights-chart")
 
@@ -249,4 +259,5 @@ def test_embedded_bundle_copy_without_selection_json_still_renders(tmp_path):
         html = client.get("/").text
     page = parse(html)
     assert {m["data-missing"] for m in page.classed("missing")} == {"KL matrix"}
-    assert "no selection.json" in html and len(page.classed("snapshot-mark")) == 5
+    snapshots = [m for m in manifest["members"] if m.get("kind", "snapshot") == "snapshot"]
+    assert "no selection.json" in html and len(page.classed("snapshot-mark")) == len(snapshots)

@@ -145,7 +145,8 @@ def keep_screenshot(browser: Browser, path: Path) -> None:
 
 def test_discrete_bundle_typed_observation(browser, cartpole, tmp_path):
     open_page(browser, cartpole)
-    assert browser.evaluate("document.querySelectorAll('#members-table tbody tr').length") == 5
+    # five snapshots and their weight average
+    assert browser.evaluate("document.querySelectorAll('#members-table tbody tr').length") == 6
     form_ready(browser)
     browser.fill("#observation", "[0.02, -0.3, 0.05, 0.4]")
     assert submit(browser) == "ok"
@@ -208,7 +209,7 @@ def test_continuous_bundle_behind_an_api_key(browser, pendulum_with_key, tmp_pat
 
     browser.fill("#api-key", API_KEY)
     browser.click("#api-key-use")
-    browser.wait_for("document.querySelectorAll('#members-table tbody tr').length === 5",
+    browser.wait_for("document.querySelectorAll('#members-table tbody tr').length === 6",
                      what="the bundle fragment")  # fmt: skip
     form_ready(browser)
     browser.click("#randomise")

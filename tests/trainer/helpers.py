@@ -43,6 +43,9 @@ def tiny_config(
     settings = tiny_settings(algo, **kwargs.pop("settings", {}))
     kwargs.setdefault("n_envs", 1)
     kwargs.setdefault("members", min(2, cycles))
+    # a few measuring and deciding episodes: the path runs, the tests stay fast
+    for key in ("eval_episodes", "decide_episodes", "confirm_episodes"):
+        kwargs.setdefault(key, 2)
     return resolve_config(
         env_id or default_env(algo),
         algo,

@@ -74,7 +74,7 @@ def test_help_shows_defaults(capsys):
     text = capsys.readouterr().out
     for flag in ("--cycles", "--members", "--baseline", "--selector", "--resume", "--set"):
         assert flag in text
-    assert "(default: 5)" in text and "(default: qp)" in text
+    assert "(default: 5)" in text and "(default: eval-return)" in text
     assert "(default: 0)" in text  # --seed: a default of 0 is shown too
 
 
@@ -120,14 +120,19 @@ def test_cli_run_writes_run_dir_and_bundle(tmp_path, capsys):
     assert config["hyperparameters"]["n_steps"] == 16
     assert len(list_snapshots(out)) == 2
     bundle = load_bundle(out / "bundle")
-    assert len(bundle.members) == 1
+    selected = [int(m["index"]) for m in bundle.manifest["members"] if m.get("selected")]
+    winner = bundle.manifest["decision"]["winner"]["members"]
+    assert len(selected) == 1
+    # the selected member and the decision's winner (it may be the other snapshot)
+    assert bundle.member_indices == sorted(set(selected) | set(winner))
     assert (out / "transitions.npz").is_file()
     # The selection table ends the run: one row per snapshot, the chosen one marked.
     printed = capsys.readouterr().out
-    assert "selection: qp, m = 1 of M = 2 snapshots" in printed
+    assert "selection: eval-return, m = 1 of M = 2 snapshots" in printed
     rows = [line.split() for line in printed.splitlines() if line[:6].strip().isdigit()]
-    chosen = [int(r[0]) for r in rows if r[5] == "yes"]
-    assert [int(r[0]) for r in rows] == [0, 1] and chosen == bundle.member_indices
+    chosen = [int(r[0]) for r in rows if r[6] == "yes"]
+    assert [int(r[0]) for r in rows] == [0, 1] and chosen == selected
+    assert "<- served by default" in printed
     # --force replaces, --resume of a finished run only re-selects.
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
     assert main(train_args(out, "--cycles", "2", "--force", *TINY)) == 0

@@ -44,7 +44,7 @@ def test_snapshot_count_and_steps(tmp_path, algo, total, cycles, n_envs, n_steps
         model, _ = load_snapshot_model(tmp_path / "run", r["cycle"])
         lr = model.policy.optimizer.param_groups[0]["lr"]
         assert lr == pytest.approx(
-            cyclic_cosine_lr(r["cycle"] * c, alpha0=config.lr_max, total=total, cycles=cycles)
+            cyclic_cosine_lr(r["cycle"] * c, alpha0=config.alpha0, total=total, cycles=cycles)
         )
 
 
@@ -61,7 +61,7 @@ def test_progress_csv_lr_follows_eq1(tmp_path):
         assert sum(i * c < s <= (i + 1) * c for s in steps) >= 10
     for row, t in zip(rows, steps, strict=True):
         assert float(row["train/learning_rate"]) == pytest.approx(
-            cyclic_cosine_lr(t, alpha0=config.lr_max, total=total, cycles=cycles)
+            cyclic_cosine_lr(t, alpha0=config.alpha0, total=total, cycles=cycles)
         )
 
 
@@ -73,7 +73,7 @@ def test_every_sac_optimizer_follows_eq1(tmp_path):
         model, _ = load_snapshot_model(tmp_path / "run", r["cycle"])
         optimizers = learner_optimizers(model)
         assert len(optimizers) == 3  # actor, critic, entropy coefficient
-        want = cyclic_cosine_lr(r["step"], alpha0=config.lr_max, total=total, cycles=cycles)
+        want = cyclic_cosine_lr(r["step"], alpha0=config.alpha0, total=total, cycles=cycles)
         for opt in optimizers:
             for group in opt.param_groups:
                 assert group["lr"] == pytest.approx(want)
@@ -82,7 +82,7 @@ def test_every_sac_optimizer_follows_eq1(tmp_path):
         t = int(float(row["time/total_timesteps"]))
         if t > config.hyperparameters["learning_starts"]:
             assert float(row["train/learning_rate"]) == pytest.approx(
-                cyclic_cosine_lr(t, alpha0=config.lr_max, total=total, cycles=cycles)
+                cyclic_cosine_lr(t, alpha0=config.alpha0, total=total, cycles=cycles)
             )
 
 
@@ -133,7 +133,7 @@ def test_gradient_noise_ablation_perturbs_each_cycle_start(tmp_path):
     for row in read_progress(tmp_path / "run"):
         t = int(float(row["time/total_timesteps"]))
         assert float(row["train/learning_rate"]) == pytest.approx(
-            cyclic_cosine_lr(t, alpha0=config.lr_max, total=total, cycles=cycles)
+            cyclic_cosine_lr(t, alpha0=config.alpha0, total=total, cycles=cycles)
         )
     # Same seed without the noise: SEERL's run, whose members the random gradients moved away from.
     plain = tiny_config("a2c", total, cycles, settings=settings)
@@ -155,6 +155,6 @@ def test_b1_independent_runs(tmp_path):
     ]
     assert not torch.allclose(weights[0], weights[1])
     lrs = [float(r["train/learning_rate"]) for r in read_progress(tmp_path / "run")]
-    assert lrs == pytest.approx([config.lr_max] * len(lrs))  # the usual constant rate
+    assert lrs == pytest.approx([config.alpha0] * len(lrs))  # the usual constant rate
     steps = [int(float(r["time/total_timesteps"])) for r in read_progress(tmp_path / "run")]
     assert steps == sorted(steps) and np.max(steps) == 640

@@ -32,8 +32,12 @@ def check_bundle_matches_sb3(run_dir, algo: str, n_obs: int = 64) -> dict:
         out_dir=run_dir / "bundle",
     )
     bundle = load_bundle(bundle_dir, members="all")
-    assert [m["cycle"] for m in bundle.members] == [r["cycle"] for r in records]
-    assert [m["selected"] for m in bundle.members] == [r["index"] in chosen for r in records]
+    snapshots = [m for m in bundle.members if m.get("kind", "snapshot") == "snapshot"]
+    assert [m["cycle"] for m in snapshots] == [r["cycle"] for r in records]
+    assert [m["selected"] for m in snapshots] == [r["index"] in chosen for r in records]
+    # one more member: the weight average of the chosen snapshots (one architecture)
+    (average,) = [m for m in bundle.members if m.get("kind") == "weight-average"]
+    assert average["averages"] == chosen and not average["selected"]
     obs = load_transitions(run_dir).obs[:n_obs]
     out = bundle.ensemble()(torch.as_tensor(obs))
     for k, record in enumerate(records):
@@ -132,6 +136,6 @@ def test_bundle_records_the_schedule_the_run_trained_with(tmp_path, baseline):
     schedule, why = read_schedule(manifest)
     assert why is None and manifest["schedule"] == schedule.to_json()
     assert schedule.type == ("constant" if baseline == "independent" else "cyclic_cosine")
-    assert (schedule.alpha0, schedule.timesteps, schedule.cycles) == (config.lr_max, 320, 2)
+    assert (schedule.alpha0, schedule.timesteps, schedule.cycles) == (config.alpha0, 320, 2)
     for record in list_snapshots(run_dir):
         assert schedule.rate(record["step"]) == pytest.approx(record["lr"], rel=1e-9)

@@ -43,7 +43,8 @@ def sb3_predict(algo: str, path: Path, obs: np.ndarray) -> np.ndarray:
 def member_answers(bundle: Path, obs: np.ndarray) -> np.ndarray:
     """(members, N, ...) actions of every member, as the in-process client answers them."""
     local = LocalEnsemble(bundle, members="all")
-    return local.act_batch(obs, return_members=True).member_actions
+    every = list(local.served.member_indices)  # not the default answer: every member
+    return local.act_batch(obs, members=every, return_members=True).member_actions
 
 
 @pytest.fixture(scope="module")
@@ -58,13 +59,15 @@ def pendulum(tmp_path_factory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def cartpole_import(cartpole, tmp_path_factory) -> tuple[Path, Path]:
-    """(bundle, kept run directory) of PPO + A2C + DQN on CartPole, m = 2, QP selection."""
+    """(bundle, kept run directory) of PPO + A2C + DQN on CartPole, m = 2, QP selection (the
+    default answer is the decision's, on measured episodes)."""
     root = tmp_path_factory.mktemp("import-cartpole")
     bundle = import_models(
         "CartPole-v1",
         [str(cartpole[a]) for a in ("ppo", "a2c", "dqn")],
         out_dir=root / "bundle",
         members=2,
+        selector="qp",
         rollout_steps=K,
         seed=7,
         run_dir=root / "run",
@@ -150,7 +153,8 @@ def test_served_by_a_real_server(cartpole, cartpole_import):
         assert [m["source"]["sha256"] for m in info["members"]] == [
             sha256(cartpole[a]) for a in ("ppo", "a2c", "dqn")
         ]
-        body = {"observations": obs.tolist(), "return_members": True}
+        every = [m["index"] for m in info["members"]]
+        body = {"observations": obs.tolist(), "members": every, "return_members": True}
         answer = httpx.post(f"{server.url}/act", json=body, timeout=10)
         assert answer.status_code == 200, answer.text
         members = np.asarray(answer.json()["member_actions"])

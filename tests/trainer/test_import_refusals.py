@@ -70,7 +70,7 @@ CASES = {
     "too many members": (["CartPole-v1", "{ppo}", "{a2c}", "--members", "3"], r"\[1, 2\]"),
     "rollout needed": (
         ["CartPole-v1", "{ppo}", "--rollout-steps", "0"],
-        "--selector qp selects on sampled states",
+        "--selector eval-return selects on sampled states",
     ),
     "vecnormalize not a pickle": (
         ["CartPole-v1", "{ppo}", "--vecnormalize", "{text}"],

@@ -32,7 +32,7 @@ def test_every_record_is_complete(name: str) -> None:
     assert rec.actions and set(rec.actions) <= set(ACTION_KINDS)
     assert rec.heads and set(rec.heads) <= set(HEAD_TYPES), rec.heads
     assert callable(rec.exporter) and callable(rec.error_terms)
-    assert rec.alpha0 > 0 and rec.lr_max == rec.alpha0
+    assert rec.alpha0 > 0 and rec.alpha0 == rec.alpha0
     # the project's presets only where RL Zoo has none
     assert bool(rec.presets) == (name not in zoo.ZOO_ALGOS)
     assert set(rec.presets) <= {"classic", "mujoco", "atari"}

@@ -12,12 +12,12 @@ import pytest
 from tests.trainer.helpers import tiny_config
 from trainer.mixed import member_config
 from trainer.run import REPLAY, list_snapshots, load_snapshot_model, snapshot_dir
-from trainer.seeds import member_seeds
+from trainer.seeds import member_seeds, mixed_member_seeds
 from trainer.train import resolve_config, train
 
-B1_KEYS = ["index", "cycle", "step", "train_return", "lr", "baseline", "seed"]
+B1_KEYS = ["index", "cycle", "step", "train_return", "lr", "baseline", "seed", "eval"]
 ROWS = [(0, 1, 64), (1, 2, 128), (2, 3, 192)]  # (index, cycle, step): 3 members of 64 env steps
-B2_KEYS = ["index", "cycle", "step", "train_return", "lr", "baseline", "algo", "seed"]
+B2_KEYS = ["index", "cycle", "step", "train_return", "lr", "baseline", "algo", "seed", "eval"]
 
 
 def optimizer_rate(run_dir, cycle: int) -> float:
@@ -55,7 +55,7 @@ def test_b1_off_policy_members_keep_their_replay_buffer(tmp_path):
 
 def test_b2_records(tmp_path):
     """Member k: index k - 1, cycle k, the run's env step at its end, its learner, its spawned
-    seed, and the rate its learner ended at (0 where the preset decays linearly)."""
+    seed (B2's own branch), and the rate its learner ended at (0 where the preset decays linearly)."""
     settings = {
         "policy_kwargs": {"net_arch": [16, 16]},
         "reservoir_size": 50,
@@ -72,9 +72,9 @@ def test_b2_records(tmp_path):
     assert [list(r) for r in records] == [B2_KEYS] * 3
     assert [(r["index"], r["cycle"], r["step"]) for r in records] == ROWS
     assert [r["algo"] for r in records] == ["a2c", "a2c", "acktr"]
-    assert [r["seed"] for r in records] == member_seeds(3, 3)
+    assert [r["seed"] for r in records] == mixed_member_seeds(3, 3)  # never B1's
     assert [r["baseline"] for r in records] == ["mixed"] * 3
-    preset = [member_config(config, k).lr_max for k in (1, 2, 3)]
+    preset = [member_config(config, k).alpha0 for k in (1, 2, 3)]
     assert preset[0] == pytest.approx(7e-4) and preset[2] == pytest.approx(0.25)
     assert [r["lr"] for r in records] == [optimizer_rate(run_dir, k) for k in (1, 2, 3)]
     assert records[0]["lr"] == records[1]["lr"] == 0.0  # a2c's linear preset decayed to 0

@@ -21,7 +21,7 @@ from tests.trainer.mixed_runs import (
 from trainer.divergence import pairwise_kl
 from trainer.error_terms import evaluate_snapshot
 from trainer.export import export_policy
-from trainer.mixed import format_algos, member_algos, member_seeds, parse_algos
+from trainer.mixed import format_algos, member_algos, parse_algos
 from trainer.reservoir import Reservoir
 from trainer.run import (
     REPLAY,
@@ -32,6 +32,7 @@ from trainer.run import (
     load_transitions,
     snapshot_dir,
 )
+from trainer.seeds import member_seeds, mixed_member_seeds
 from trainer.train import cycle_ends, resolve_config, train
 
 
@@ -56,7 +57,7 @@ def test_algos_expand_in_the_order_written():
         ("a2c:1,a2c:2", (), "'a2c' appears twice"),
         ("a2c:1,sac:1", (), "'sac' does not fit a discrete action space"),
         ("a2c:1,acer:1", ("--algo", "a2c"), "drop --algo"),
-        ("a2c:1,acer:1", ("--lr-max", "0.1"), "--lr-max does not apply"),
+        ("a2c:1,acer:1", ("--alpha0", "0.1"), "--alpha0 does not apply"),
         ("a2c:1,acer:1", ("--cycles", "5"), "does not match --algos a2c:1,acer:1"),
         ("a2c:1,acer:1", ("--members", "3"), "--members must be in [1, 2]"),
         ("a2c:1,acer:1", ("--set", "ppo.n_steps=8"), "'ppo', which is not in --algos"),
@@ -104,13 +105,15 @@ def test_members_split_the_budget_with_spawned_seeds():
     members = first.member_configs
     assert [m["algo"] for m in members] == ["a2c", "a2c", "acktr"]
     assert [m["timesteps"] for m in members] == [334, 334, 332]  # c = ceil(T/M), the last to T
-    spawned = np.random.SeedSequence(0).spawn(3)
+    # B2's own branch of SeedSequence(0): never B1's members of the same run seed
+    branch = [np.random.SeedSequence(0, spawn_key=(0x4D49_5844, k)) for k in range(3)]
     mask = 2**31 - 1  # trainer.seeds.SEED_MASK: room for the per-env seed + i
-    assert [m["seed"] for m in members] == [int(s.generate_state(1)[0]) & mask for s in spawned]
-    assert [m["seed"] for m in members] == member_seeds(0, 3)
+    assert [m["seed"] for m in members] == [int(s.generate_state(1)[0]) & mask for s in branch]
+    assert [m["seed"] for m in members] == mixed_member_seeds(0, 3)
+    assert not {m["seed"] for m in members} & set(member_seeds(0, 3))
     assert not {m["seed"] for m in members} & {m["seed"] for m in second.member_configs}
     assert members[0]["hyperparameters"]["n_steps"] == 8  # a learner's own table applies
-    assert members[0]["lr_max"] == pytest.approx(7e-4) and members[2]["lr_max"] == 0.25
+    assert members[0]["alpha0"] == pytest.approx(7e-4) and members[2]["alpha0"] == 0.25
 
 
 def test_a_mixed_run_writes_one_run_and_a_format_2_bundle(cartpole_run):

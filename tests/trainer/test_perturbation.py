@@ -34,11 +34,11 @@ def test_b3_constant_rate_and_a_snapshot_per_interval(tmp_path):
     # The rate never moves: every update of the run ran at alpha_0 (SEERL's would follow Eq. 1).
     rows = read_progress(tmp_path / "run")
     assert len(rows) >= 4 * 10
-    assert [float(r["train/learning_rate"]) for r in rows] == [config.lr_max] * len(rows)
+    assert [float(r["train/learning_rate"]) for r in rows] == [config.alpha0] * len(rows)
     for r in records:
         model, _ = load_snapshot_model(tmp_path / "run", r["cycle"])
-        assert model.policy.optimizer.param_groups[0]["lr"] == config.lr_max
-        assert r["lr"] == config.lr_max
+        assert model.policy.optimizer.param_groups[0]["lr"] == config.alpha0
+        assert r["lr"] == config.alpha0
     # Interval 1 starts from the initial parameters; every later one from a perturbation applied
     # to exactly the parameters of the snapshot before it, at that snapshot's step.
     assert records[0]["perturbation"] is None
@@ -57,7 +57,7 @@ def test_b3_constant_rate_and_a_snapshot_per_interval(tmp_path):
 def test_b3_parameters_jump_at_interval_starts(tmp_path):
     """At a negligible rate, training barely moves the parameters: each snapshot is the one before
     it plus exactly the recorded noise."""
-    config = tiny_config("a2c", 480, 3, baseline=B3, lr_max=1e-9, settings={"n_steps": 8})
+    config = tiny_config("a2c", 480, 3, baseline=B3, alpha0=1e-9, settings={"n_steps": 8})
     train(config, tmp_path / "run")
     records = list_snapshots(tmp_path / "run")
     models = [load_snapshot_model(tmp_path / "run", r["cycle"])[0] for r in records]

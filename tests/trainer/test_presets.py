@@ -62,9 +62,9 @@ def assert_matches_zoo(table: dict, algo: str, entry: str, env_id: str) -> None:
             schedule, alpha0 = (
                 ("linear", float(value[4:])) if isinstance(value, str) else ("constant", value)
             )
-            assert table["lr_max"]["value"] == pytest.approx(alpha0)
+            assert table["alpha0"]["value"] == pytest.approx(alpha0)
             assert table["lr_schedule"]["value"] == schedule
-            assert table["lr_max"]["source"].startswith(source)
+            assert table["alpha0"]["source"].startswith(source)
         elif key == "policy_kwargs":
             built = sb3_kwargs(
                 {"policy_kwargs": table[key]["value"]}, algo=algo, action_space=None
@@ -121,7 +121,7 @@ def test_lunar_lander_a2c_is_not_cartpoles():
     assert (
         table["lr_schedule"]["value"] == "linear" and cartpole["lr_schedule"]["value"] == "constant"
     )
-    assert table["lr_max"]["source"] == (
+    assert table["alpha0"]["source"] == (
         f"rl_zoo3 hyperparams/a2c.yml: LunarLander-v3 (learning_rate: {raw['learning_rate']!r})"
     )
 
@@ -279,11 +279,11 @@ def test_presets_cli_prints_the_table_as_json(tmp_path, capsys):
     assert main(["presets", "LunarLander-v3", "--algo", "a2c", "--config", str(toml),
                  "--set", "n_steps=16"]) == 0  # fmt: skip
     table = json.loads(capsys.readouterr().out)
-    assert table == table_of(
-        "LunarLander-v3",
-        "a2c",
-        [(f"--config {toml}", {"ent_coef": 0.5}), ("--set", {"n_steps": 16})],
-    )
+    layers = [(f"--config {toml}", {"ent_coef": 0.5}), ("--set", {"n_steps": 16})]
+    # a SEERL run's table: alpha0 by the rule (1x this linear preset), the rule in its source
+    family = env_family("LunarLander-v3")
+    assert table == resolve_settings("LunarLander-v3", "a2c", family, layers, cyclic=True).table()
+    assert table["alpha0"]["source"].endswith("equals the linear preset's mean over the run")
     gamma = zoo_yaml("a2c")["LunarLander-v3"]["gamma"]
     assert table["gamma"] == {
         "value": gamma,
@@ -349,7 +349,7 @@ def test_seerl_run_cycles_the_zoo_rate_and_holds_clip_range(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "rl_zoo3 hyperparams/ppo.yml: CartPole-v1 (learning_rate: 'lin_0.001')" in err
     config = load_config(out)
-    assert (config.lr_max, config.lr_schedule, config.n_envs) == (0.001, "linear", 8)
+    assert (config.alpha0, config.lr_schedule, config.n_envs) == (0.001, "linear", 8)
     assert config.resolved_settings["n_epochs"] == {"value": 2, "source": "--set"}
     rows = read_progress(out)
     assert len(rows) >= 3

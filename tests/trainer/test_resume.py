@@ -109,7 +109,7 @@ def test_baselines_resume_after_interruption(tmp_path, baseline):
         # Interval 3 reopens from snapshot 2 with the same seeded noise as without the stop.
         assert [r["perturbation"] for r in records[:3]] == [r["perturbation"] for r in whole[:3]]
         assert records[3]["perturbation"]["step"] == 480
-        assert lrs == {config.lr_max}
+        assert lrs == {config.alpha0}
     if baseline == "cyclic-gradient-noise":
         assert [r["noisy_updates"] for r in records] == [10] * 4  # resume re-arms cycle 3
         assert len(lrs) > 4

@@ -32,7 +32,7 @@ _PRESETS: dict[tuple[str, str], dict] = {  # (learner, env family) -> preset
         "sigma0": 0.5,
         "alpha": 0.5,
         "beta0": 0.4,
-        "lr_max": 1e-3,
+        "alpha0": 1e-3,
         "policy_kwargs": {"net_arch": [128, 128]},
     },
     # Data-efficient Rainbow (van Hasselt et al. 2019, Table 1) for Atari-100k. Deviation: the
@@ -55,7 +55,7 @@ _PRESETS: dict[tuple[str, str], dict] = {  # (learner, env family) -> preset
         "beta0": 0.4,
         "adam_eps": 1.5e-4,
         "max_grad_norm": 10.0,
-        "lr_max": 1e-4,
+        "alpha0": 1e-4,
         "policy_kwargs": {"net_arch": [256]},
     },
     ("acer", "classic"): {
@@ -65,7 +65,7 @@ _PRESETS: dict[tuple[str, str], dict] = {  # (learner, env family) -> preset
         "replay_start": 1_000,
         "replay_ratio": 4.0,
         "ent_coef": 0.01,
-        "lr_max": 7e-4,
+        "alpha0": 7e-4,
     },
     ("acer", "atari"): {  # Wang et al. 2017 / Baselines: 16 envs x 20 steps, 50k replay
         **_ATARI,
@@ -74,10 +74,10 @@ _PRESETS: dict[tuple[str, str], dict] = {  # (learner, env family) -> preset
         "buffer_size": 50_000,
         "replay_start": 10_000,
         "replay_ratio": 4.0,
-        "lr_max": 7e-4,
+        "alpha0": 7e-4,
     },
-    ("acktr", "classic"): {"n_envs": 4, "n_steps": 20, "ent_coef": 0.01, "lr_max": 0.25},
-    ("acktr", "atari"): {**_ATARI, "n_envs": 16, "n_steps": 20, "ent_coef": 0.01, "lr_max": 0.25},
+    ("acktr", "classic"): {"n_envs": 4, "n_steps": 20, "ent_coef": 0.01, "alpha0": 0.25},
+    ("acktr", "atari"): {**_ATARI, "n_envs": 16, "n_steps": 20, "ent_coef": 0.01, "alpha0": 0.25},
 }
 
 
