@@ -30,11 +30,18 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 import torch
-from safetensors.torch import load as safetensors_load
 from torch import Tensor
 
+from seerl.bundle_read import (
+    FLOAT_DTYPES,
+    BundleError,
+    check_fits,
+    load_tensors,
+    read_json,
+    read_safetensors_header,
+)
 from seerl.ensemble import ObsNormalization, StackedEnsemble
-from seerl.policies import PolicySpec, build_member
+from seerl.policies import PolicySpec, expected_shapes, obs_dim
 from seerl.spaces import Space, space_from_json
 
 FORMAT_VERSION = 2  # what write_bundle writes
@@ -42,13 +49,9 @@ SUPPORTED_VERSIONS = (1, 2)  # what load_bundle reads
 MANIFEST = "manifest.json"
 SELECTION = "selection.json"
 NORMALIZATION = "normalization.safetensors"
-MAX_JSON_BYTES = 64 * 1024 * 1024  # a manifest or selection file past this is not ours
 ALLOWED_SUFFIXES = (".safetensors", ".json")  # the only kinds of file a bundle holds
+MAX_ID_CHARS = 200  # a bundle_id goes into every answer, the metrics and the logs
 RUN_BUNDLE = "bundle"  # where `seerl train` writes a run's bundle: RUN_DIR/bundle
-
-
-class BundleError(ValueError):
-    """A bundle that cannot be trusted or does not fit: the message names the file and the reason."""
 
 
 def member_file(index: int) -> str:
@@ -70,6 +73,34 @@ def member_algorithm(manifest: Mapping[str, Any], record: Mapping[str, Any]) -> 
     algorithm = manifest.get("algorithm")
     name = algorithm.get("name") if isinstance(algorithm, Mapping) else algorithm
     return None if name is None else str(name)
+
+
+def content_digest(files: Mapping[str, str], members: Iterable[Mapping[str, Any]]) -> str:
+    """12 hex digits over the files' sha256 entries and the selected members' indices.
+
+    ``write_bundle`` ends every ``bundle_id`` with it; the loader recomputes it from the verified
+    manifest (:func:`bundle_identity`), so the id a server reports is bound to the bytes it serves.
+    """
+    content = hashlib.sha256()
+    for name, digest in sorted(files.items()):
+        content.update(f"{name}:{digest}\n".encode())
+    chosen = [m["index"] for m in members if m.get("selected")]
+    content.update(json.dumps(chosen).encode())
+    return content.hexdigest()[:12]
+
+
+def bundle_identity(manifest: Mapping[str, Any]) -> str:
+    """The id a verified bundle is served under (``/info``, every answer, metrics, the page).
+
+    The manifest's ``bundle_id`` when it already ends with the content digest of the files
+    (every bundle ``write_bundle`` wrote), else ``bundle_id`` with the digest appended: a
+    bundle whose weights were changed under a copied ``bundle_id`` never shares the original's
+    id, and identical files always give the same id. ``manifest`` must be verified
+    (:func:`verify_bundle`): the digest trusts its sha256 entries.
+    """
+    given = str(manifest["bundle_id"])
+    digest = content_digest(manifest["files"], manifest["members"])
+    return given if given.endswith(f"-{digest}") else f"{given}-{digest}"
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -101,8 +132,10 @@ class Bundle:
     specs: list[PolicySpec] = field(init=False)  # policy spec of each loaded member
     algorithms: list[str | None] = field(init=False)  # learner of each loaded member
     _ensemble: StackedEnsemble = field(init=False, repr=False)
+    _id: str = field(init=False, repr=False)  # bundle_identity, computed once
 
     def __post_init__(self, tensors: list[dict[str, Tensor]]) -> None:
+        self._id = bundle_identity(self.manifest)
         self.observation_space = space_from_json(self.manifest["observation_space"])
         self.action_space = space_from_json(self.manifest["action_space"])
         self.specs = [
@@ -126,7 +159,8 @@ class Bundle:
 
     @property
     def id(self) -> str:
-        return self.manifest["bundle_id"]
+        """The served id: the manifest's ``bundle_id`` bound to the content (:func:`bundle_identity`)."""
+        return self._id
 
     @property
     def member_indices(self) -> list[int]:
@@ -164,17 +198,6 @@ def _safe_member_path(root: Path, name: str) -> Path:
     return path
 
 
-def _read_json(path: Path, label: str) -> Any:
-    if not path.is_file():
-        raise BundleError(f"{label}: missing ({path})")
-    if path.stat().st_size > MAX_JSON_BYTES:
-        raise BundleError(f"{label}: larger than {MAX_JSON_BYTES} bytes")
-    try:
-        return json.loads(path.read_bytes())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise BundleError(f"{label}: not valid JSON ({exc})") from exc
-
-
 def read_manifest(path: str | os.PathLike) -> dict:
     """Read and check the manifest (version, required keys); does not hash the files."""
     root = Path(path)
@@ -184,7 +207,7 @@ def read_manifest(path: str | os.PathLike) -> dict:
         raise BundleError(f"{root}: not a bundle directory")
     if (root / MANIFEST).is_symlink():  # like every file of a bundle, it must live inside it
         raise BundleError(f"{MANIFEST}: symlinks are not allowed inside a bundle")
-    manifest = _read_json(root / MANIFEST, MANIFEST)
+    manifest = read_json(root / MANIFEST, MANIFEST)
     if not isinstance(manifest, dict):
         raise BundleError(f"{MANIFEST}: expected a JSON object")
     version = manifest.get("format_version")
@@ -208,6 +231,16 @@ def read_manifest(path: str | os.PathLike) -> dict:
         raise BundleError(f"{MANIFEST}: missing keys {absent}")
     if not isinstance(manifest["files"], dict) or not isinstance(manifest["members"], list):
         raise BundleError(f"{MANIFEST}: 'files' must be an object and 'members' a list")
+    bundle_id = manifest["bundle_id"]
+    if not (
+        isinstance(bundle_id, str)
+        and 0 < len(bundle_id) <= MAX_ID_CHARS
+        and bundle_id.isprintable()
+    ):
+        raise BundleError(
+            f"{MANIFEST}: 'bundle_id' must be a string of 1 to {MAX_ID_CHARS} printable "
+            f"characters (no newlines or control characters), got {str(bundle_id)[:80]!r}"
+        )
     try:
         space_from_json(manifest["observation_space"])
         space_from_json(manifest["action_space"])
@@ -287,7 +320,7 @@ def verify_bundle(path: str | os.PathLike) -> dict:
                 f"{name}: sha256 mismatch (manifest {str(digest)[:12]}…, file {actual[:12]}…)"
             )
         if name.endswith(".safetensors"):
-            _check_safetensors_header(file, name)
+            read_safetensors_header(file, name)  # its structure against the file's real size
     for record in manifest["members"]:
         name = member_file(int(record["index"]))
         if name not in manifest["files"]:
@@ -296,20 +329,6 @@ def verify_bundle(path: str | os.PathLike) -> dict:
             )
     _check_no_unlisted_files(root, manifest["files"])
     return manifest
-
-
-def _check_safetensors_header(file: Path, name: str) -> None:
-    """A safetensors file starts with its header's length (u64 LE) and the JSON header ``{``.
-
-    Checked before anything parses the file, so a pickle or a torch.save zip under a
-    ``.safetensors`` name is refused by name (tests/reliability/bad_bundles.py).
-    """
-    with open(file, "rb") as fh:
-        head = fh.read(9)
-    size = file.stat().st_size
-    if len(head) < 9 or head[8:9] != b"{" or int.from_bytes(head[:8], "little") > size - 8:
-        kind = "a pickle" if head[:1] == b"\x80" else "a zip" if head[:2] == b"PK" else "other data"
-        raise BundleError(f"{name}: not a safetensors file (it holds {kind})")
 
 
 def _check_no_unlisted_files(root: Path, files: Mapping[str, str]) -> None:
@@ -327,18 +346,82 @@ def _check_no_unlisted_files(root: Path, files: Mapping[str, str]) -> None:
 
 
 def _load_safetensors(root: Path, name: str) -> dict[str, Tensor]:
-    data = _safe_member_path(root, name).read_bytes()
+    return load_tensors(_safe_member_path(root, name), name)
+
+
+def _check_member_fits(root: Path, manifest: dict, record: dict, obs: Space, act: Space) -> None:
+    """A member's weights file header against its spec, before anything is allocated."""
+    name = member_file(int(record["index"]))
     try:
-        return safetensors_load(data)
-    except Exception as exc:  # safetensors raises its own error types
-        raise BundleError(f"{name}: not a valid safetensors file ({exc})") from exc
+        spec = PolicySpec.from_json(member_policy_json(manifest, record))
+        expected = expected_shapes(spec, obs, act)
+    except (ValueError, TypeError) as exc:
+        raise BundleError(f"{name}: {exc}") from None
+    check_fits(read_safetensors_header(_safe_member_path(root, name), name), expected, name)
+
+
+def _load_normalization(
+    root: Path, manifest: dict, chosen: list[dict], obs: Space
+) -> ObsNormalization | None:
+    """The chosen members' observation statistics: finite, variances >= 0, one value per
+    observation element."""
+    if not manifest.get("normalization"):
+        return None
+    if NORMALIZATION not in manifest["files"]:
+        raise BundleError(f"{NORMALIZATION}: the manifest asks for normalisation but lists no file")
+    stats = _load_safetensors(root, NORMALIZATION)
+    # Format 2: a member trained without normalisation says so ("normalized": false).
+    active = tuple(
+        manifest["format_version"] < 2 or r.get("normalized", True) is not False for r in chosen
+    )
+    size = obs_dim(obs)
+    rows: dict[int, tuple[Tensor, Tensor]] = {}
+    for k, record in enumerate(chosen):
+        if not active[k]:
+            continue
+        keys = (f"member-{int(record['index'])}.mean", f"member-{int(record['index'])}.var")
+        absent = [key for key in keys if key not in stats]
+        if absent:
+            raise BundleError(f"{NORMALIZATION}: no statistics for {absent}")
+        for key in keys:
+            if tuple(stats[key].shape) != (size,) or not stats[key].is_floating_point():
+                raise BundleError(
+                    f"{NORMALIZATION}: {key!r} is {str(stats[key].dtype)[6:]} of shape "
+                    f"{tuple(stats[key].shape)}; expected ({size},) floats ({', '.join(FLOAT_DTYPES)}), "
+                    "one per observation element"
+                )
+        mean, var = stats[keys[0]].float(), stats[keys[1]].float()
+        if bool((var < 0).any()):
+            raise BundleError(f"{NORMALIZATION}: {keys[1]!r} has negative variances")
+        rows[k] = (mean, var)
+    if not rows:
+        return None
+    # Members that do not normalise get unused placeholder rows (ObsNormalization.active).
+    placeholder = (torch.zeros(size), torch.ones(size))
+    pairs = [rows.get(k, placeholder) for k in range(len(chosen))]
+    params = manifest["normalization"]
+    try:
+        clip, epsilon = float(params.get("clip_obs", 10.0)), float(params.get("epsilon", 1e-8))
+    except (AttributeError, TypeError, ValueError):
+        raise BundleError(
+            f"{MANIFEST}: 'normalization' needs numbers clip_obs and epsilon"
+        ) from None
+    return ObsNormalization(
+        torch.stack([p[0] for p in pairs]),
+        torch.stack([p[1] for p in pairs]),
+        clip,
+        epsilon,
+        None if all(active) else active,
+    )
 
 
 def load_bundle(path: str | os.PathLike, members: str | Iterable[int] = "selected") -> Bundle:
     """Verify and load a bundle.
 
     ``members``: ``"selected"`` (the selection's members; all when none is marked), ``"all"``, or
-    an iterable of snapshot indices.
+    an iterable of snapshot indices. Before any tensor is allocated, each member's weights file
+    header is checked against its spec (names, shapes, dtypes, and no spec larger than the file);
+    then every tensor loaded must be finite.
     """
     root = Path(path)
     manifest = verify_bundle(root)
@@ -356,57 +439,14 @@ def load_bundle(path: str | os.PathLike, members: str | Iterable[int] = "selecte
         chosen = [by_index[i] for i in wanted]
     if not chosen:
         raise BundleError("no members to load")
+    obs_space = space_from_json(manifest["observation_space"])
+    action_space = space_from_json(manifest["action_space"])
+    for record in chosen:
+        _check_member_fits(root, manifest, record, obs_space, action_space)
     tensors = [_load_safetensors(root, member_file(int(r["index"]))) for r in chosen]
-    normalization = None
-    if manifest.get("normalization"):
-        if NORMALIZATION not in manifest["files"]:
-            raise BundleError(
-                f"{NORMALIZATION}: the manifest asks for normalisation but lists no file"
-            )
-        stats = _load_safetensors(root, NORMALIZATION)
-        # Format 2: a member trained without normalisation says so ("normalized": false).
-        active = tuple(
-            manifest["format_version"] < 2 or r.get("normalized", True) is not False for r in chosen
-        )
-        try:
-            rows = {
-                k: (stats[f"member-{int(r['index'])}.mean"], stats[f"member-{int(r['index'])}.var"])
-                for k, r in enumerate(chosen)
-                if active[k]
-            }
-        except KeyError as exc:
-            raise BundleError(f"{NORMALIZATION}: no statistics for {exc}") from exc
-        if rows:
-            mean0, var0 = next(iter(rows.values()))
-            # Members that do not normalise get unused placeholder rows (ObsNormalization.active).
-            placeholder = (torch.zeros_like(mean0), torch.ones_like(var0))
-            pairs = [rows.get(k, placeholder) for k in range(len(chosen))]
-            try:
-                mean = torch.stack([p[0] for p in pairs])
-                var = torch.stack([p[1] for p in pairs])
-            except RuntimeError as exc:
-                raise BundleError(f"{NORMALIZATION}: statistics of unequal shapes ({exc})") from exc
-            params = manifest["normalization"]
-            normalization = ObsNormalization(
-                mean,
-                var,
-                float(params.get("clip_obs", 10.0)),
-                float(params.get("epsilon", 1e-8)),
-                None if all(active) else active,
-            )
-    selection = _read_json(root / SELECTION, SELECTION) if SELECTION in manifest["files"] else None
+    normalization = _load_normalization(root, manifest, chosen, obs_space)
+    selection = read_json(root / SELECTION, SELECTION) if SELECTION in manifest["files"] else None
     try:
         return Bundle(root, manifest, chosen, tensors, normalization, selection)
-    except ValueError as exc:
-        # Name the member whose weights do not fit, not always the first one.
-        culprit = chosen[0]
-        obs_space = space_from_json(manifest["observation_space"])
-        action_space = space_from_json(manifest["action_space"])
-        for record, weights in zip(chosen, tensors, strict=True):
-            try:
-                spec = member_policy_json(manifest, record)
-                build_member(spec, obs_space, action_space, weights)
-            except ValueError:
-                culprit = record
-                break
-        raise BundleError(f"{member_file(int(culprit['index']))}: {exc}") from exc
+    except ValueError as exc:  # names and shapes were checked; what is left is the spec itself
+        raise BundleError(f"{MANIFEST}: {exc}") from exc

@@ -6,7 +6,6 @@ so a crash never leaves half a bundle; the manifest is written last and lists ev
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -26,6 +25,7 @@ from seerl.bundle import (
     NORMALIZATION,
     SELECTION,
     BundleError,
+    content_digest,
     member_file,
     member_policy_json,
     sha256_bytes,
@@ -153,9 +153,4 @@ def write_bundle(
 def _bundle_id(manifest: Mapping[str, Any], files: Mapping[str, str]) -> str:
     env = str(manifest.get("env", {}).get("id", "env")).replace("/", "-").lower()
     algo = str(manifest.get("algorithm", {}).get("name", "policy")).lower()
-    content = hashlib.sha256()
-    for name, digest in sorted(files.items()):
-        content.update(f"{name}:{digest}\n".encode())
-    chosen = [m["index"] for m in manifest.get("members", []) if m.get("selected")]
-    content.update(json.dumps(chosen).encode())
-    return f"{env}-{algo}-{content.hexdigest()[:12]}"
+    return f"{env}-{algo}-{content_digest(files, manifest.get('members', []))}"

@@ -7,10 +7,15 @@ what an observation must look like. ``space_to_json`` duck-types gymnasium's ``B
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+# Elements of one observation or action: a 4 x 84 x 84 Atari stack has 28,224; the cap keeps a
+# space read from JSON from allocating its bounds at any size a file claims.
+MAX_BOX_SIZE = 1 << 22
 
 
 @dataclass(frozen=True)
@@ -98,6 +103,11 @@ def space_from_json(spec: dict) -> Space:
         return DiscreteSpace(n=n)
     if kind == "box":
         shape = tuple(int(s) for s in spec["shape"])
+        if any(s < 1 for s in shape):
+            raise ValueError(f"a box space needs dimensions >= 1, got shape {list(shape)}")
+        size = math.prod(shape)
+        if size > MAX_BOX_SIZE:  # checked before its bounds are broadcast to the shape
+            raise ValueError(f"a box space of {size} elements; at most {MAX_BOX_SIZE}")
         dtype = str(np.dtype(spec.get("dtype", "float32")))
         return BoxSpace(
             shape=shape,

@@ -2,14 +2,23 @@
 
 import json
 import os
+import shutil
 
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 
-from seerl.bundle import BundleError, load_bundle, verify_bundle
+from seerl.bundle import (
+    BundleError,
+    content_digest,
+    load_bundle,
+    read_manifest,
+    sha256_file,
+    verify_bundle,
+)
 from seerl.bundle_write import write_bundle
-from seerl.embedded import embedded_bundle
+from seerl.embedded import embedded_bundle, embedded_bundles
 from seerl.policies import MemberPolicy, PolicySpec, build_member
 from seerl.spaces import BoxSpace, DiscreteSpace, space_to_json
 from tests.factories import make_bundle, random_observations
@@ -260,3 +269,54 @@ def test_a_loaded_bundle_holds_one_copy_of_the_weights(tmp_path):
     assert file_bytes <= held <= 1.1 * file_bytes
     bundle.kept = weights  # the counter sees a second copy when there is one
     assert _tensor_bytes(bundle) >= 1.9 * file_bytes
+
+
+# --- the served id is bound to the verified files ----------------------------------------------
+
+
+def _rehash(path, name: str) -> dict:
+    manifest = json.loads((path / "manifest.json").read_text())
+    manifest["files"][name] = sha256_file(path / name)
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    return manifest
+
+
+def test_the_served_id_is_bound_to_the_verified_files(tmp_path):
+    original = make_bundle(tmp_path / "a", "categorical")
+    manifest = json.loads((original / "manifest.json").read_text())
+    served = load_bundle(original).id
+    assert served == manifest["bundle_id"]  # write_bundle's id already ends with the digest
+    assert load_bundle(shutil.copytree(original, tmp_path / "same")).id == served
+    # Other weights under the copied manifest, its bundle_id included (sha256 fixed up).
+    changed = shutil.copytree(original, tmp_path / "changed")
+    name = "policies/member-3.safetensors"
+    tensors = load_file(changed / name)
+    save_file({**tensors, "head.logits.bias": tensors["head.logits.bias"] + 1.0}, changed / name)
+    edited = _rehash(changed, name)
+    assert edited["bundle_id"] == manifest["bundle_id"]
+    other = load_bundle(changed).id
+    digest = content_digest(edited["files"], edited["members"])
+    assert other == f"{manifest['bundle_id']}-{digest}" and other != served
+    # Identical files keep an id, whatever the directory.
+    assert load_bundle(shutil.copytree(changed, tmp_path / "changed-copy")).id == other
+    # Another selection of the same files is another ensemble: another id.
+    edited["members"][0]["selected"] = True
+    (changed / "manifest.json").write_text(json.dumps(edited))
+    assert load_bundle(changed).id not in (served, other)
+
+
+def test_the_shipped_bundles_keep_their_ids():
+    bundles = embedded_bundles()
+    assert len(bundles) >= 3
+    for path in bundles.values():
+        assert load_bundle(path).id == read_manifest(path)["bundle_id"]
+
+
+@pytest.mark.parametrize("bundle_id", ["", "a\nforged log line", "x" * 201, 7, None])
+def test_a_bundle_id_that_cannot_be_printed_is_refused(tmp_path, bundle_id):
+    path = make_bundle(tmp_path / "b")
+    manifest = json.loads((path / "manifest.json").read_text())
+    manifest["bundle_id"] = bundle_id
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(BundleError, match="'bundle_id' must be a string of 1 to 200 printable"):
+        load_bundle(path)

@@ -57,7 +57,7 @@ from seerl.policies.heads import (
     dueling_shape,
     dueling_support,
 )
-from seerl.policies.member import MemberPolicy, build_member
+from seerl.policies.member import MemberPolicy, build_member, check_weights, expected_shapes
 from seerl.policies.spec import (
     ACTIVATIONS,
     FEATURE_TYPES,
@@ -90,9 +90,11 @@ __all__ = [
     "c51_q",
     "c51_support",
     "check_compatible",
+    "check_weights",
     "dueling_q",
     "dueling_shape",
     "dueling_support",
+    "expected_shapes",
     "nature_cnn_flat_dim",
     "obs_dim",
     "preprocess",

@@ -15,6 +15,7 @@ axes it is given.
 from __future__ import annotations
 
 import itertools
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple, Protocol
@@ -150,6 +151,31 @@ def c51_q(logits: Tensor, support: Tensor) -> Tensor:
     return (probs * support).sum(-1)
 
 
+# Hidden layers of one stack (the trunk, a dueling stream). SB3 policies have two or three; the
+# cap keeps a hostile manifest from making the loader build millions of layer records.
+MAX_LAYERS = 64
+
+
+def positive_int(value: object, what: str) -> int:
+    """``value`` as an int >= 1 (an int or a numpy integer, not a bool or a float)."""
+    try:
+        number = operator.index(value)  # type: ignore[arg-type]
+    except TypeError:
+        number = 0
+    if isinstance(value, bool) or number < 1:
+        raise ValueError(f"{what} must be a positive integer, got {value!r}")
+    return number
+
+
+def layer_widths(value: object, what: str) -> tuple[int, ...]:
+    """A list of at most :data:`MAX_LAYERS` positive layer widths, as a tuple."""
+    if not isinstance(value, (list, tuple)):
+        raise ValueError(f"{what} must be a list of layer widths, got {value!r}")
+    if len(value) > MAX_LAYERS:
+        raise ValueError(f"{what} has {len(value)} layers; at most {MAX_LAYERS}")
+    return tuple(positive_int(h, f"{what} width") for h in value)
+
+
 def _stream_hidden(spec: PolicySpec) -> list[int]:
     """A dueling head's hidden widths per stream as the spec gives them (validated by
     :func:`dueling_shape` when the head is built)."""
@@ -165,7 +191,7 @@ def dueling_shape(spec: PolicySpec) -> tuple[int, tuple[int, ...]]:
         isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden
     ):
         raise ValueError(f"a dueling head needs hidden: a list of positive widths, got {hidden!r}")
-    return atoms, tuple(hidden)
+    return atoms, layer_widths(hidden, "a dueling head's hidden")
 
 
 def dueling_support(spec: PolicySpec) -> Tensor | None:

@@ -109,26 +109,74 @@ class MemberPolicy(nn.Module):
         return forward(self.spec, self.head, x, self.bounds, tuple(self.action_space.shape))
 
 
+def expected_shapes(
+    spec: PolicySpec, obs_space: Space, action_space: Space
+) -> dict[str, tuple[int, ...]]:
+    """The state-dict shapes of ``MemberPolicy(spec, obs_space, action_space)``, name -> shape,
+    computed without allocating anything: a loader compares them with a weights file's header
+    before it builds a network, so a spec that asks for more than the file holds costs nothing.
+
+    ValueError when the spec does not fit the spaces or gives a layer no units.
+    """
+    check_compatible(spec, obs_space, action_space)
+    shapes: dict[str, tuple[int, ...]] = {}
+
+    def linear(name: str, n_in: int, n_out: int) -> None:
+        if n_in < 1 or n_out < 1:
+            raise ValueError(f"layer {name} would have {n_in} inputs and {n_out} outputs")
+        shapes[f"{name}.weight"] = (n_out, n_in)  # nn.Linear layout
+        shapes[f"{name}.bias"] = (n_out,)
+
+    if spec.features == "nature_cnn":
+        channels = obs_space.shape[0]
+        for i, (out, k, _) in enumerate(NATURE_CONVS):
+            shapes[f"features.conv{i}.weight"] = (out, channels, k, k)  # nn.Conv2d layout
+            shapes[f"features.conv{i}.bias"] = (out,)
+            channels = out
+        linear("features.linear", nature_cnn_flat_dim(obs_space.shape), spec.features_dim)
+        width = spec.features_dim
+    else:
+        width = obs_dim(obs_space)
+    for i, h in enumerate(spec.hidden):
+        linear(f"trunk.{i}", width, h)
+        width = h
+    head, d = HEADS[spec.head], action_dim(action_space)
+    for name, (n_in, n_out) in head.linears(spec, width, d).items():
+        linear(f"head.{name}", n_in, n_out)
+    for name, size in head.vectors(d).items():
+        shapes[f"head.{name}"] = (size,)
+    return shapes
+
+
+def check_weights(expected: dict[str, tuple[int, ...]], shapes: dict[str, tuple[int, ...]]) -> None:
+    """Tensor names and shapes (``shapes``) against a spec's (``expected``); ValueError naming
+    the first misfit."""
+    missing, unexpected = set(expected) - set(shapes), set(shapes) - set(expected)
+    if missing or unexpected:
+        raise ValueError(
+            f"member weights do not fit the policy spec: missing {sorted(missing)}, "
+            f"unexpected {sorted(unexpected)}"
+        )
+    for name, shape in expected.items():
+        if tuple(shapes[name]) != shape:
+            raise ValueError(
+                f"tensor {name!r} has shape {tuple(shapes[name])}, the spec expects {shape}"
+            )
+
+
 def build_member(
     spec: PolicySpec | dict,
     obs_space: Space,
     action_space: Space,
     tensors: dict[str, Tensor],
 ) -> MemberPolicy:
-    """Rebuild one member from its spec and safetensors weights; names must match exactly."""
+    """Rebuild one member from its spec and safetensors weights; names and shapes must match
+    exactly, and are checked before the network is allocated."""
+    spec = spec if isinstance(spec, PolicySpec) else PolicySpec.from_json(spec)
+    check_weights(
+        expected_shapes(spec, obs_space, action_space),
+        {k: tuple(v.shape) for k, v in tensors.items()},
+    )
     policy = MemberPolicy(spec, obs_space, action_space)
-    expected = set(policy.state_dict())
-    missing, unexpected = expected - set(tensors), set(tensors) - expected
-    if missing or unexpected:
-        raise ValueError(
-            f"member weights do not fit the policy spec: missing {sorted(missing)}, "
-            f"unexpected {sorted(unexpected)}"
-        )
-    for name, param in policy.state_dict().items():
-        if tuple(tensors[name].shape) != tuple(param.shape):
-            raise ValueError(
-                f"tensor {name!r} has shape {tuple(tensors[name].shape)}, "
-                f"the spec expects {tuple(param.shape)}"
-            )
     policy.load_state_dict({k: v.float() for k, v in tensors.items()})
     return policy.eval()

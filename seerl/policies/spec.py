@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from seerl.policies.heads import DISCRETE_HEADS, HEADS
+from seerl.policies.heads import DISCRETE_HEADS, HEADS, layer_widths, positive_int
 from seerl.spaces import BoxSpace, DiscreteSpace, Space
 
 FEATURE_TYPES = ("flatten", "nature_cnn")
@@ -34,10 +34,12 @@ class PolicySpec:
             features = spec.get("features", {"type": "flatten"})
             trunk = spec.get("trunk", {"hidden": [], "activation": "relu"})
             head = dict(spec["head"])
-        except (AttributeError, KeyError, TypeError) as exc:
+        except (AttributeError, KeyError, TypeError, ValueError) as exc:
             raise ValueError(
                 f"policy spec needs 'features', 'trunk' and 'head' objects: {exc}"
             ) from exc
+        if not isinstance(features, dict) or not isinstance(trunk, dict):
+            raise ValueError("policy spec needs 'features', 'trunk' and 'head' objects")
         ftype = features.get("type")
         if ftype not in FEATURE_TYPES:
             raise ValueError(f"unknown features type {ftype!r}; expected one of {FEATURE_TYPES}")
@@ -52,9 +54,9 @@ class PolicySpec:
         scale = spec.get("image_scale")
         return cls(
             features=ftype,
-            features_dim=int(features.get("features_dim", 512)),
+            features_dim=positive_int(features.get("features_dim", 512), "features_dim"),
             image_scale=float(scale) if scale else None,
-            hidden=tuple(int(h) for h in trunk.get("hidden", [])),
+            hidden=layer_widths(trunk.get("hidden", []), "trunk hidden"),
             activation=activation,
             head=htype,
             head_params=head,
@@ -103,6 +105,11 @@ def check_compatible(spec: PolicySpec, obs_space: Space, action_space: Space) ->
         not isinstance(obs_space, BoxSpace) or len(obs_space.shape) != 3
     ):
         raise ValueError("nature_cnn features need (C, H, W) image observations")
+    if spec.features == "nature_cnn" and nature_cnn_flat_dim(obs_space.shape) < 1:
+        raise ValueError(
+            f"observations of shape {tuple(obs_space.shape)} are too small for the nature_cnn "
+            "convolutions (84 x 84 images are what they are made for)"
+        )
 
 
 def preprocess(obs: Tensor, spec: PolicySpec, obs_space: Space) -> Tensor:
