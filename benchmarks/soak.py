@@ -6,7 +6,8 @@ Runs, one after another, against real ``seerl serve`` processes on 127.0.0.1:
 - POST /admin/reload in a loop, alternating two bundles, while requests flow;
 - SIGTERM in the middle of a load (drain, exit status, time to exit);
 - schemathesis over the live OpenAPI schema, a msgpack decoder fuzz, malformed WebSocket frames;
-- every hostile bundle of ``tests/reliability/bad_bundles.py`` at start, on reload, in the loader;
+- every hostile bundle of ``tests/reliability/bad_bundles.py`` at start, on reload, in the loader,
+  then each one reloaded again while /act load flows (no request may fail);
 - a bundle write crashed at each of its steps, a full disk, ``seerl train`` SIGKILLed and resumed;
 - the auth checks (``tests/reliability/test_auth.py``).
 
@@ -143,44 +144,61 @@ def bad_input(args, work: Path, pair) -> tuple[dict, list[dict]]:
     return {"schemathesis": st, "websocket": ws, "msgpack": mp}, rows
 
 
-def bundles(args, work: Path, pair) -> tuple[dict, dict]:
+def bundles(args, work: Path, pair) -> tuple[dict, list[dict]]:
     server = ServeProcess(pair[0], "--token", scenarios.TOKEN, log_dir=work)
     problems, counts = [], {"refused": 0, "markers": 0}
     serving = load_bundle(pair[0]).id
+    hostile: dict[str, tuple[Path, str, int]] = {}
     try:
         for name in BAD_BUNDLES:
             marker = work / f"marker-{name}"
             path, reason = make_bad_bundle(pair[0], work / f"bad-{name}", name, marker)
+            status = 404 if name == "missing_manifest" else 422  # 404: no manifest.json there
+            hostile[name] = (path, reason, status)
             r = httpx.post(
                 f"{server.url}/admin/reload", json={"bundle": str(path)}, headers=scenarios.AUTH
             )
             still = httpx.post(f"{server.url}/act", json={"observation": [0.1, 0.2, 0.3]})
-            ok = r.status_code == 422 and reason in r.json()["detail"]
+            ok = r.status_code == status and reason in r.json()["detail"]
             ok &= still.json()["bundle"] == serving
             try:
                 load_bundle(path, "all")
                 ok = False
             except BundleError as exc:
                 ok &= reason in str(exc)
-            if name != "wrong_shapes":  # refused by the lifespan, see test_bundles.py
-                with mock.patch.dict(os.environ):
-                    ok &= seerl_main(["serve", str(path), "--port", "1"]) == 2
+            with mock.patch.dict(os.environ):
+                ok &= seerl_main(["serve", str(path), "--port", "1"]) == 2
             counts["refused"] += ok
             counts["markers"] += marker.exists()
             if not ok:
                 problems.append(f"{name}: not refused with {reason!r}")
+        under_load, load_problems = scenarios.hostile_reload_scenario(
+            server, pair[0], hostile, connections=args.connections, rounds=args.hostile_rounds
+        )
     finally:
         server.stop()
     if counts["markers"]:
         problems.append(f"{counts['markers']} pickle payloads executed")
-    return counts, row(
-        "Bundles",
-        f"{len(BAD_BUNDLES)} hostile bundles ({', '.join(BAD_BUNDLES)}) on /admin/reload, in "
-        "load_bundle and at `seerl serve` start",
-        f"{counts['refused']}/{len(BAD_BUNDLES)} refused with the named reason, old bundle still "
-        f"serving; pickle payloads executed: {counts['markers']}",
-        problems,
-    )
+    f = under_load
+    return {**counts, "under_load": f}, [
+        row(
+            "Bundles",
+            f"{len(BAD_BUNDLES)} hostile bundles ({', '.join(BAD_BUNDLES)}) on /admin/reload, "
+            "in load_bundle and at `seerl serve` start",
+            f"{counts['refused']}/{len(BAD_BUNDLES)} refused with the named reason, old bundle "
+            f"still serving; pickle payloads executed: {counts['markers']}",
+            problems,
+        ),
+        row(
+            "Hostile reloads under load",
+            f"each of the {f['hostile_bundles']} hostile bundles posted to /admin/reload "
+            f"{args.hostile_rounds} times under {f['connections']} connections of POST /act",
+            f"{f['refused']} reloads refused (422 / 404, old bundle named); {f['requests']} "
+            f"requests, {f['failed']} failed, every answer from the bundle serving; "
+            f"{f['server_errors']} server errors",
+            load_problems,
+        ),
+    ]
 
 
 def training(args, work: Path) -> tuple[dict, list[dict]]:
@@ -271,6 +289,9 @@ def main() -> int:
     parser.add_argument("--schemathesis-examples", type=int, default=500, help="per op and mode")
     parser.add_argument("--msgpack-examples", type=int, default=1000, help="per fuzz kind")
     parser.add_argument("--ws-random", type=int, default=200, help="random WebSocket frames")
+    parser.add_argument(
+        "--hostile-rounds", type=int, default=5, help="reloads of each hostile bundle under load"
+    )
     parser.add_argument("--kills", type=int, default=3, help="SIGKILLs of the training run")
     parser.add_argument("--seed", type=int, default=0, help="seed of the kill moments")
     parser.add_argument("--docs", action="store_true", help=f"write the table into {DOCS.name}")
@@ -290,8 +311,8 @@ def main() -> int:
         figures["bad_input"], more = bad_input(args, work, pair)
         rows += more
         print("[soak] bundles ...", flush=True)
-        figures["bundles"], r = bundles(args, work, pair)
-        rows.append(r)
+        figures["bundles"], more = bundles(args, work, pair)
+        rows += more
         print("[soak] training faults ...", flush=True)
         figures["training"], more = training(args, work)
         rows += more
@@ -303,6 +324,7 @@ def main() -> int:
         + figures["reload"]["failed"]
         + figures["reload"]["mixed_bundle_answers"]
         + figures["shutdown"]["failed"]
+        + figures["bundles"]["under_load"]["failed"]
     )
     rows.append(
         row(

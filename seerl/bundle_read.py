@@ -234,8 +234,8 @@ def check_fits(header: SafetensorsHeader, expected: dict[str, tuple[int, ...]], 
 
 def check_finite(tensors: dict[str, Tensor], name: str) -> None:
     """Refuse a file whose tensors hold NaN or Inf (as float32, the values that will serve)."""
-    for key, tensor in tensors.items():
-        values = tensor.float()
+    for key in sorted(tensors):  # the first bad one by name: the same message every time
+        values = tensors[key].float()
         if not bool(torch.isfinite(values).all()):
             nan, inf = int(torch.isnan(values).sum()), int(torch.isinf(values).sum())
             raise BundleError(

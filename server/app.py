@@ -5,14 +5,17 @@ from __future__ import annotations
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 import torch
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import Message, Receive, Scope, Send
 
 from seerl import __version__
+from seerl.bundle import BundleError
 from server.batching import DirectForwarder, MicroBatcher
 from server.codecs import CodecError
 from server.inference import ApiError
@@ -64,7 +67,15 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings = state.settings
     torch.set_num_threads(settings.torch_threads)
     state.runtime.draining = False  # a lifespan may run again on the same app (test clients)
-    loaded = await state.runtime.load(resolve_bundle_path(settings.bundle))
+    state.startup_refusal = None
+    path: Path | None = None
+    try:
+        path = resolve_bundle_path(settings.bundle)
+        loaded = await state.runtime.load(path)
+    except (BundleError, FileNotFoundError) as exc:
+        # what uvicorn logs instead of a traceback (install_startup_refusal)
+        state.startup_refusal = f"cannot serve {path or settings.bundle}: {exc}"
+        raise
     state.metrics.set_bundle(loaded.id)
     await state.forwarder.start()
     try:
@@ -74,6 +85,29 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if not await state.in_flight.wait_idle(settings.drain_timeout_s):
             log.warning("shutdown: requests still in flight after %.1f s", settings.drain_timeout_s)
         await state.forwarder.stop()
+
+
+def install_startup_refusal(app: FastAPI) -> None:
+    """A bundle refused at startup is one line in the log ("cannot serve BUNDLE: why"), not a
+    traceback.
+
+    Starlette reports a failed lifespan startup to the server with the traceback as the ASGI
+    message, and uvicorn logs it before "Application startup failed. Exiting." (exit status 3).
+    When the lifespan refused the bundle (``ServerState.startup_refusal``) the message is the
+    refusal alone. Only the lifespan is wrapped: no request passes through this.
+    """
+    state: ServerState = app.state.seerl
+    router_lifespan = app.router.lifespan
+
+    async def lifespan(scope: Scope, receive: Receive, send: Send) -> None:
+        async def report(message: Message) -> None:
+            if message["type"] == "lifespan.startup.failed" and state.startup_refusal:
+                message = {**message, "message": state.startup_refusal}
+            await send(message)
+
+        await router_lifespan(scope, receive, report)
+
+    app.router.lifespan = lifespan  # type: ignore[method-assign]
 
 
 def create_app(settings: ServerSettings | None = None) -> FastAPI:
@@ -115,6 +149,7 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
     if settings.token_bytes():
         app.include_router(admin.router)
     install_error_handlers(app)
+    install_startup_refusal(app)
     install_openapi(app)  # /openapi.json describes the loaded bundle
     app.add_middleware(act.ActFastPath, state=app.state.seerl)  # inside the limits (added first)
     app.add_middleware(

@@ -1,8 +1,9 @@
 """``seerl serve``: run the FastAPI app under uvicorn (docs/architecture.md).
 
 Flags become ``SEERL_*`` environment variables, so every uvicorn worker builds the same app from
-``server.app:create_app``. The bundle is checked here first, so a wrong path fails at once with a
-clear message instead of inside a worker.
+``server.app:create_app``. The bundle is loaded here first, exactly as the server will load it
+(``server.runtime.load``), so a bundle that cannot serve is refused at once with one line,
+"cannot serve BUNDLE: why", and exit status 2, instead of inside a worker.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 from seerl.cli import CommandError
 from server.settings import MiB, ServerSettings
@@ -159,7 +161,9 @@ def _check_ray_flags(args: argparse.Namespace) -> None:
         raise ServeError("--ray needs Ray Serve: pip install 'seerl[ray]' (ray[serve])") from None
 
 
-def _serve_on_ray(args: argparse.Namespace, settings: ServerSettings, bundle, manifest) -> int:
+def _serve_on_ray(
+    args: argparse.Namespace, settings: ServerSettings, bundle: Path, bundle_id: str
+) -> int:
     from server.ray_serve import RayOptions, serve_forever
 
     options = RayOptions(
@@ -174,7 +178,7 @@ def _serve_on_ray(args: argparse.Namespace, settings: ServerSettings, bundle, ma
     return serve_forever(
         environment,
         bundle,
-        str(manifest["bundle_id"]),
+        bundle_id,
         host=settings.host,
         port=settings.port,
         options=options,
@@ -185,8 +189,8 @@ def _serve_on_ray(args: argparse.Namespace, settings: ServerSettings, bundle, ma
 
 def run(command: str, args: argparse.Namespace) -> int:
     _check_ray_flags(args)
-    from seerl.bundle import BundleError, bundle_dir_of, verify_bundle
-    from server.runtime import resolve_bundle_path
+    from seerl.bundle import BundleError, bundle_dir_of
+    from server.runtime import load, resolve_bundle_path
     from server.uvicorn_runner import run_uvicorn
 
     os.environ.update(_environment(args))
@@ -201,11 +205,13 @@ def run(command: str, args: argparse.Namespace) -> int:
         bundle, note = bundle_dir_of(bundle)
         if note:
             print(f"seerl {command}: {note}", file=sys.stderr)
-        manifest = verify_bundle(bundle)
+        # The whole load the server will do (server.runtime.load, which the lifespan and
+        # /admin/reload use too): a bundle that cannot serve is refused here, in one line.
+        bundle_id = load(bundle, settings.members, settings.strategy).id
     except BundleError as exc:
         raise ServeError(f"cannot serve {bundle}: {exc}") from None
     os.environ["SEERL_BUNDLE"] = str(bundle.resolve())
     if args.ray:
-        return _serve_on_ray(args, settings, bundle, manifest)
+        return _serve_on_ray(args, settings, bundle, bundle_id)
     run_uvicorn(settings)
     return 0

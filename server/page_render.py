@@ -195,13 +195,13 @@ def _space(space: Mapping[str, Any]) -> str:
     return f"box {shape}, {space.get('dtype', '?')}"
 
 
-def summary_html(manifest: Mapping[str, Any], default_strategy: str) -> str:
+def summary_html(manifest: Mapping[str, Any], default_strategy: str, bundle_id: str) -> str:
     env_raw, selection_raw = manifest.get("env"), manifest.get("selection")
     env: Mapping[str, Any] = env_raw if isinstance(env_raw, Mapping) else {}
     wrappers = env.get("wrappers") or []
     selection: Mapping[str, Any] = selection_raw if isinstance(selection_raw, Mapping) else {}
     rows = [
-        ("bundle", manifest.get("bundle_id")),
+        ("bundle", bundle_id),  # the served id (bound to the files), not the manifest's alone
         ("format version", manifest.get("format_version")),
         ("env", env.get("id")),
         ("env kwargs", ", ".join(f"{k}={v}" for k, v in (env.get("kwargs") or {}).items()) or None),
@@ -299,8 +299,9 @@ def bundle_panel(
     *,
     loaded: Sequence[int],
     default_strategy: str,
+    bundle_id: str,
 ) -> str:
-    """The whole bundle fragment of the page."""
+    """The whole bundle fragment of the page; ``bundle_id`` is the id the server answers with."""
     members = _members(manifest)
     labels = [f"#{fmt(m.get('index'))}" for m in members]
     selected = [bool(m.get("selected")) for m in members]
@@ -334,7 +335,7 @@ def bundle_panel(
         lr_part = missing("learning-rate schedule", why or "unknown")
     return (
         '<section id="bundle-panel"><h2>Bundle</h2><div class="row">'
-        + summary_html(manifest, default_strategy)
+        + summary_html(manifest, default_strategy, bundle_id)
         + members_table(manifest, loaded)
         + '</div></section><section id="selection-panel"><h2>Selection</h2>'
         '<div class="charts"><figure><figcaption>selection weights w (QP, Eq. 10); selected in '

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import ray
 from ray import serve
 
-from seerl.bundle import verify_bundle
+from seerl.bundle import bundle_identity, verify_bundle
 from server.app import create_app
 
 if TYPE_CHECKING:
@@ -53,7 +53,7 @@ class SeerlServer:
         # verifies it again as it loads it, as on a single server.
         path = environment.get("SEERL_BUNDLE")
         if path:
-            found = verify_bundle(path)["bundle_id"]
+            found = bundle_identity(verify_bundle(path))
             if found != bundle_id:
                 raise RuntimeError(f"{path} on this node is bundle {found}, expected {bundle_id}")
 
@@ -178,4 +178,4 @@ def build(args: dict[str, str]) -> serve.Application:
         replica_cpus=replica_cpus,
         max_ongoing_requests=settings.max_concurrency,
     )
-    return application(environment, str(manifest["bundle_id"]), options)
+    return application(environment, bundle_identity(manifest), options)

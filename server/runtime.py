@@ -55,28 +55,31 @@ def resolve_bundle_path(path: str | Path | None) -> Path:
 def load(path: str | Path, members: str = "selected", strategy: str | None = None) -> LoadedBundle:
     """Verify and load a bundle, build its ensemble and run one warm-up forward.
 
-    Raises :class:`BundleError` (a 4xx on reload) when the bundle cannot be trusted or served.
+    The one refusal path: ``seerl serve`` calls it before starting the server, the lifespan and
+    ``POST /admin/reload`` through :meth:`Runtime.load`. Anything that keeps the bundle from
+    serving is a :class:`BundleError` (a 422 on reload, "cannot serve" at start), never an
+    exception of another type.
     """
     try:
         bundle = load_bundle(path, members)
     except BundleError:
         raise
-    except (KeyError, TypeError, ValueError, OSError) as exc:  # a manifest of the wrong shape
+    except Exception as exc:  # a manifest of a shape no check foresaw: still a refusal
         raise BundleError(f"{path}: cannot load the bundle: {type(exc).__name__}: {exc}") from exc
     try:
         loaded = ServedEnsemble.from_bundle(bundle, strategy=strategy)
     except BundleError:
         raise
-    except ValueError as exc:  # an unsupported action space, a strategy that does not fit
-        raise BundleError(str(exc)) from exc
-    if loaded.default_strategy_note is not None:
-        log.warning("%s", loaded.default_strategy_note)
+    except Exception as exc:  # an unsupported action space, a strategy that does not fit
+        raise BundleError(str(exc) or type(exc).__name__) from exc
     try:
         warm = loaded.forward(zero_observation(bundle.observation_space))
     except Exception as exc:  # a bundle whose forward fails must not replace a working one
         raise BundleError(f"warm-up forward failed: {type(exc).__name__}: {exc}") from exc
-    if not np.all(np.isfinite(warm.action)):
-        raise BundleError("warm-up forward produced non-finite actions")
+    # Finite weights can still overflow; a NaN logit would vote (argmax) without a sign.
+    fields = [n for n, v in warm._asdict().items() if v is not None and not np.isfinite(v).all()]
+    if fields:
+        raise BundleError(f"warm-up forward produced non-finite {', '.join(fields)}")
     return loaded
 
 
@@ -105,6 +108,8 @@ class Runtime:
         """Load ``path`` in a worker thread; the current bundle serves until it is swapped in."""
         async with self._reload_lock:
             loaded = await asyncio.to_thread(load, path, self.members, self.strategy)
+            if loaded.default_strategy_note is not None:
+                log.warning("%s", loaded.default_strategy_note)
             self.set(loaded)
             log.info("serving bundle %s (%d members)", loaded.id, len(loaded.member_indices))
             return loaded

@@ -29,6 +29,7 @@ class ServerState:
     in_flight: InFlight
     forwarder: Forwarder
     stats: StatsWindow = field(default_factory=StatsWindow)  # GET /stats's sliding window
+    startup_refusal: str | None = None  # why the lifespan refused the bundle, for the log
 
 
 # Dependencies are ``async def``: FastAPI runs plain ``def`` ones in a thread pool (~0.3 ms each).

@@ -39,6 +39,7 @@ def _fragment(loaded: LoadedBundle) -> str:
         loaded.bundle.selection,
         loaded=loaded.member_indices,
         default_strategy=loaded.default_strategy,
+        bundle_id=loaded.id,
     )
 
 

@@ -274,6 +274,101 @@ def reload_scenario(
     return figures, problems
 
 
+# --- hostile reloads under load ------------------------------------------------------------------
+
+
+def hostile_reload_scenario(
+    server: ServeProcess,
+    serving: Path,
+    hostile: dict[str, tuple[Path, str, int]],
+    *,
+    connections: int,
+    rounds: int = 1,
+    max_s: float = 300.0,
+) -> tuple[dict, list[str]]:
+    """Every hostile bundle (name -> (path, reason, status)) posted to /admin/reload ``rounds``
+    times over on the running ``server`` (which serves ``serving``, with the admin token) while
+    /act load flows. Each reload must answer ``status`` (422: "bundle refused, still serving
+    ID: ...", 404: no manifest) with the reason, and every /act answer must come from the bundle
+    serving, with the core's member actions. The load stops once the reloads are done."""
+    pool = observation_pool(2)
+    expected = expected_answers(serving, pool)
+    requests = act_requests(pool)
+    problems: list[str] = []
+    answers_checked = refused = 0
+
+    def make(k: int, seq: int) -> tuple[bytes, object]:
+        i = (k * 3 + seq) % POOL
+        return requests[i], i
+
+    def check(i, sent, done, status, body) -> str | None:
+        nonlocal answers_checked
+        answers_checked += 1
+        answer = json.loads(body)
+        if answer.get("bundle") != expected.bundle_id:
+            return f"bundle {answer.get('bundle')!r}, expected {expected.bundle_id}"
+        got = np.asarray(answer["member_actions"], dtype=np.float32)
+        if not np.allclose(got, expected.member_actions[:, i], rtol=1e-4, atol=1e-5):
+            return f"member actions {got.tolist()} differ from the core's"
+        return None
+
+    async def run() -> LoadReport:
+        nonlocal refused
+        stop = asyncio.Event()
+
+        async def reload_all() -> None:
+            nonlocal refused
+            try:
+                async with httpx.AsyncClient(base_url=server.url, headers=AUTH, timeout=60) as c:
+                    await asyncio.sleep(0.3)  # the load is flowing before the first reload
+                    for k in range(rounds):
+                        for name, (path, reason, status) in hostile.items():
+                            r = await c.post("/admin/reload", json={"bundle": str(path)})
+                            detail = r.json().get("detail", "")
+                            head = (
+                                f"bundle refused, still serving {expected.bundle_id}: "
+                                if status == 422
+                                else f"still serving {expected.bundle_id}"
+                            )
+                            if r.status_code == status and head in detail and reason in detail:
+                                refused += 1
+                            else:
+                                problems.append(
+                                    f"round {k} {name}: HTTP {r.status_code} {r.text[:300]}"
+                                )
+                    await asyncio.sleep(0.3)
+            finally:
+                stop.set()
+
+        reloads = asyncio.create_task(reload_all())
+        report = await drive(
+            server.port,
+            duration_s=max_s,
+            connections=connections,
+            make_request=make,
+            check=check,
+            stop=stop,
+        )
+        await reloads
+        return report
+
+    report = _run(run())
+    problems += report.failures
+    if report.failed:
+        problems.append(f"{report.failed} failed requests")
+    errors = server.server_errors()
+    if errors:
+        problems.append(f"server errors: {errors}")
+    figures = report.summary()
+    figures.update(
+        hostile_bundles=len(hostile),
+        refused=refused,
+        answers_checked=answers_checked,
+        server_errors=errors,
+    )
+    return figures, problems
+
+
 # --- SIGTERM drain -------------------------------------------------------------------------------
 
 

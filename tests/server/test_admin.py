@@ -142,3 +142,39 @@ def test_admin_routes_are_off_without_a_token(bundles):
         r = client.post("/admin/reload", json={"bundle": str(bundles["other"])}, headers=AUTH)
         assert r.status_code == 404
         assert "/admin/reload" not in client.get("/openapi.json").json()["paths"]
+
+
+def _same_manifest_other_weights(src, dst):
+    """A copy of ``src`` whose member-3 weights differ (finite, sha256 fixed up) under the very
+    manifest of ``src``, its bundle_id included."""
+    import hashlib
+
+    from safetensors.torch import load_file, save_file
+
+    shutil.copytree(src, dst)
+    name = "policies/member-3.safetensors"
+    tensors = load_file(dst / name)
+    save_file({k: v + 0.5 for k, v in tensors.items()}, dst / name)
+    manifest = json.loads((dst / "manifest.json").read_text())
+    manifest["files"][name] = hashlib.sha256((dst / name).read_bytes()).hexdigest()
+    (dst / "manifest.json").write_text(json.dumps(manifest))
+    return dst
+
+
+def test_the_served_id_changes_with_the_weights_and_not_with_a_copy(
+    admin_client, bundles, tmp_path
+):
+    before = admin_client.post("/act", json={"observation": OBS}).json()["bundle"]
+    copy = shutil.copytree(bundles["squashed_gaussian"], tmp_path / "copy")
+    r = admin_client.post("/admin/reload", json={"bundle": str(copy)}, headers=AUTH)
+    assert r.status_code == 200 and r.json()["bundle"] == before  # identical files, same id
+    changed = _same_manifest_other_weights(bundles["squashed_gaussian"], tmp_path / "changed")
+    r = admin_client.post("/admin/reload", json={"bundle": str(changed)}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    new = r.json()["bundle"]
+    assert new != before and new.startswith(f"{before}-")  # the manifest's id + the digest
+    assert admin_client.post("/act", json={"observation": OBS}).json()["bundle"] == new
+    assert admin_client.get("/info").json()["bundle"] == new
+    assert f'seerl_bundle_info{{bundle="{new}"}} 1.0' in admin_client.get("/metrics").text
+    page = admin_client.get("/").text
+    assert f"<dt>bundle</dt><dd>{new}</dd>" in page and f"<dd>{before}</dd>" not in page

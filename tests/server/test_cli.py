@@ -124,3 +124,17 @@ def test_a_run_directory_serves_its_bundle(bundles, tmp_path):
         server.stop()
     output = server.output()
     assert f"seerl serve: {run} is a run directory; using its bundle {run / 'bundle'}" in output
+
+
+def test_a_bundle_the_server_would_refuse_is_refused_before_uvicorn_starts(capsys, bundles):
+    """`seerl serve` runs the server's own load (the lifespan's and /admin/reload's): a strategy
+    that does not fit is one line at start, not a failed startup inside uvicorn."""
+    import os
+    from unittest import mock
+
+    path = bundles["categorical"]
+    with mock.patch.dict(os.environ):
+        assert main(["serve", str(path), "--strategy", "density", "--port", "1"]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot serve {path}: strategy 'density' does not fit" in err
+    assert "Traceback" not in err
