@@ -231,8 +231,8 @@ def nan_in_manifest(dest: Path, marker: Path) -> None:
 
 
 def huge_width(dest: Path, marker: Path) -> None:
-    """The policy spec's first hidden width is 10^7 (1.4 GB of float32 weights per member for an
-    18 kB file): refused from the header, never allocated."""
+    """The policy spec's first hidden width is 10^7 (1.4 GB of float32 weights per member, for a
+    file of a few kB): refused from the header, never allocated."""
     manifest = _manifest(dest)
     manifest["policy"]["trunk"]["hidden"][0] = 10**7
     _write_manifest(dest, manifest)
