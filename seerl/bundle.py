@@ -302,7 +302,8 @@ def bundle_dir_of(path: str | os.PathLike) -> tuple[Path, str | None]:
 
 
 def verify_bundle(path: str | os.PathLike) -> dict:
-    """Check the version and every file's sha256; return the manifest. Raises :class:`BundleError`."""
+    """Check the version, every file's sha256 and every safetensors header against its file;
+    return the manifest. Raises :class:`BundleError`."""
     root = Path(path)
     manifest = read_manifest(root)
     for name, digest in manifest["files"].items():

@@ -189,6 +189,8 @@ def _serve_on_ray(
 
 def run(command: str, args: argparse.Namespace) -> int:
     _check_ray_flags(args)
+    import torch
+
     from seerl.bundle import BundleError, bundle_dir_of
     from server.runtime import load, resolve_bundle_path
     from server.uvicorn_runner import run_uvicorn
@@ -206,7 +208,9 @@ def run(command: str, args: argparse.Namespace) -> int:
         if note:
             print(f"seerl {command}: {note}", file=sys.stderr)
         # The whole load the server will do (server.runtime.load, which the lifespan and
-        # /admin/reload use too): a bundle that cannot serve is refused here, in one line.
+        # /admin/reload use too): a bundle that cannot serve is refused here, in one line. With
+        # the server's torch threads: the warm-up forward would start a pool of its own otherwise.
+        torch.set_num_threads(settings.torch_threads)
         bundle_id = load(bundle, settings.members, settings.strategy).id
     except BundleError as exc:
         raise ServeError(f"cannot serve {bundle}: {exc}") from None
