@@ -6,6 +6,7 @@ On both shipped bundles it must answer exactly what a real ``seerl serve`` (uvic
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import shutil
@@ -163,7 +164,7 @@ def test_unfit_or_missing_manifest_default_falls_back_with_a_note(
     assert served.default_strategy_note is not None and reason in served.default_strategy_note
     assert LocalEnsemble(path).default_strategy == "majority_vote"
     with caplog.at_level(logging.WARNING, logger="seerl.server"):
-        loaded = runtime.load(path)
+        loaded = asyncio.run(runtime.Runtime().load(path))  # what the lifespan and reload run
     assert loaded.default_strategy == "majority_vote"
     assert served.default_strategy_note in caplog.text  # the server logs why
 
