@@ -51,9 +51,9 @@ def video_name(row: str) -> str:
 
 
 def _fps(spec: dict) -> int | None:
-    for wrapper in spec["wrappers"]:
-        if wrapper["name"] == "atari_preprocessing":
-            return max(1, round(ALE_FPS / int(wrapper["kwargs"].get("frame_skip", 4))))
+    for wrapper in spec["wrappers"]:  # the Atari wrappers (SB3's, or gymnasium's earlier)
+        if "frame_skip" in wrapper["kwargs"]:
+            return max(1, round(ALE_FPS / int(wrapper["kwargs"]["frame_skip"])))
     return None  # RecordVideo uses the env's render_fps
 
 

@@ -4,6 +4,11 @@
 with wrappers applied in order. The trainer writes it, the clients rebuild from it, so the served
 policy sees exactly the observations it was trained on (Atari preprocessing, frame stack).
 
+A spec records the evaluation env (:func:`make_env`): for Atari, whole games with unclipped
+returns. The training chain is derived from it, per wrapper record (:data:`WRAPPERS`,
+``make_env(spec, training=True)``): for Atari, SB3's ``AtariWrapper`` as RL Zoo trains, a life
+loss ending the episode. Both chains give the same observations up to the first lost life.
+
 This module imports gymnasium only inside its functions, so the core stays importable (and the
 server runs) without it. Every Atari id that ale-py registers (``Pong-v4``, ``PongNoFrameskip-v4``,
 ``ALE/Pong-v5``) is known once :func:`register_envs` ran; an unknown id is refused with the nearest
@@ -17,48 +22,126 @@ import difflib
 import importlib.util
 import re
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
-# wrapper name -> (gymnasium attribute path, one-line description)
-WRAPPERS: dict[str, tuple[str, str]] = {
-    "atari_preprocessing": (
-        "gymnasium.wrappers.AtariPreprocessing",
-        "noop starts, frame skip with max-pool, grayscale, resize to 84x84 (Machado et al. 2018)",
+
+@dataclass(frozen=True)
+class EnvWrapper:
+    """One wrapper an env spec may name: what it is, and how the training chain differs."""
+
+    path: str  # attribute path of the wrapper class, imported when a spec uses it
+    description: str
+    # kwargs the training chain sets instead; None: the wrapper is left out of training
+    training: dict[str, Any] | None = field(default_factory=dict)
+    # training's Monitor (SB3's make_vec_env) goes inside this wrapper: its episodes whole games
+    monitor_inside: bool = False
+    tuple_kwargs: tuple[str, ...] = ()  # kwargs JSON holds as lists, the wrapper takes as tuples
+    modules: tuple[str, ...] = ()  # imports it needs beyond gymnasium (checked before building)
+
+
+SB3_ATARI = "stable_baselines3.common.atari_wrappers.AtariWrapper"
+WRAPPERS: dict[str, EnvWrapper] = {
+    "atari": EnvWrapper(
+        SB3_ATARI,
+        "SB3's AtariWrapper: noop starts, frame skip with max-pool, FIRE on reset where the game "
+        "has it, 84x84 grayscale; in training a life loss also ends the episode (RL Zoo's preset)",
+        training={"terminal_on_life_loss": True},
+        monitor_inside=True,
+        modules=("cv2",),
     ),
-    "frame_stack": ("gymnasium.wrappers.FrameStackObservation", "stack the last k observations"),
-    "flatten_observation": ("gymnasium.wrappers.FlattenObservation", "flatten to a vector"),
-    "time_limit": ("gymnasium.wrappers.TimeLimit", "truncate episodes at max_episode_steps"),
+    "after_life_loss": EnvWrapper(
+        "seerl.atari_wrappers.AfterLifeLoss",
+        "after a lost life, the steps training takes between two lives (no-op; FIRE, 2 in games "
+        "with FIRE)",
+        training=None,  # training ends the episode at the life loss instead
+    ),
+    "reshape_observation": EnvWrapper(
+        "gymnasium.wrappers.ReshapeObservation",
+        "reshape observations ((84, 84, 1) frames to (84, 84))",
+        tuple_kwargs=("shape",),
+    ),
+    "frame_stack": EnvWrapper(
+        "gymnasium.wrappers.FrameStackObservation", "stack the last k observations"
+    ),
+    # The Atari spec SEERL recorded before it used SB3's wrappers: kept so those bundles play.
+    "atari_preprocessing": EnvWrapper(
+        "gymnasium.wrappers.AtariPreprocessing",
+        "gymnasium's noop starts, frame skip with max-pool, grayscale, 84x84 (Machado et al. 2018)",
+    ),
+    "flatten_observation": EnvWrapper(
+        "gymnasium.wrappers.FlattenObservation", "flatten to a vector"
+    ),
+    "time_limit": EnvWrapper(
+        "gymnasium.wrappers.TimeLimit", "truncate episodes at max_episode_steps"
+    ),
 }
+
+ALE_MAX_FRAMES = 108_000  # ALE's episode limit (Machado et al. 2018): 30 min of play at 60 Hz
+ALE_STICKY = 0.25  # sticky actions of ALE/*-v5 (Machado et al. 2018); *NoFrameskip-v4 has none
 
 
 def atari_spec(env_id: str, *, frame_stack: int = 4, **env_kwargs: Any) -> dict:
-    """The standard Atari env spec: the env without its own frame skip, then preprocessing + stack.
+    """The Atari env spec: SB3's ``AtariWrapper`` as RL Zoo's preset uses it, playing whole games.
 
-    ``AtariPreprocessing`` skips (and max-pools) 4 frames itself, so the env's own frame skip is
-    off whatever the id registers (``Pong-v4`` draws 2..4). Sticky actions follow the id: 0.25 for
-    ``ALE/*-v5`` (Machado et al. 2018), the registered value otherwise (0 for ``*-v4``).
+    What the spec records is the evaluation env every client rebuilds: noop starts (up to 30),
+    frame skip 4 with max-pool, FIRE on reset and after each lost life where the game has FIRE,
+    84x84 grayscale, ``frame_stack`` frames stacked first-axis with zeros before the first frame
+    (what RL Zoo's ``VecFrameStack`` gives, transposed as SB3 feeds a CNN), returns unclipped,
+    episodes ending at game over or ALE's 108,000 frames. Training builds the same chain with a
+    life loss ending the episode (``make_env(spec, training=True)``) and clips rewards itself.
+
+    The env's own frame skip is off whatever the id registers (``Pong-v4`` draws 2..4); sticky
+    actions follow the id: 0.25 for ``ALE/*-v5``, the registered value otherwise (0 for ``*-v4``).
     """
-    kwargs: dict[str, Any] = {"frameskip": 1}
+    kwargs: dict[str, Any] = {"frameskip": 1, "max_num_frames_per_episode": ALE_MAX_FRAMES}
     if env_id.startswith("ALE/"):
-        kwargs["repeat_action_probability"] = 0.25
+        kwargs["repeat_action_probability"] = ALE_STICKY
     kwargs.update(env_kwargs)
     return {
         "id": env_id,
         "kwargs": kwargs,
         "wrappers": [
             {
-                "name": "atari_preprocessing",
+                "name": "atari",
                 "kwargs": {
                     "noop_max": 30,
                     "frame_skip": 4,
                     "screen_size": 84,
                     "terminal_on_life_loss": False,
-                    "grayscale_obs": True,
+                    "clip_reward": False,
                 },
             },
-            {"name": "frame_stack", "kwargs": {"stack_size": frame_stack}},
+            {"name": "after_life_loss", "kwargs": {}},
+            {"name": "reshape_observation", "kwargs": {"shape": [84, 84]}},
+            {"name": "frame_stack", "kwargs": {"stack_size": frame_stack, "padding_type": "zero"}},
         ],
     }
+
+
+def training_spec(spec: dict) -> dict:
+    """The chain training runs for ``spec``: each wrapper's training kwargs, the ones training
+    leaves out dropped (for the Atari spec: a life loss ends the episode, no FIRE after it)."""
+    spec = validate_env_spec(spec)
+    wrappers = []
+    for w in spec["wrappers"]:
+        training = WRAPPERS[w["name"]].training
+        if training is not None:
+            wrappers.append({"name": w["name"], "kwargs": {**w["kwargs"], **training}})
+    return {**spec, "wrappers": wrappers}
+
+
+def playable_spec(spec: dict) -> dict:
+    """``spec`` as the evaluation env plays it. An Atari spec of the earlier form (gymnasium's
+    ``AtariPreprocessing``, recorded before SEERL used SB3's wrappers) gets FIRE after reset and
+    after each lost life, so its greedy policies do not stall; its observations are unchanged."""
+    spec = validate_env_spec(spec)
+    names = [w["name"] for w in spec["wrappers"]]
+    if "atari_preprocessing" in names and "after_life_loss" not in names:
+        at = names.index("atari_preprocessing") + 1
+        fire = {"name": "after_life_loss", "kwargs": {"on_reset": True}}
+        spec["wrappers"].insert(at, fire)
+    return spec
 
 
 def plain_spec(env_id: str, **env_kwargs: Any) -> dict:
@@ -82,7 +165,9 @@ def _resolve(path: str) -> Callable:
     return getattr(importlib.import_module(module), name)
 
 
-ATARI_EXTRA = "Atari envs need the 'atari' extra: pip install 'seerl[atari]' (ale-py)"
+ATARI_EXTRA = (
+    "Atari envs need the 'atari' extra: pip install 'seerl[atari]' (ale-py, opencv-python-headless)"
+)
 _VERSION = re.compile(r"^(?P<name>.+)-v(?P<version>\d+)$")
 
 
@@ -185,15 +270,33 @@ def _mujoco_warning(message: str) -> None:
     logging.getLogger("seerl.mujoco").warning("MuJoCo: %s", message)
 
 
-def make_env(spec: dict, *, render_mode: str | None = None):
-    """Build the gymnasium env of ``spec`` (ale-py's ids included); a ``ValueError`` when the id is
-    unknown (naming the nearest one) or the env cannot be made."""
+def make_env(
+    spec: dict,
+    *,
+    render_mode: str | None = None,
+    training: bool = False,
+    monitor: Callable[[Any], Any] | None = None,
+):
+    """Build the gymnasium env of ``spec`` (ale-py's ids included): the evaluation env every
+    client plays (:func:`playable_spec`), or with ``training`` the chain training runs
+    (:func:`training_spec`). A ``ValueError`` when the id is unknown (naming the nearest one),
+    a wrapper's package is missing, or the env cannot be made.
+
+    Args:
+        monitor: wraps the env where training records its episodes (SB3's ``Monitor``): inside
+            the first wrapper whose record says so (the Atari one: whole games, unclipped, as
+            SB3's ``make_atari_env``), else around the whole env.
+    """
     import gymnasium as gym
 
-    spec = validate_env_spec(spec)
+    spec = training_spec(spec) if training else playable_spec(spec)
     registered = env_spec_of(spec["id"])
     if "mujoco" in str(registered.entry_point):
         quiet_mujoco()
+    for w in spec["wrappers"]:
+        for module in WRAPPERS[w["name"]].modules:
+            if importlib.util.find_spec(module) is None:
+                raise ValueError(f"env wrapper {w['name']!r} needs {module!r}: {ATARI_EXTRA}")
     kwargs = dict(spec["kwargs"])
     if render_mode is not None:
         kwargs["render_mode"] = render_mode
@@ -202,5 +305,12 @@ def make_env(spec: dict, *, render_mode: str | None = None):
     except gym.error.Error as exc:
         raise ValueError(f"cannot make env {spec['id']!r}: {exc}") from exc
     for w in spec["wrappers"]:
-        env = _resolve(WRAPPERS[w["name"]][0])(env, **w["kwargs"])
-    return env
+        record = WRAPPERS[w["name"]]
+        if monitor is not None and record.monitor_inside:
+            env, monitor = monitor(env), None
+        wrapper_kwargs = dict(w["kwargs"])
+        for key in record.tuple_kwargs:
+            if isinstance(wrapper_kwargs.get(key), list):
+                wrapper_kwargs[key] = tuple(wrapper_kwargs[key])
+        env = _resolve(record.path)(env, **wrapper_kwargs)
+    return env if monitor is None else monitor(env)

@@ -1,9 +1,12 @@
 """Training environments: the env spec the manifest records, vectorised and wrapped for training.
 
-Training envs are built from the same ``seerl.envspec`` spec a client rebuilds from the manifest, so
-the served policy sees the observations it was trained on. Training-only wrappers sit outside the
-spec: ``Monitor`` (true episode returns), reward sign-clipping for Atari (SB3's ``ClipRewardEnv``),
-the :class:`TransitionRecorder` feeding the reservoir, and ``VecNormalize`` when the preset uses it.
+Training envs are built from the same ``seerl.envspec`` spec a client rebuilds from the manifest,
+as its training chain (``make_env(spec, training=True)``: for Atari, SB3's ``AtariWrapper`` with a
+life loss ending the episode, as RL Zoo trains), so the served policy sees the observations it was
+trained on. Training-only wrappers: ``Monitor`` (true episode returns: for Atari whole games,
+unclipped, placed as SB3's ``make_atari_env`` places it), reward sign-clipping for Atari (SB3's
+``ClipRewardEnv``), the :class:`TransitionRecorder` feeding the reservoir, and ``VecNormalize``
+when the preset uses it.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ def env_family(env_id: str) -> str:
 
 
 def default_env_spec(env_id: str, family: str, *, frame_stack: int | None = None) -> dict:
-    """The env spec of the manifest: Atari preprocessing + frame stack (4 unless the preset says
+    """The env spec of the manifest: SB3's Atari wrappers + frame stack (4 unless the preset says
     otherwise), else the plain env."""
     if family == "atari":
         return atari_spec(env_id, frame_stack=4 if frame_stack is None else int(frame_stack))
@@ -94,12 +97,14 @@ def build_vec_env(
     normalize_reward: bool = False,
     gamma: float = 0.99,
 ) -> VecEnv:
-    """The training VecEnv: spec env -> Monitor -> (reward clip) in a DummyVecEnv, then recorder
-    and VecNormalize. Seeded per env (``seed + i``)."""
+    """The training VecEnv: the spec's training chain with its Monitor -> (reward clip) in a
+    DummyVecEnv, then recorder and VecNormalize. Seeded per env (``seed + i``), as SB3's
+    ``make_vec_env``: for an Atari spec, the observations, rewards and episode ends of
+    ``make_atari_env`` + ``VecFrameStack`` (RL Zoo's preset), transposed as SB3 feeds a CNN."""
 
     def thunk(i: int):
         def make():
-            env = Monitor(make_env(env_spec))
+            env = make_env(env_spec, training=True, monitor=Monitor)
             if clip_reward:
                 env = ClipRewardEnv(env)
             env.action_space.seed(seed + i)

@@ -57,13 +57,16 @@ def rollout(
             member = models[acting]
             action, _ = member.model.predict(member.normalise(obs), deterministic=False)
             obs, _, dones, infos = venv.step(action)
-            if dones[0]:
+            # An episode is what the Monitor records: a whole game on Atari, where the training
+            # chain also ends an episode (dones) at each lost life.
+            game_over = bool(dones[0]) and "episode" in infos[0]
+            if game_over:
                 episodes += 1
-                if switch == "episode" and "episode" in infos[0]:
+                if switch == "episode":
                     returns[acting].append(float(infos[0]["episode"]["r"]))
             if switch == "step":
                 acting = (t + 1) % len(models)
-            elif dones[0]:
+            elif game_over:
                 acting = episodes % len(models)
     finally:
         venv.close()

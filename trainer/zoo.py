@@ -239,10 +239,11 @@ def _env_wrapper(entry: ZooEntry, key: str, value: Any, family: str) -> dict[str
                 key,
                 value,
                 "the trainer builds envs from seerl.envspec specs; of RL Zoo's wrappers it maps "
-                "only AtariWrapper (without arguments, on Atari envs) to its Atari preprocessing",
+                "only AtariWrapper (without arguments, on Atari envs) to its Atari env spec",
             )
-    # AtariWrapper = noop starts, frame skip 4, 84x84 grayscale, reward clipping: the Atari env
-    # spec (seerl.envspec.atari_spec) holds the first three, training clips rewards.
+    # AtariWrapper = noop starts, frame skip 4, life loss ends the episode, FIRE on reset,
+    # 84x84 grayscale, reward clipping: the Atari env spec (seerl.envspec.atari_spec) holds SB3's
+    # AtariWrapper, whose training chain ends episodes at a life loss; training clips rewards.
     return {"clip_reward": True}
 
 

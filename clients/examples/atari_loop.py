@@ -3,9 +3,10 @@
     seerl serve runs/pong/bundle --port 8000             # in one shell
     python clients/examples/atari_loop.py --url http://127.0.0.1:8000 --episodes 1
 
-The env is rebuilt from the server's /info with the training wrappers (Atari preprocessing, frame
-stack), so the policy sees the (4, 84, 84) uint8 frames it was trained on; msgpack sends each one
-as raw bytes (28 KB) instead of a JSON list.
+The env is rebuilt from the server's /info with the training wrappers (SB3's Atari preprocessing,
+frame stack), so the policy sees the (4, 84, 84) uint8 frames it was trained on; it plays whole
+games (all lives, FIRE pressed after each lost life where the game needs it) with unclipped
+scores. msgpack sends each frame as raw bytes (28 KB) instead of a JSON list.
 """
 
 from __future__ import annotations
@@ -23,7 +24,12 @@ def main() -> None:
     parser.add_argument("--url", default="http://127.0.0.1:8000", help="the seerl server")
     parser.add_argument("--episodes", type=int, default=1, help="episodes to play")
     parser.add_argument("--strategy", default="majority_vote", help="majority_vote or soft_vote")
-    parser.add_argument("--max-steps", type=int, default=10_000, help="cut an episode here")
+    parser.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="cut an episode here (default: the whole game, at most ALE's 108,000 frames)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="episode i starts from seed SEED + i")
     args = parser.parse_args()
 
@@ -33,7 +39,7 @@ def main() -> None:
             for episode in range(args.episodes):
                 obs, _ = env.reset(seed=args.seed + episode)
                 total, steps, done = 0.0, 0, False
-                while not done and steps < args.max_steps:
+                while not done and (args.max_steps is None or steps < args.max_steps):
                     result = session.act(obs, strategy=args.strategy, seed=steps)
                     obs, reward, terminated, truncated, _ = env.step(int(result.action))
                     total, steps, done = total + float(reward), steps + 1, terminated or truncated

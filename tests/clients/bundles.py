@@ -16,6 +16,32 @@ from seerl.envspec import atari_spec, make_env, plain_spec
 from seerl.policies import MemberPolicy, PolicySpec
 from seerl.spaces import space_from_json, space_to_json
 
+# The Atari spec SEERL recorded before it used SB3's wrappers (gymnasium's AtariPreprocessing):
+# bundles that carry it must still load and play.
+EARLIER_ATARI_SPEC = {
+    "id": "BreakoutNoFrameskip-v4",
+    "kwargs": {"frameskip": 1},
+    "wrappers": [
+        {
+            "name": "atari_preprocessing",
+            "kwargs": {
+                "noop_max": 30,
+                "frame_skip": 4,
+                "screen_size": 84,
+                "terminal_on_life_loss": False,
+                "grayscale_obs": True,
+            },
+        },
+        {"name": "frame_stack", "kwargs": {"stack_size": 4}},
+    ],
+}
+_CNN = {
+    "features": {"type": "nature_cnn", "features_dim": 32},
+    "image_scale": 255.0,
+    "trunk": {"hidden": [], "activation": "relu"},
+    "head": {"type": "categorical"},
+}
+
 ENV_CASES = {
     # name: (env spec, policy spec, default strategy)
     "pendulum": (
@@ -36,16 +62,8 @@ ENV_CASES = {
         },
         "majority_vote",
     ),
-    "pong": (
-        atari_spec("ALE/Pong-v5"),
-        {
-            "features": {"type": "nature_cnn", "features_dim": 32},
-            "image_scale": 255.0,
-            "trunk": {"hidden": [], "activation": "relu"},
-            "head": {"type": "categorical"},
-        },
-        "majority_vote",
-    ),
+    "pong": (atari_spec("ALE/Pong-v5"), _CNN, "majority_vote"),
+    "breakout-earlier-spec": (EARLIER_ATARI_SPEC, _CNN, "majority_vote"),
 }
 
 

@@ -15,6 +15,7 @@ from clients.evaluate import EvalConfig, evaluate
 from clients.local import LocalEnsemble
 from clients.remote import BundlePolicy
 from seerl.cli import main
+from tests.clients.bundles import EARLIER_ATARI_SPEC, make_env_bundle
 
 
 def test_rebuilt_atari_env_gives_the_bundles_frames(env_bundles) -> None:
@@ -25,6 +26,22 @@ def test_rebuilt_atari_env_gives_the_bundles_frames(env_bundles) -> None:
         assert obs.shape == (2, 4, 84, 84) and obs.dtype == np.uint8
     finally:
         env.close()
+
+
+def test_a_bundle_with_the_earlier_atari_spec_loads_and_plays_a_whole_game(
+    tmp_path: Path,
+) -> None:
+    bundle = make_env_bundle(tmp_path / "breakout", "breakout-earlier-spec")
+    local = LocalEnsemble(bundle)
+    assert local.info()["env"] == EARLIER_ATARI_SPEC  # served as recorded
+    config = EvalConfig(
+        episodes=1, strategies=["majority_vote"], references=False, seed=3, progress=False
+    )
+    doc = evaluate(local, config)
+    (row,) = doc["results"]
+    # FIRE after reset and after each lost life: the game ends well before ALE's 27,000 steps
+    # (these members' greedy actions never serve the ball themselves).
+    assert 0 < row["lengths"][0] < 5_000 and row["returns"][0] >= 0
 
 
 def test_space_mismatch_names_both_spaces(env_bundles) -> None:

@@ -27,7 +27,7 @@ def test_ale_ids_are_the_atari_family_and_build(env_id: str) -> None:
         assert obs.shape == (4, 84, 84) and obs.dtype == np.uint8
         obs, *_ = env.step(0)
         assert obs.shape == (4, 84, 84)
-        # AtariPreprocessing skips 4 frames itself: the env's own frame skip must be off.
+        # SB3's AtariWrapper skips 4 frames itself: the env's own frame skip must be off.
         assert env.unwrapped._frameskip == 1
     finally:
         env.close()
@@ -36,20 +36,31 @@ def test_ale_ids_are_the_atari_family_and_build(env_id: str) -> None:
 def test_atari_ids_get_the_atari_preset() -> None:
     config = resolve_config("PongNoFrameskip-v4", "a2c", 1000, cycles=2, members=1)
     assert config.family == "atari" and config.policy == "CnnPolicy" and config.clip_reward
-    assert [w["name"] for w in config.env["wrappers"]] == ["atari_preprocessing", "frame_stack"]
+    assert [w["name"] for w in config.env["wrappers"]] == [
+        "atari",
+        "after_life_loss",
+        "reshape_observation",
+        "frame_stack",
+    ]
 
 
 def test_sticky_actions_follow_the_id() -> None:
     assert atari_spec("ALE/Pong-v5")["kwargs"] == {
         "frameskip": 1,
+        "max_num_frames_per_episode": 108_000,
         "repeat_action_probability": 0.25,
     }
-    assert atari_spec("PongNoFrameskip-v4")["kwargs"] == {"frameskip": 1}  # the id's own: 0
-    env = make_env(atari_spec("PongNoFrameskip-v4"))
-    try:
-        assert env.unwrapped.ale.getFloat("repeat_action_probability") == 0.0
-    finally:
-        env.close()
+    # the id's own: 0
+    assert atari_spec("PongNoFrameskip-v4")["kwargs"] == {
+        "frameskip": 1,
+        "max_num_frames_per_episode": 108_000,
+    }
+    for env_id, sticky in (("PongNoFrameskip-v4", 0.0), ("ALE/Pong-v5", 0.25)):
+        env = make_env(atari_spec(env_id))
+        try:
+            assert env.unwrapped.ale.getFloat("repeat_action_probability") == sticky
+        finally:
+            env.close()
 
 
 def test_a_client_process_builds_v4_ids_from_the_core_alone() -> None:

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from seerl.bundle import load_bundle
+from seerl.envspec import atari_spec
 from tests.trainer.helpers import tiny_config
 from trainer.export import write_run_bundle
 from trainer.learners import ALGOS
@@ -85,10 +86,7 @@ def test_atari_smoke(tmp_path):
     run_dir = train(config, tmp_path / "run")
     manifest = check_bundle_matches_sb3(run_dir, "a2c", n_obs=16)
     assert manifest["policy"]["features"]["type"] == "nature_cnn"
-    assert [w["name"] for w in manifest["env"]["wrappers"]] == [
-        "atari_preprocessing",
-        "frame_stack",
-    ]
+    assert manifest["env"] == atari_spec("ALE/Pong-v5")  # the evaluation env: whole games
     assert manifest["observation_space"]["shape"] == [4, 84, 84]
 
 

@@ -135,7 +135,10 @@ def test_atari_ids_use_the_generic_entry_and_the_env_spec_takes_its_stack():
     assert table["frame_stack"] == {"value": 4, "source": "rl_zoo3 hyperparams/ppo.yml: atari"}
     assert table["clip_range"]["value"] == zoo_yaml("ppo")["atari"]["clip_range"]  # lin_0.1 kept
     spec = default_env_spec("ALE/Pong-v5", "atari", frame_stack=2)
-    assert spec["wrappers"][-1] == {"name": "frame_stack", "kwargs": {"stack_size": 2}}
+    assert spec["wrappers"][-1] == {
+        "name": "frame_stack",
+        "kwargs": {"stack_size": 2, "padding_type": "zero"},
+    }
 
 
 def test_version_fallback_is_in_the_sources_and_the_log(caplog):
