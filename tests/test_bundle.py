@@ -18,7 +18,7 @@ from seerl.bundle import (
     verify_bundle,
 )
 from seerl.bundle_write import write_bundle
-from seerl.embedded import embedded_bundle, embedded_bundles
+from seerl.embedded import embedded_bundles
 from seerl.policies import MemberPolicy, PolicySpec, build_member
 from seerl.spaces import BoxSpace, DiscreteSpace, space_to_json
 from tests.factories import make_bundle, random_observations

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from seerl.bundle import load_bundle
+from seerl.envspec import atari_spec
 from tests.trainer.helpers import tiny_config
 from trainer.export import write_run_bundle
 from trainer.learners import ALGOS
@@ -84,15 +85,13 @@ def test_atari_smoke(tmp_path):
         timesteps=120,
         cycles=2,
         settings={"n_steps": 5, "policy_kwargs": {}, "reservoir_size": 64},
+        eval_episodes=0,  # whole Pong games: the export is what is tested here
     )
     assert config.policy == "CnnPolicy" and config.clip_reward
     run_dir = train(config, tmp_path / "run")
     manifest = check_bundle_matches_sb3(run_dir, "a2c", n_obs=16)
     assert manifest["policy"]["features"]["type"] == "nature_cnn"
-    assert [w["name"] for w in manifest["env"]["wrappers"]] == [
-        "atari_preprocessing",
-        "frame_stack",
-    ]
+    assert manifest["env"] == atari_spec("ALE/Pong-v5")  # the evaluation env: whole games
     assert manifest["observation_space"]["shape"] == [4, 84, 84]
 
 
@@ -108,7 +107,9 @@ def test_atari_frames_reach_the_project_learners_scaled(algo, tmp_path):
         settings.update(n_steps=8, buffer_size=200, replay_start=40)
     else:  # few updates: K-FAC on the 3136x512 layer costs ~0.7 s per update here
         settings.update(n_steps=40, inverse_every=1000)
-    config = tiny_config(algo, env_id="ALE/Pong-v5", timesteps=120, cycles=2, settings=settings)
+    config = tiny_config(
+        algo, env_id="ALE/Pong-v5", timesteps=120, cycles=2, settings=settings, eval_episodes=0
+    )
     assert config.policy == "CnnPolicy"
     run_dir = train(config, tmp_path / "run")
     manifest = check_bundle_matches_sb3(run_dir, algo, n_obs=16)
