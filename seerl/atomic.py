@@ -1,8 +1,9 @@
 """Atomic writes: a crash or a failed write leaves the old file (or directory) or the new one,
 never neither and never half of one.
 
-``write_text_atomic`` / ``write_json_atomic`` write a temporary file in the target's directory,
-fsync it, then ``os.replace`` it over the target; ``replace_dir`` does the same for a directory.
+``write_bytes_atomic`` / ``write_text_atomic`` / ``write_json_atomic`` write a temporary file in
+the target's directory, fsync it, then ``os.replace`` it over the target; ``replace_dir`` does the
+same for a directory.
 """
 
 from __future__ import annotations
@@ -23,12 +24,17 @@ _RENAME_EXCHANGE = 2  # linux/fs.h
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary sibling: a reader sees the old or the new file."""
+    return write_bytes_atomic(path, text.encode())
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary sibling: a reader sees the old or the new file."""
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, target)

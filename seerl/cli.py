@@ -33,6 +33,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "trainer.importer",
         "bundle Stable-Baselines3 models trained elsewhere (.zip) into one ensemble",
     ),
+    "export": (
+        "seerl.graph.cli",
+        "write the ensemble as one ONNX graph: normalisation, members, strategy, clipping",
+    ),
     "serve": ("server.cli", "serve a bundle over HTTP (POST /act) with a per-request strategy"),
     "evaluate": ("clients.cli", "step an environment against a server or a bundle, per strategy"),
     "report": ("clients.cli", "plots of a run: LR schedule, training curve, KL heatmap, weights"),

@@ -127,6 +127,24 @@ class _StackedGroup:
         forward = HEADS[self.spec.head].forward
         return forward(self.spec, self.head, x, self.bounds, tuple(self.action_space.shape))
 
+    def member_weights(self, j: int) -> dict[str, Tensor]:
+        """Member j of the group: its tensors as ``build_member`` takes them (the stack undone)."""
+        state: dict[str, Tensor] = {}
+        for i, (w, b, _, _) in enumerate(self.convs):
+            out = w.shape[0] // self.m  # member j's filters are rows j*out .. (j+1)*out
+            state[f"features.conv{i}.weight"] = w[j * out : (j + 1) * out]
+            state[f"features.conv{i}.bias"] = b[j * out : (j + 1) * out]
+        linears = [(f"trunk.{i}", layer) for i, layer in enumerate(self.trunk)]
+        linears += [(f"head.{n}", layer) for n, layer in self.head.layers.items()]
+        if self.spec.features == "nature_cnn":
+            linears.append(("features.linear", self.cnn_linear))
+        for prefix, (w, b) in linears:
+            state[f"{prefix}.weight"] = w[j].transpose(0, 1).contiguous()  # (in, out) -> (out, in)
+            state[f"{prefix}.bias"] = b[j, 0]
+        for n, v in self.head.vectors.items():
+            state[f"head.{n}"] = v[j, 0]
+        return state
+
 
 class _StackedHead:
     """g members' head layers stacked: ``linear`` is one ``baddbmm`` over (g, in, out)."""
@@ -233,6 +251,31 @@ class StackedEnsemble(torch.nn.Module):
         # Row j of the concatenated group outputs is member order[j]; gather them back in order.
         self._inverse = (
             None if order == list(range(self.m)) else torch.argsort(torch.as_tensor(order))
+        )
+
+    def member_weights(self) -> list[dict[str, Tensor]]:
+        """Every member's tensors read back out of the stack, in member order: what its
+        safetensors file holds, so a stack of some of the members can be built from them."""
+        weights: dict[int, dict[str, Tensor]] = {}
+        for positions, group in self.groups:
+            for j, k in enumerate(positions):
+                weights[k] = group.member_weights(j)
+        return [weights[k] for k in range(self.m)]
+
+    def subset(self, positions: Sequence[int]) -> StackedEnsemble:
+        """A new stack of the members at ``positions`` (rows of this stack), in that order."""
+        if not positions:
+            raise ValueError("a subset of an ensemble needs at least one member")
+        weights = self.member_weights()
+        normalization = None
+        if self.normalization is not None:
+            normalization = self.normalization.select(torch.as_tensor(list(positions)))
+        return StackedEnsemble(
+            [self.specs[k] for k in positions],
+            self.obs_space,
+            self.action_space,
+            [weights[k] for k in positions],
+            normalization,
         )
 
     @property

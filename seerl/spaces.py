@@ -160,3 +160,25 @@ def check_observations(obs: np.ndarray, space: Space, *, batched: bool) -> np.nd
     if not np.isfinite(arr).all():
         raise ValueError("observations must be finite: found NaN or Inf")
     return arr
+
+
+def sample_observations(space: Space, n: int, rng: np.random.Generator) -> np.ndarray:
+    """n random observations inside ``space``, as ``check_observations`` returns them.
+
+    Uniform within finite bounds (integers for integer boxes and discrete spaces), standard normal
+    along a dimension without finite bounds.
+    """
+    if isinstance(space, DiscreteSpace):
+        return rng.integers(0, space.n, size=n).astype(np.int64)
+    shape = (n, *space.shape)
+    target = np.dtype(space.dtype)
+    if target.kind in "iu":
+        low, high = np.broadcast_to(space.low, shape), np.broadcast_to(space.high, shape)
+        return rng.integers(low.astype(np.int64), high.astype(np.int64), endpoint=True).astype(
+            target
+        )
+    finite = np.isfinite(space.low) & np.isfinite(space.high)
+    low = np.where(finite, space.low, 0.0)
+    high = np.where(finite, space.high, 0.0)
+    uniform = low + rng.random(shape) * (high - low)
+    return np.where(finite, uniform, rng.standard_normal(shape)).astype(np.float32)

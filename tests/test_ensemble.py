@@ -168,3 +168,44 @@ def test_a_head_that_misfits_the_space_is_refused_in_a_mix():
         StackedEnsemble([MIXED_SPECS["tanh16"], {**spec}], OBS4, action_space, good * 2)
     with pytest.raises(ValueError, match="2 policy specs for 1 members"):
         StackedEnsemble([MIXED_SPECS["tanh16"]] * 2, OBS4, action_space, good)
+
+
+# --- the stack undone: each member's weights back out, and a stack of some members -------------
+
+
+@pytest.mark.parametrize("case", sorted(HEAD_CASES))
+def test_member_weights_are_the_tensors_that_were_stacked(case):
+    spec, obs_space, action_space = HEAD_CASES[case]
+    members = random_members(case, 3, seed=4)
+    ensemble = StackedEnsemble(spec, obs_space, action_space, members)
+    back = ensemble.member_weights()
+    assert len(back) == 3
+    for original, recovered in zip(members, back, strict=True):
+        assert set(recovered) == set(original)
+        for name, tensor in original.items():
+            assert torch.equal(recovered[name], tensor), name
+
+
+def test_a_subset_answers_as_those_rows_of_the_whole_stack():
+    from tests.test_bundle import MIX_ACTIONS, MIX_OBS, MIX_SPECS
+
+    names = ["a2c", "dqn", "acer", "a2c", "dqn"]
+    specs = [MIX_SPECS[n] for n in names]
+    torch.manual_seed(0)
+    members = [
+        dict(MemberPolicy(PolicySpec.from_json(s), MIX_OBS, MIX_ACTIONS).state_dict())
+        for s in specs
+    ]
+    norm = ObsNormalization(
+        torch.randn(5, 4), torch.rand(5, 4) + 0.5, active=(True, False, True, True, True)
+    )
+    ensemble = StackedEnsemble(specs, MIX_OBS, MIX_ACTIONS, members, norm)
+    obs = torch.randn(9, 4)
+    subset = ensemble.subset([4, 0, 1])
+    assert subset.m == 3 and subset.heads == ("qvalues", "categorical", "qvalues")
+    with torch.inference_mode():
+        whole, part = ensemble(obs), subset(obs)
+    assert torch.equal(part.action, whole.action[[4, 0, 1]])
+    torch.testing.assert_close(part.logits, whole.logits[[4, 0, 1]])
+    with pytest.raises(ValueError, match="at least one member"):
+        ensemble.subset([])
