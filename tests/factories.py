@@ -123,10 +123,14 @@ def make_bundle(
     selected=(2, 3, 4),
     normalize: bool = False,
     seed: int = 0,
+    copies: dict[int, int] | None = None,
 ) -> Path:
-    """A complete bundle of ``m_total`` random members with ``selected`` marked."""
+    """A complete bundle of ``m_total`` random members with ``selected`` marked; ``copies`` maps
+    a member to another whose weights it gets (members that agree, for votes without ties)."""
     spec, obs_space, action_space = HEAD_CASES[case]
     members = random_members(case, m_total, seed)
+    for k, source in (copies or {}).items():
+        members[k] = {name: t.clone() for name, t in members[source].items()}
     weights = np.zeros(m_total)
     weights[list(selected)] = 1.0 / len(selected)
     records = [
@@ -161,3 +165,60 @@ def make_bundle(
         normalization=norm,
         selection={"weights": weights.tolist(), "chosen": list(selected)},
     )
+
+
+# A format-2 bundle of members with different heads and trunks on one pair of spaces (B2-like),
+# some normalising observations and some not: per kind, (spec of each member, obs, actions).
+# Members 1 and 3 share a spec (one fused group when neither or both normalise).
+MIXED_CASES = {
+    "continuous": (
+        [
+            HEAD_CASES["gaussian"][0],
+            HEAD_CASES["squashed_gaussian"][0],
+            HEAD_CASES["deterministic"][0],
+            HEAD_CASES["squashed_gaussian"][0],
+        ],
+        BoxSpace((5,), "float32", np.full(5, -np.inf), np.full(5, np.inf)),
+        BoxSpace((2,), "float32", np.array([-1.0, -3.0]), np.array([1.0, 2.0])),
+    ),
+    "discrete": (
+        [
+            HEAD_CASES["categorical"][0],
+            HEAD_CASES["qvalues"][0],
+            HEAD_CASES["dueling"][0],
+            HEAD_CASES["qvalues"][0],
+        ],
+        BoxSpace((4,), "float32", np.full(4, -np.inf), np.full(4, np.inf)),
+        DiscreteSpace(3),
+    ),
+}
+
+
+def make_mixed_bundle(out: Path, kind: str, normalized=(0, 2), seed: int = 0) -> Path:
+    """A format-2 bundle whose members carry their own policy spec (every one selected);
+    members ``normalized`` were trained with observation normalisation, the others not."""
+    specs, obs_space, action_space = MIXED_CASES[kind]
+    tensors, records = {}, []
+    for k, spec in enumerate(specs):
+        torch.manual_seed(seed * 1000 + k)
+        policy = MemberPolicy(PolicySpec.from_json(spec), obs_space, action_space)
+        state = {name: t.clone() for name, t in policy.state_dict().items()}
+        if "head.log_std" in state and state["head.log_std"].dim() == 1:
+            state["head.log_std"] = torch.randn_like(state["head.log_std"]) * 0.3
+        tensors[k] = state
+        records.append(
+            {"index": k, "cycle": k + 1, "step": 100 * (k + 1), "weight": 0.1 * (k + 1),
+             "selected": True, "algorithm": spec["head"]["type"], "policy": spec}
+        )  # fmt: skip
+    manifest = {
+        "env": {"id": f"Test-mixed-{kind}-v0", "kwargs": {}, "wrappers": []},
+        "observation_space": space_to_json(obs_space),
+        "action_space": space_to_json(action_space),
+        "algorithm": {"name": "mixed", "hyperparameters": {}},
+        "policy": None,
+        "members": records,
+        "default_strategy": "average" if kind == "continuous" else "majority_vote",
+    }
+    d = obs_space.size
+    norm = {k: (torch.randn(d) * 0.3, torch.rand(d) + 0.5) for k in normalized}
+    return write_bundle(out, manifest, tensors, normalization=norm or None)
