@@ -12,8 +12,9 @@ message (what it expected).
 from __future__ import annotations
 
 import asyncio
+import json
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
@@ -28,11 +29,13 @@ from seerl.served import ActBatchResult, ActOptions, ActResult, act_options
 if TYPE_CHECKING:
     from typing import Unpack
 
+    from clients.graph import LocalGraphs
     from clients.session import ActSession, AsyncActSession
 
 RETRY_STATUS = 503
 API_KEY_HEADER = "x-api-key"
 MAX_BACKOFF_S = 5.0
+EXPORT_TIMEOUT_S = 120.0  # GET /model.onnx: the server exports a graph it has not made yet
 
 
 class SeerlError(Exception):
@@ -75,6 +78,20 @@ def act_body(key: str, observation: Any, **opts: Unpack[ActOptions]) -> dict:
     if options["return_members"]:
         body["return_members"] = True
     return body
+
+
+def model_query(
+    strategy: str | None, members: Sequence[int] | None, params: dict[str, Any] | None
+) -> dict[str, str]:
+    """The query of ``GET /model.onnx`` (options left unset are left out)."""
+    query: dict[str, str] = {}
+    if strategy is not None:
+        query["strategy"] = strategy
+    if members is not None:
+        query["members"] = ",".join(str(int(k)) for k in members)
+    if params:
+        query["params"] = json.dumps(params, sort_keys=True)
+    return query
 
 
 def parse_act(payload: Any, *, batched: bool) -> ActResult | ActBatchResult:
@@ -183,13 +200,35 @@ def _decoded(response: httpx.Response) -> Any:
 
 
 class SeerlClient(_Base):
-    """Synchronous client. ``transport`` lets tests plug in an ``httpx`` transport."""
+    """Synchronous client. ``transport`` lets tests plug in an ``httpx`` transport.
 
-    def __init__(self, url: str, *, transport: httpx.BaseTransport | None = None, **kwargs: Any):
+    ``local=True``: ``act``/``act_batch`` run the server's ensemble in this process, from the
+    graph of ``GET /model.onnx`` (one per strategy, members and params asked for, fetched on
+    first use) in ONNX Runtime, and fetch the graphs again when ``GET /info`` names another
+    bundle, checked every ``refresh_s`` seconds in a background thread (0: only when
+    ``client.local.refresh()`` is called). Greedy answers only: ``deterministic=False`` is a
+    ``ValueError`` (sampling needs the server). The WebSocket session still goes to the server.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        transport: httpx.BaseTransport | None = None,
+        local: bool = False,
+        refresh_s: float = 1.0,
+        **kwargs: Any,
+    ):
         super().__init__(url, **kwargs)
+        self._kwargs = kwargs
         self._http = httpx.Client(
             base_url=self.url, timeout=self.timeout, headers=self.headers, transport=transport
         )
+        self.local: LocalGraphs | None = None
+        if local:
+            from clients.graph import LocalGraphs
+
+            self.local = LocalGraphs(self, refresh_s=refresh_s)
 
     def __enter__(self) -> SeerlClient:
         return self
@@ -198,17 +237,39 @@ class SeerlClient(_Base):
         self.close()
 
     def close(self) -> None:
+        if self.local is not None:
+            self.local.close()
         self._http.close()
 
-    def _request(self, method: str, path: str, body: dict | None = None) -> Any:
+    def twin(self) -> SeerlClient:
+        """Another client of the same server with the same settings (its own connections), for
+        another thread."""
+        return SeerlClient(self.url, **self._kwargs)
+
+    def _request(
+        self,
+        method: str,
+        path: str,
+        body: dict | None = None,
+        *,
+        query: dict[str, str] | None = None,
+        timeout: float | None = None,
+        raw: bool = False,
+    ) -> Any:
+        """The decoded answer (``raw``: the httpx response, its status checked)."""
         content = None if body is None else encode(body, self.codec)
         headers = {} if body is None else {"content-type": CODECS[self.codec]}
+        wait = self.timeout if timeout is None else timeout
         last: Exception | httpx.Response | None = None
         for attempt in range(self.retries + 1):
             response = None
             try:
-                response = self._http.request(method, path, content=content, headers=headers)
+                response = self._http.request(
+                    method, path, content=content, headers=headers, params=query, timeout=wait
+                )
                 if response.status_code != RETRY_STATUS:
+                    if raw and response.status_code < 400:
+                        return response
                     return self._check(response)
                 last = response
             except (httpx.TransportError, httpx.TimeoutException) as exc:
@@ -243,13 +304,34 @@ class SeerlClient(_Base):
         """GET /info: bundle id, env spec, spaces, algorithm, loaded members, strategies."""
         return self._request("GET", "/info")
 
+    def model_onnx(
+        self,
+        strategy: str | None = None,
+        members: Sequence[int] | None = None,
+        params: dict[str, Any] | None = None,
+    ) -> tuple[bytes, str]:
+        """GET /model.onnx: (the ensemble's answer as one ONNX graph, the id of the bundle it
+        was made from); unset options take the bundle's default decision."""
+        response = self._request(
+            "GET",
+            "/model.onnx",
+            query=model_query(strategy, members, params),
+            timeout=max(self.timeout, EXPORT_TIMEOUT_S),
+            raw=True,
+        )
+        return response.content, response.headers.get("x-seerl-bundle", "")
+
     def act(self, observation: Any, **opts: Unpack[ActOptions]) -> ActResult:
         """POST /act for one observation; ``opts``: :class:`seerl.served.ActOptions`."""
+        if self.local is not None:
+            return self.local.act(observation, **opts)
         payload = self._request("POST", "/act", act_body("observation", observation, **opts))
         return parse_act(payload, batched=False)  # type: ignore[return-value]
 
     def act_batch(self, observations: Any, **opts: Unpack[ActOptions]) -> ActBatchResult:
         """POST /act for a batch (leading axis N); the same ``opts`` as :meth:`act`."""
+        if self.local is not None:
+            return self.local.act_batch(observations, **opts)
         payload = self._request("POST", "/act", act_body("observations", observations, **opts))
         return parse_act(payload, batched=True)  # type: ignore[return-value]
 

@@ -108,7 +108,12 @@ class EnsemblePolicy:
 
 
 class RemotePolicy(EnsemblePolicy):
-    """An SB3-style policy answered by a SEERL server (a URL or a :class:`SeerlClient`)."""
+    """An SB3-style policy answered by a SEERL server (a URL or a :class:`SeerlClient`).
+
+    ``local=True``: the server's ensemble is fetched once as an ONNX graph (``GET /model.onnx``)
+    and ``predict`` runs it in this process with ONNX Runtime, fetching it again when the
+    server's bundle changes (checked every ``refresh_s`` seconds); see :class:`SeerlClient`.
+    """
 
     def __init__(
         self,
@@ -119,14 +124,22 @@ class RemotePolicy(EnsemblePolicy):
         codec: str = "json",
         params: dict | None = None,
         seed: int | None = None,
+        local: bool = False,
+        refresh_s: float = 1.0,
         **client_kwargs: Any,
     ) -> None:
         if isinstance(url_or_client, SeerlClient):
             self.client, self._owns_client = url_or_client, False
+            if local and self.client.local is None:
+                raise ValueError("local=True needs a client made with SeerlClient(url, local=True)")
         else:
-            self.client = SeerlClient(url_or_client, codec=codec, **client_kwargs)
+            self.client = SeerlClient(
+                url_or_client, codec=codec, local=local, refresh_s=refresh_s, **client_kwargs
+            )
             self._owns_client = True
         super().__init__(self.client, strategy=strategy, members=members, params=params, seed=seed)
+        if self.client.local is not None:  # fetched now, so the first predict pays no download
+            self.client.local.policy(self.strategy, self.members, self.params)
 
     def close(self) -> None:
         if self._owns_client:

@@ -209,11 +209,12 @@ def bundle_openapi(base: Schema, loaded: LoadedBundle, settings: ServerSettings)
 
 
 def _declare_security(document: Schema, settings: ServerSettings) -> None:
-    """The API key (/act, /info) and the admin bearer token, where this server requires them."""
+    """The API key (/act, /info, /model.onnx) and the admin bearer token, where this server
+    requires them."""
     schemes: Schema = {}
     if settings.api_key_bytes():
         schemes["ApiKey"] = {"type": "apiKey", "in": "header", "name": "X-API-Key"}
-        for path, method in (("/act", "post"), ("/info", "get")):
+        for path, method in (("/act", "post"), ("/info", "get"), ("/model.onnx", "get")):
             operation = document["paths"][path][method]
             operation["security"] = [{"ApiKey": []}]
             operation["responses"].setdefault(

@@ -9,6 +9,7 @@ from typing import Annotated
 from fastapi import Depends, Request
 
 from server.batching import Forwarder
+from server.graphs import GraphCache
 from server.inference import ApiError
 from server.limits import InFlight
 from server.metrics import ServerMetrics
@@ -29,6 +30,7 @@ class ServerState:
     in_flight: InFlight
     forwarder: Forwarder
     stats: StatsWindow = field(default_factory=StatsWindow)  # GET /stats's sliding window
+    graphs: GraphCache = field(default_factory=GraphCache)  # GET /model.onnx's exported graphs
 
 
 # Dependencies are ``async def``: FastAPI runs plain ``def`` ones in a thread pool (~0.3 ms each).

@@ -40,7 +40,9 @@ def _document() -> dict:
     return app.openapi()
 
 
-schema = schemathesis.openapi.from_dict(_document())
+# GET /model.onnx exports a graph per distinct query (seconds each): its inputs are covered by
+# tests/server/test_model_onnx.py instead of 60 generated cases here.
+schema = schemathesis.openapi.from_dict(_document()).exclude(path="/model.onnx")
 # Inputs that fit the schema and inputs that do not; a fixed seed keeps the run reproducible.
 schema.config.generation.update(modes=["positive", "negative"], deterministic=True)
 
