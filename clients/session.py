@@ -9,9 +9,11 @@ from clients.client import (
     ActBatchResult,
     ActOptions,
     ActResult,
+    SeerlError,
     SeerlUnavailable,
     _Base,
     act_body,
+    error_message,
     parse_act,
 )
 from clients.codec import decode, encode
@@ -28,6 +30,15 @@ def _ws_uri(client: _Base) -> tuple[str, dict[str, str]]:
 def _answer(reply: str | bytes, batched: bool) -> ActResult | ActBatchResult:
     payload = decode(reply, "json" if isinstance(reply, str) else "msgpack")
     return parse_act(payload, batched=batched)
+
+
+def _declared(reply: str | bytes) -> dict:
+    """The server's answer to a frame-stack declaration; its refusal as a SeerlError."""
+    payload = decode(reply, "json" if isinstance(reply, str) else "msgpack")
+    if not isinstance(payload, dict) or "frame_stack" not in payload:
+        status = payload.get("status") if isinstance(payload, dict) else None
+        raise SeerlError(error_message(payload), int(status) if status else None, payload)
+    return payload
 
 
 class ActSession:
@@ -48,23 +59,37 @@ class ActSession:
             raise SeerlUnavailable(f"cannot open WebSocket {uri}: {exc}") from exc
         self.timeout = client.timeout
 
-    def _roundtrip(self, body: dict, batched: bool) -> ActResult | ActBatchResult:
+    def _send(self, body: dict) -> str | bytes:
         from websockets.exceptions import ConnectionClosed
 
         data = encode(body, self.codec)
         try:
             self._ws.send(data.decode() if self.codec == "json" else data)
-            reply = self._ws.recv(timeout=self.timeout)
+            return self._ws.recv(timeout=self.timeout)
         except ConnectionClosed as exc:
             raise SeerlUnavailable(f"WebSocket closed by the server: {exc}") from exc
-        return _answer(reply, batched)
+
+    def _roundtrip(self, body: dict, batched: bool) -> ActResult | ActBatchResult:
+        return _answer(self._send(body), batched)
 
     def info(self) -> dict:
         """GET /info over the session's HTTP client (a sync client only)."""
         return self.client.info()  # type: ignore[attr-defined]
 
-    def act(self, observation: Any, **opts: Unpack[ActOptions]) -> ActResult:
-        return self._roundtrip(act_body("observation", observation, **opts), False)  # type: ignore[return-value]
+    def frame_stack(self, k: int | None) -> dict:
+        """Let the server stack the last ``k`` frames (the bundle's env spec's stack size): from
+        now on :meth:`act` sends one frame, with ``reset=True`` at an episode's start. None turns
+        it off. Returns the server's answer ({frame_stack, frame_shape, padding, bundle})."""
+        return _declared(self._send({"frame_stack": k}))
+
+    def act(
+        self, observation: Any, *, reset: bool = False, **opts: Unpack[ActOptions]
+    ) -> ActResult:
+        """One observation, or one frame after :meth:`frame_stack` (``reset``: a new episode)."""
+        body = act_body("observation", observation, **opts)
+        if reset:
+            body["reset"] = True
+        return self._roundtrip(body, False)  # type: ignore[return-value]
 
     def act_batch(self, observations: Any, **opts: Unpack[ActOptions]) -> ActBatchResult:
         return self._roundtrip(act_body("observations", observations, **opts), True)  # type: ignore[return-value]
@@ -100,7 +125,7 @@ class AsyncActSession:
     async def __aexit__(self, *exc: object) -> None:
         await self.close()
 
-    async def _roundtrip(self, body: dict, batched: bool) -> ActResult | ActBatchResult:
+    async def _send(self, body: dict) -> str | bytes:
         import asyncio
 
         from websockets.exceptions import ConnectionClosed
@@ -108,13 +133,24 @@ class AsyncActSession:
         data = encode(body, self.codec)
         try:
             await self._ws.send(data.decode() if self.codec == "json" else data)
-            reply = await asyncio.wait_for(self._ws.recv(), self.timeout)
+            return await asyncio.wait_for(self._ws.recv(), self.timeout)
         except ConnectionClosed as exc:
             raise SeerlUnavailable(f"WebSocket closed by the server: {exc}") from exc
-        return _answer(reply, batched)
 
-    async def act(self, observation: Any, **opts: Unpack[ActOptions]) -> ActResult:
-        return await self._roundtrip(act_body("observation", observation, **opts), False)  # type: ignore[return-value]
+    async def _roundtrip(self, body: dict, batched: bool) -> ActResult | ActBatchResult:
+        return _answer(await self._send(body), batched)
+
+    async def frame_stack(self, k: int | None) -> dict:
+        """As :meth:`ActSession.frame_stack`."""
+        return _declared(await self._send({"frame_stack": k}))
+
+    async def act(
+        self, observation: Any, *, reset: bool = False, **opts: Unpack[ActOptions]
+    ) -> ActResult:
+        body = act_body("observation", observation, **opts)
+        if reset:
+            body["reset"] = True
+        return await self._roundtrip(body, False)  # type: ignore[return-value]
 
     async def act_batch(self, observations: Any, **opts: Unpack[ActOptions]) -> ActBatchResult:
         return await self._roundtrip(act_body("observations", observations, **opts), True)  # type: ignore[return-value]

@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from typing import Any
 
 from fastapi import APIRouter, Request, Response, WebSocket, WebSocketDisconnect
 
 from server.codecs import JSON, MSGPACK, CodecError, decode, encode, media_type
+from server.frame_stack import Declared, SessionFrames
 from server.inference import ApiError, answer, parse_act
 from server.limits import ActLimits, ASGIApp, Receive, Scope, Send, error_body, send_response
 from server.metrics import strategy_label
@@ -111,6 +113,7 @@ async def handle_act(
     raw: bytes,
     transport: str = "http",
     limits: ActLimits | None = None,
+    prepare: Callable[[Any], dict[str, Any] | Declared] | None = None,
 ) -> tuple[int, bytes, str, dict[str, str] | None]:
     """The one /act path: (status, body, content type, extra headers); never raises.
 
@@ -122,7 +125,8 @@ async def handle_act(
 
     Over HTTP errors are JSON {detail, status}, as every other error of the app; over the
     WebSocket they are the same map in the message's own codec. An unexpected error is a 500
-    without internals (and logged).
+    without internals (and logged). ``prepare`` turns a WebSocket message into the body to act
+    on (a session's frame stack, ``server.frame_stack``), or into the answer it gets instead.
     """
     try:
         check_api_key(state, api_key)
@@ -135,7 +139,13 @@ async def handle_act(
                 raise refusal
             limits.in_flight.act += 1
             try:
-                result = await run_act(state, decode(raw, codec), transport)
+                payload = decode(raw, codec)
+                if prepare is not None:
+                    prepared = prepare(payload)
+                    if isinstance(prepared, Declared):
+                        return 200, encode(prepared.payload, codec), codec, None
+                    payload = prepared
+                result = await run_act(state, payload, transport)
             finally:
                 limits.in_flight.act -= 1
         return 200, encode(result, codec), codec, None
@@ -201,7 +211,9 @@ class ActFastPath:
 async def act_ws(websocket: WebSocket) -> None:
     """The /act request/response per message: text frames are JSON, binary frames msgpack.
 
-    A bad message gets an error message ({detail, status}) and the connection stays open.
+    A bad message gets an error message ({detail, status}) and the connection stays open. A
+    session may declare ``{"frame_stack": k}`` and then send one frame per message, ``"reset":
+    true`` at an episode's start (``server.frame_stack``).
     """
     state: ServerState = websocket.app.state.seerl
     given = websocket.headers.get("x-api-key") or websocket.query_params.get("api_key")
@@ -218,6 +230,11 @@ async def act_ws(websocket: WebSocket) -> None:
         retry_after_s=settings.retry_after_s,
         in_flight=state.in_flight,
     )
+    frames = SessionFrames()
+
+    def prepare(payload: Any) -> dict[str, Any] | Declared:
+        return frames.prepare(payload, current_bundle(state))
+
     try:
         while True:
             message = await websocket.receive()
@@ -226,7 +243,7 @@ async def act_ws(websocket: WebSocket) -> None:
             data, text = message.get("bytes"), message.get("text")
             codec = MSGPACK if data is not None else JSON
             raw = data if data is not None else (text or "").encode()
-            _, body, _, _ = await handle_act(state, given, codec, raw, "ws", limits)
+            _, body, _, _ = await handle_act(state, given, codec, raw, "ws", limits, prepare)
             if codec == MSGPACK:
                 await websocket.send_bytes(body)
             else:
