@@ -30,7 +30,8 @@ COPY seerl ./seerl
 COPY server ./server
 COPY trainer ./trainer
 COPY clients ./clients
-RUN pip install . && rm -rf /opt/seerl/build
+# the 'onnx' extra: the server's forward runs in ONNX Runtime (--backend auto, faster on CPU)
+RUN pip install ".[onnx]" && rm -rf /opt/seerl/build
 COPY docker/entrypoint.sh /usr/local/bin/seerl-entrypoint
 RUN chmod 0755 /usr/local/bin/seerl-entrypoint
 

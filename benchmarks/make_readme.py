@@ -120,6 +120,113 @@ def serve_section() -> str:
     return "\n".join(out) + "\n"
 
 
+def backends_table(data: dict[str, Any]) -> str:
+    """The torch vs ONNX Runtime tables of ``results/serve_backends.json``."""
+    lines = [
+        "| members | batch | conns | torch req/s | onnx req/s | onnx / torch | torch p50 ms | "
+        "onnx p50 ms | server CPU µs/request, torch / onnx |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    s = data["scenarios"]
+    for tail, r in data["ratios"].items():
+        t, o = s[f"torch_{tail}"], s[f"onnx_{tail}"]
+        m, batch, conns = (int(part[1:]) for part in tail.split("_"))
+        lines.append(
+            f"| {m} | {batch} | {conns} | {t['throughput_rps']:.0f} | {o['throughput_rps']:.0f} | "
+            f"{r['throughput_onnx_over_torch']:.2f} | {t['p50_ms']:.3f} | {o['p50_ms']:.3f} | "
+            f"{t['server_cpu_us_per_request']:.0f} / {o['server_cpu_us_per_request']:.0f} |"
+        )
+    lines += [
+        "",
+        "| the fused forward alone, in process | torch µs | ONNX Runtime µs | torch / onnx |",
+        "|---|---:|---:|---:|",
+    ]
+    exports = []
+    for key, f in data["forward_us"].items():
+        m = int(key[1:])
+        for batch in (1, 32):
+            t, o = f[f"torch_b{batch}_us"], f[f"onnx_b{batch}_us"]
+            label = f"{m} member{'s' if m > 1 else ''}, batch {batch}"
+            lines.append(f"| {label} | {t:.0f} | {o:.0f} | {t / o:.2f} |")
+        exports.append(f"{f['onnx_export_s']:.1f} s ({m} member{'s' if m > 1 else ''})")
+    lines += ["", f"Exporting the stack at load, `--backend onnx` only: {', '.join(exports)}."]
+    return "\n".join(lines)
+
+
+def backends_section() -> str:
+    data = _load("serve_backends.json")
+    out = ["## Serving backends: torch vs ONNX Runtime (`serve_bench.py --backends`)", ""]
+    if data is None:
+        return "\n".join(out) + "\n" + _missing("serve_backends.json")
+    machine = data["machine"]
+    out += [
+        "`seerl serve --backend torch` and `--backend onnx` side by side: 1 and 5 SAC members "
+        "(256x256), batch 1 and 32, 1 and 16 connections, "
+        f"{data['settings']['repeats']} interleaved repeats x {data['settings']['duration_s']} s "
+        "(the backends' order alternating), medians; one thread each. The strategy (average) "
+        "and everything else of the request are the same code on both; their answers differ by "
+        f"{data['max_action_diff_torch_vs_onnx']:.1e} at most. The Serving table above ran the "
+        "torch forward.",
+        "",
+        backends_table(data),
+        "",
+        f"Throughput onnx / torch, geometric mean over the {len(data['ratios'])} scenarios: "
+        f"**{data['throughput_onnx_over_torch_geomean']:.2f}**; p50 lower with onnx in "
+        f"{sum(r['p50_torch_over_onnx'] > 1 for r in data['ratios'].values())} of them. The "
+        "forward is a small part of a request (the rest is the same Python on both), so the "
+        "forward's own gain shrinks to this. On these numbers `seerl serve --backend auto` "
+        "(the default) runs onnx when the `onnx` extra is installed. Machine: "
+        f"{machine['cpus']} CPUs, "
+        f"torch {machine['torch']}, onnxruntime {machine['onnxruntime']}, load average "
+        f"{machine['loadavg_1m_before']:.2f} before / {machine['loadavg_1m_after']:.2f} after.",
+    ]
+    return "\n".join(out) + "\n"
+
+
+def control_rate_table(data: dict[str, Any]) -> str:
+    """The table of ``results/control_rate.json``."""
+    labels = {
+        "http": "HTTP (msgpack)",
+        "websocket": "WebSocket session",
+        "local_onnx": "local ONNX graph",
+    }
+    lines = [
+        "| transport | rate | action latency p50 ms | p99 ms | max ms | missed deadlines |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for run in data["runs"].values():
+        lines.append(
+            f"| {labels.get(run['transport'], run['transport'])} | {run['rate_hz']:g} Hz | "
+            f"{run['p50_ms']:.3f} | {run['p99_ms']:.3f} | {run['max_ms']:.2f} | "
+            f"{run['missed']} / {run['ticks']} ({100 * run['missed_share']:.1f} %) |"
+        )
+    return "\n".join(lines)
+
+
+def control_rate_section() -> str:
+    data = _load("control_rate.json")
+    out = ["## A fixed-rate control loop (`control_rate.py`)", ""]
+    if data is None:
+        return "\n".join(out) + "\n" + _missing("control_rate.json")
+    machine = data["machine"]
+    out += [
+        f"{data['env']} stepped by the shipped `{data['bundle']}` at each rate for "
+        f"{data['settings']['seconds']:g} s per transport: tick k starts at t0 + k/rate, takes the "
+        "observation, gets the ensemble's action (its latency is timed) and steps the env; a "
+        "tick misses its deadline when the action comes after t0 + (k+1)/rate. A real "
+        f"`seerl serve` ({data['server_backend']} forward) on 127.0.0.1 answers HTTP and the "
+        "WebSocket; the local ONNX graph is `SeerlClient(url, local=True)`, fetched once from "
+        "`GET /model.onnx` (its /info check runs in a background thread every second). The loop "
+        "sleeps between ticks.",
+        "",
+        control_rate_table(data),
+        "",
+        f"Machine: {machine['cpus']} CPUs, shared with other work: load average "
+        f"{machine['loadavg_1m_before']:.2f} before / {machine['loadavg_1m_after']:.2f} after.",
+    ]
+    return "\n".join(out) + "\n"
+
+
 def client_loop_section() -> str:
     data = _load("client_loop.json")
     out = ["## A client stepping an env (`client_loop.py`)", ""]
@@ -236,7 +343,9 @@ def render() -> str:
         "script.",
         "",
         serve_section(),
+        backends_section(),
         client_loop_section(),
+        control_rate_section(),
         training_section(),
         selection_section(),
         ray_section(),

@@ -16,6 +16,7 @@ both servers compute the same actions (checked). Writes ``benchmarks/results/ser
 prints a markdown table. Not a test: no thresholds here.
 
     python benchmarks/serve_bench.py [--duration 2.5] [--repeats 3]
+    python benchmarks/serve_bench.py --backends   # torch vs ONNX Runtime forward (serve_backends.py)
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from pydantic import BaseModel
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from seerl.atomic import write_json_atomic  # noqa: E402
 from seerl.bundle_write import write_bundle  # noqa: E402
 from seerl.policies import MemberPolicy, PolicySpec  # noqa: E402
 from seerl.spaces import BoxSpace, DiscreteSpace, space_to_json  # noqa: E402
@@ -194,7 +196,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--duration", type=float, default=2.5, help="seconds measured per run")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats per scenario")
-    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--out", type=Path, default=None, help="results file (default results/serve.json, or "
+        "results/serve_backends.json with --backends)"
+    )  # fmt: skip
+    parser.add_argument(
+        "--backends",
+        action="store_true",
+        help="compare seerl serve --backend torch and onnx instead (results/serve_backends.json)",
+    )
     parser.add_argument("--naive-server", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--models", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, help=argparse.SUPPRESS)
@@ -208,6 +218,12 @@ def main(argv: list[str] | None = None) -> int:
     root = Path(tempfile.mkdtemp(prefix="seerl-bench-"))
     print(f"building SB3 SAC members and bundles in {root} ...", flush=True)
     art = build_artifacts(root)
+    if args.backends:
+        import serve_backends
+
+        out = args.out or serve_backends.RESULTS
+        return serve_backends.main(art, ours, args.duration, args.repeats, out)
+    args.out = args.out or RESULTS
     naive_cmd = [
         sys.executable,
         str(Path(__file__).resolve()),
@@ -330,8 +346,7 @@ def main(argv: list[str] | None = None) -> int:
         "summary": summary,
         "wall_s": time.monotonic() - t_start,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    write_json_atomic(args.out, result)
     print(markdown(result))
     print(f"\nwrote {args.out} in {result['wall_s']:.0f} s")
     return 0

@@ -102,7 +102,9 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
     )
     app.state.seerl = ServerState(
         settings=settings,
-        runtime=Runtime(settings.members, settings.strategy),
+        runtime=Runtime(
+            settings.members, settings.strategy, settings.backend, settings.torch_threads
+        ),
         metrics=metrics,
         in_flight=in_flight,
         forwarder=forwarder,

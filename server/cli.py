@@ -83,7 +83,16 @@ def build_parser(command: str) -> argparse.ArgumentParser:
     parser.add_argument(
         "--batch-window-ms", type=float, default=None, help="micro-batch wait window (1.0)"
     )
-    parser.add_argument("--torch-threads", type=int, default=None, help="torch threads (1)")
+    parser.add_argument(
+        "--backend",
+        choices=["auto", "torch", "onnx"],
+        default=None,
+        help="what runs the fused forward: torch, or ONNX Runtime (extra 'onnx', faster on CPU); "
+        "auto: onnx when the extra is installed; strategies stay per request (default auto)",
+    )
+    parser.add_argument(
+        "--torch-threads", type=int, default=None, help="torch (or ONNX Runtime) threads (1)"
+    )
     parser.add_argument(
         "--no-access-log", action="store_true", help="turn uvicorn's access log off"
     )
@@ -124,6 +133,7 @@ def _environment(args: argparse.Namespace) -> dict[str, str]:
         "max_concurrency": args.max_concurrency,
         "batching": None if args.batching is None else args.batching == "on",
         "batch_window_ms": args.batch_window_ms,
+        "backend": args.backend,
         "torch_threads": args.torch_threads,
         "access_log": False if args.no_access_log else None,
         "log_level": args.log_level,
@@ -191,6 +201,17 @@ def run(command: str, args: argparse.Namespace) -> int:
 
     os.environ.update(_environment(args))
     settings = ServerSettings()
+    if settings.backend == "onnx":
+        import importlib.util
+
+        from server.runtime import ONNX_MODULES
+
+        missing = [m for m in ONNX_MODULES if importlib.util.find_spec(m) is None]
+        if missing:
+            raise ServeError(
+                f"--backend onnx needs the 'onnx' extra ({', '.join(missing)} missing): "
+                "pip install 'seerl[onnx]'"
+            )
     try:
         bundle = resolve_bundle_path(settings.bundle)
     except FileNotFoundError as exc:

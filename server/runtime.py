@@ -52,10 +52,32 @@ def resolve_bundle_path(path: str | Path | None) -> Path:
     return given
 
 
-def load(path: str | Path, members: str = "selected", strategy: str | None = None) -> LoadedBundle:
+ONNX_MODULES = ("onnx", "onnxscript", "onnxruntime")  # the 'onnx' extra
+
+
+def resolve_backend(backend: str) -> str:
+    """ "torch" or "onnx": ``auto`` is onnx (the faster on CPU, benchmarks/serve_backends.py)
+    when the 'onnx' extra is installed, torch otherwise."""
+    if backend != "auto":
+        return backend
+    import importlib.util
+
+    installed = all(importlib.util.find_spec(m) is not None for m in ONNX_MODULES)
+    return "onnx" if installed else "torch"
+
+
+def load(
+    path: str | Path,
+    members: str = "selected",
+    strategy: str | None = None,
+    backend: str = "torch",
+    threads: int = 1,
+) -> LoadedBundle:
     """Verify and load a bundle, build its ensemble and run one warm-up forward.
 
-    Raises :class:`BundleError` (a 4xx on reload) when the bundle cannot be trusted or served.
+    ``backend`` "onnx": the fused forward is exported to ONNX and run by ONNX Runtime with
+    ``threads`` intra-op threads (``seerl.graph.runtime.with_onnx_forward``). Raises
+    :class:`BundleError` (a 4xx on reload) when the bundle cannot be trusted or served.
     """
     try:
         bundle = load_bundle(path, members)
@@ -71,6 +93,13 @@ def load(path: str | Path, members: str = "selected", strategy: str | None = Non
         raise BundleError(str(exc)) from exc
     if loaded.default_strategy_note is not None:
         log.warning("%s", loaded.default_strategy_note)
+    if backend == "onnx":
+        from seerl.graph.runtime import with_onnx_forward
+
+        try:
+            loaded = with_onnx_forward(loaded, threads)
+        except (RuntimeError, ValueError) as exc:  # no onnx extra; a stack it cannot export
+            raise BundleError(f"the onnx backend cannot run this bundle: {exc}") from exc
     try:
         warm = loaded.forward(zero_observation(bundle.observation_space))
     except Exception as exc:  # a bundle whose forward fails must not replace a working one
@@ -83,9 +112,16 @@ def load(path: str | Path, members: str = "selected", strategy: str | None = Non
 class Runtime:
     """Holds the current :class:`LoadedBundle`; :meth:`reload` swaps it atomically."""
 
-    def __init__(self, members: str = "selected", strategy: str | None = None) -> None:
+    def __init__(
+        self,
+        members: str = "selected",
+        strategy: str | None = None,
+        backend: str = "torch",
+        threads: int = 1,
+    ) -> None:
         self.members = members
         self.strategy = strategy
+        self.backend, self.threads = resolve_backend(backend), threads
         self._current: LoadedBundle | None = None
         self._reload_lock = asyncio.Lock()
         self.draining = False
@@ -104,7 +140,14 @@ class Runtime:
     async def load(self, path: str | Path) -> LoadedBundle:
         """Load ``path`` in a worker thread; the current bundle serves until it is swapped in."""
         async with self._reload_lock:
-            loaded = await asyncio.to_thread(load, path, self.members, self.strategy)
+            loaded = await asyncio.to_thread(
+                load, path, self.members, self.strategy, self.backend, self.threads
+            )
             self.set(loaded)
-            log.info("serving bundle %s (%d members)", loaded.id, len(loaded.member_indices))
+            log.info(
+                "serving bundle %s (%d members, %s forward)",
+                loaded.id,
+                len(loaded.member_indices),
+                self.backend,
+            )
             return loaded

@@ -33,6 +33,12 @@ class ServerSettings(BaseSettings):
     members: Literal["selected", "all"] = Field(
         default="selected", description="load the selected members or every member of the bundle"
     )
+    backend: Literal["auto", "torch", "onnx"] = Field(
+        default="auto",
+        description="what runs the members' fused forward: torch, or ONNX Runtime on the same "
+        "stack exported to ONNX at load (extra 'onnx'; faster on CPU, benchmarks/README.md); "
+        "auto: onnx when the extra is installed, else torch. Strategies stay per request",
+    )
     token: SecretStr | None = Field(
         default=None, description="bearer token of /admin/*; without one the admin routes are off"
     )

@@ -21,6 +21,10 @@ import httpx
 
 REPO = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.1"
+# The suite's servers run the torch forward: the onnx one (the default when the extra is
+# installed) exports the stack at every load, seconds per server; tests/server/test_backend.py
+# runs it against the torch one for every head.
+TEST_BACKEND = "torch"
 
 
 def free_port() -> int:
@@ -59,6 +63,7 @@ class ServerProcess:
             cmd += ["--no-access-log", "--log-level", "warning"]
         cmd += list(args)
         child_env = {k: v for k, v in os.environ.items() if not k.startswith(drop_env)}
+        child_env["SEERL_BACKEND"] = TEST_BACKEND  # unless a test's args or env name another
         child_env["PYTHONPATH"] = str(REPO)
         child_env["PYTHONUNBUFFERED"] = "1"
         child_env.update(env or {})

@@ -20,7 +20,7 @@ import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
@@ -30,12 +30,10 @@ from seerl.atomic import write_bytes_atomic
 from seerl.ensemble import StackedEnsemble
 from seerl.graph.modules import ENSEMBLE_OUTPUTS, OBSERVATION, EnsembleGraph, MemberGraph
 from seerl.graph.strategies import TIE_RULE, NotExportable, graph_kernel
+from seerl.served import ServedEnsemble, compact_space
 from seerl.spaces import BoxSpace, DiscreteSpace, Space
 from seerl.strategies import STRATEGIES
 from seerl.strategies.checks import resolve_params
-
-if TYPE_CHECKING:
-    from seerl.served import ServedEnsemble
 
 GRAPH_FORMAT = 1  # the version of the graph's contract (inputs, outputs, metadata keys)
 ONNX_EXTRA = "ONNX export needs the 'onnx' extra: pip install 'seerl[onnx]' (onnx, onnxscript)"
@@ -127,8 +125,6 @@ def _set_metadata(model: Any, metadata: Mapping[str, Any]) -> None:
 
 def graph_metadata(served: ServedEnsemble, decision: Decision, rows: np.ndarray) -> dict[str, Any]:
     """The metadata an exported graph carries (docs/export.md), values as JSON."""
-    from seerl.served import compact_space
-
     manifest = served.bundle.manifest
     return {
         "graph_format": GRAPH_FORMAT,

@@ -31,8 +31,10 @@ from seerl.strategies.strategy import Strategy
 CONTINUOUS = strategies_for("continuous")
 
 
-def test_every_registered_strategy_is_a_tensor_program():
-    assert sorted(GRAPH_KERNELS) == sorted(STRATEGIES)
+def test_every_registered_strategy_has_a_tensor_kernel_or_a_reason():
+    assert set(GRAPH_KERNELS) | set(NOT_TENSOR_PROGRAMS) == set(STRATEGIES)
+    assert not set(GRAPH_KERNELS) & set(NOT_TENSOR_PROGRAMS)
+    assert sorted(GRAPH_KERNELS) == sorted(STRATEGIES)  # today: every one is a tensor program
 
 
 def test_a_strategy_without_a_tensor_kernel_is_refused_with_the_reason(monkeypatch):
