@@ -221,6 +221,11 @@ def control_rate_section() -> str:
         "",
         control_rate_table(data),
         "",
+        "A tick can miss its deadline with a fast action (the local graph's slowest is well "
+        "under the 2 ms period): the loop's sleep wakes late on a busy machine, and the env step "
+        "shares the period. Latencies at 100 Hz are higher than at 500 Hz for every transport; "
+        "not measured why, caches and CPU cooled by 10 ms of sleep are the likely reason.",
+        "",
         f"Machine: {machine['cpus']} CPUs, shared with other work: load average "
         f"{machine['loadavg_1m_before']:.2f} before / {machine['loadavg_1m_after']:.2f} after.",
     ]
