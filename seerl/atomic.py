@@ -24,17 +24,21 @@ _RENAME_EXCHANGE = 2  # linux/fs.h
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary sibling: a reader sees the old or the new file."""
-    return write_bytes_atomic(path, text.encode())
+    return _write_atomic(path, text, "w")
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary sibling: a reader sees the old or the new file."""
+    return _write_atomic(path, data, "wb")
+
+
+def _write_atomic(path: str | os.PathLike, content: str | bytes, mode: str) -> Path:
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+        with os.fdopen(fd, mode) as fh:
+            fh.write(content)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, target)

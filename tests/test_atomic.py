@@ -50,3 +50,14 @@ def test_a_failure_while_writing_removes_the_temporary(tmp_path: Path) -> None:
 def test_nan_is_written_when_allowed(tmp_path: Path) -> None:
     path = write_json_atomic(tmp_path / "d.json", {"x": math.nan}, allow_nan=True)
     assert math.isnan(json.loads(path.read_text())["x"])
+
+
+def test_bytes_are_written_atomically(tmp_path: Path) -> None:
+    from seerl.atomic import write_bytes_atomic
+
+    path = write_bytes_atomic(tmp_path / "deep" / "graph.onnx", b"\x08\x07graph")
+    assert path.read_bytes() == b"\x08\x07graph"
+    with pytest.raises(TypeError):
+        write_bytes_atomic(path, "text is not bytes")  # type: ignore[arg-type]
+    assert path.read_bytes() == b"\x08\x07graph"
+    assert [p.name for p in path.parent.iterdir()] == ["graph.onnx"]
