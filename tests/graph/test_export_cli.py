@@ -48,8 +48,9 @@ def test_an_embedded_bundle_by_name_with_its_default_answer(tmp_path, capsys):
     manifest = json.loads((embedded_bundle("cartpole-a2c") / "manifest.json").read_text())
     assert meta["seerl.bundle"] == manifest["bundle_id"]
     assert meta["seerl.strategy"] == manifest["default_strategy"]
+    # the default answer: the decision's members (here the winning snapshot alone)
     selected = [m["index"] for m in manifest["members"] if m["selected"]]
-    assert json.loads(meta["seerl.members"]) == selected
+    assert json.loads(meta["seerl.members"]) == (manifest.get("default_members") or selected)
     assert json.loads(meta["seerl.env"])["id"] == "CartPole-v1"
 
 

@@ -4,6 +4,9 @@ member's own policy; and a format-1 bundle still serves."""
 
 from __future__ import annotations
 
+import json
+import shutil
+
 import httpx
 import numpy as np
 import pytest
@@ -72,8 +75,15 @@ def test_sampled_member_actions_are_seeded(mixed_server, mixed_run):
     assert set(np.ravel(first["member_actions"])) <= {0, 1}
 
 
-def test_a_format_1_bundle_still_serves():
-    path = embedded_bundle("cartpole-a2c")
+def test_a_format_1_bundle_still_serves(tmp_path):
+    # the shipped cartpole-a2c rewritten as a format 1 manifest (no per-member fields)
+    path = tmp_path / "v1"
+    shutil.copytree(embedded_bundle("cartpole-a2c"), path)
+    manifest = json.loads((path / "manifest.json").read_text())
+    manifest["format_version"] = 1
+    for member in manifest["members"]:
+        member.pop("algorithm", None)
+    (path / "manifest.json").write_text(json.dumps(manifest))
     with serve_in_process(path) as client:
         info = client.get("/info").json()
         assert info["format_version"] == 1
