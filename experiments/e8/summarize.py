@@ -105,7 +105,8 @@ def improvement(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
     point, ci = rly.get_interval_estimates(
         {"x,y": (x[:, None], y[:, None])}, metrics.probability_of_improvement, reps=REPS
     )
-    return float(point["x,y"]), float(ci["x,y"][0]), float(ci["x,y"][1])
+    low, high = np.asarray(ci["x,y"], dtype=np.float64).reshape(-1)[:2]
+    return float(point["x,y"]), float(low), float(high)
 
 
 def decision_seconds(run_roots: list[Path]) -> dict[str, float]:
