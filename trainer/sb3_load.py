@@ -59,6 +59,13 @@ def parse_model_arg(text: str, algo: str | None = None) -> ModelArg:
         if algo is not None and prefix.lower() != algo.lower():
             raise ValueError(f"{text}: names {prefix.lower()}, but --algo says {algo}")
         return ModelArg(Path(rest), prefix.lower())
+    # NAME:PATH with a NAME no learner has (a typo such as pp0:model.zip), when no file is
+    # called TEXT: say so, rather than "no such file"
+    looks_named = sep and rest and len(prefix) > 1 and prefix.replace("_", "").isalnum()
+    if looks_named and not Path(text).exists():
+        raise ValueError(
+            f"{text}: unknown learner {prefix!r} (ALGO:PATH); choose from {sorted(ALGOS)}"
+        )
     return ModelArg(Path(text), None if algo is None else algo.lower())
 
 

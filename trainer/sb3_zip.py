@@ -193,6 +193,19 @@ def check_named_algorithm(model: ZipModel, algo: str) -> str:
             f"{model.name}: its policy {model.policy_class_name} is not a {spec.name} policy; "
             f"it was saved by one of {sorted(s.name for s in by_policy)}"
         )
+    # the zip's own markers: a learner whose markers all hold contradicts the name (A2C has
+    # none of its own, so only another learner's markers can say a zip is not an A2C one)
+    others = [
+        s for s in by_policy
+        if s is not spec and s.zip_markers
+        and all(marker_holds(model.data, m) for m in s.zip_markers)
+    ]  # fmt: skip
+    if others:
+        raise ValueError(
+            f"{model.name}: not saved by {spec.name}: its data holds "
+            f"{', '.join(f'{s.name} markers {list(s.zip_markers)}' for s in others)}; "
+            f"it reads as {detect_algorithm(model)}"
+        )
     absent = [m for m in spec.zip_markers if not marker_holds(model.data, m)]
     if absent:
         try:

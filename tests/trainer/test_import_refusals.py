@@ -61,6 +61,14 @@ CASES = {
         ["CartPole-v1", "ppo:{a2c}"],
         "a2c_cartpole.zip: not saved by ppo: its data lacks ppo's .*; it reads as a2c",
     ),
+    "a2c named for a ppo zip": (
+        ["CartPole-v1", "a2c:{ppo}"],
+        r"ppo_cartpole.zip: not saved by a2c: its data holds ppo markers .*; it reads as ppo",
+    ),
+    "unknown learner name": (
+        ["CartPole-v1", "pp0:{ppo}"],
+        r"unknown learner 'pp0' \(ALGO:PATH\); choose from \[",
+    ),
     "q-learner for boxes": (["Pendulum-v1", "dqn:{dqn}"], "does not fit a box action space"),
     "unknown policy class": (
         ["CartPole-v1", "{own_policy}"],
