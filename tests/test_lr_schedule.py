@@ -89,5 +89,6 @@ def test_embedded_bundles_record_their_schedule(name):
     derived, _ = read_schedule({k: v for k, v in manifest.items() if k != "schedule"})
     assert "schedule" in manifest and record is not None and record == derived
     assert manifest["schedule"]["cycle_length"] == record.cycle_length
-    steps = [m["step"] for m in manifest["members"]]
+    snapshots = [m for m in manifest["members"] if m.get("kind", "snapshot") == "snapshot"]
+    steps = [m["step"] for m in snapshots]
     assert steps == [(k + 1) * record.cycle_length for k in range(record.cycles)]
