@@ -133,6 +133,8 @@ def write_bundle(
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+        # mkdtemp makes it 0700: a bundle is read by whoever serves it (a container's own user)
+        os.chmod(tmp, 0o755)
         for name, data in blobs.items():
             _fsync_write(tmp / name, data)
         _fsync_write(tmp / MANIFEST, _json_dumps(ordered))  # last: its presence means complete

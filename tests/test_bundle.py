@@ -326,3 +326,13 @@ def test_a_bundle_id_that_cannot_be_printed_is_refused(tmp_path, bundle_id):
     (path / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(BundleError, match="'bundle_id' must be a string of 1 to 200 printable"):
         load_bundle(path)
+
+
+def test_a_written_bundle_is_readable_by_other_users(tmp_path):
+    """write_bundle's temporary directory (0700 from mkdtemp) is opened up before the rename,
+    so a server running as another user (the Docker image's) can read a mounted bundle."""
+    import stat
+
+    path = make_bundle(tmp_path / "b", "categorical")
+    mode = stat.S_IMODE(path.stat().st_mode)
+    assert mode & 0o055 == 0o055, oct(mode)
