@@ -21,8 +21,6 @@ anything, and refuses paths that leave the bundle (``..``, absolute paths, symli
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 from collections.abc import Iterable, Mapping
 from dataclasses import InitVar, dataclass, field
@@ -32,6 +30,9 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from seerl.bundle_identity import bundle_identity, sha256_file
+from seerl.bundle_identity import content_digest as content_digest  # re-exported
+from seerl.bundle_identity import sha256_bytes as sha256_bytes  # re-exported
 from seerl.bundle_read import (
     FLOAT_DTYPES,
     BundleError,
@@ -73,46 +74,6 @@ def member_algorithm(manifest: Mapping[str, Any], record: Mapping[str, Any]) -> 
     algorithm = manifest.get("algorithm")
     name = algorithm.get("name") if isinstance(algorithm, Mapping) else algorithm
     return None if name is None else str(name)
-
-
-def content_digest(files: Mapping[str, str], members: Iterable[Mapping[str, Any]]) -> str:
-    """12 hex digits over the files' sha256 entries and the selected members' indices.
-
-    ``write_bundle`` ends every ``bundle_id`` with it; the loader recomputes it from the verified
-    manifest (:func:`bundle_identity`), so the id a server reports is bound to the bytes it serves.
-    """
-    content = hashlib.sha256()
-    for name, digest in sorted(files.items()):
-        content.update(f"{name}:{digest}\n".encode())
-    chosen = [m["index"] for m in members if m.get("selected")]
-    content.update(json.dumps(chosen).encode())
-    return content.hexdigest()[:12]
-
-
-def bundle_identity(manifest: Mapping[str, Any]) -> str:
-    """The id a verified bundle is served under (``/info``, every answer, metrics, the page).
-
-    The manifest's ``bundle_id`` when it already ends with the content digest of the files
-    (every bundle ``write_bundle`` wrote), else ``bundle_id`` with the digest appended: a
-    bundle whose weights were changed under a copied ``bundle_id`` never shares the original's
-    id, and identical files always give the same id. ``manifest`` must be verified
-    (:func:`verify_bundle`): the digest trusts its sha256 entries.
-    """
-    given = str(manifest["bundle_id"])
-    digest = content_digest(manifest["files"], manifest["members"])
-    return given if given.endswith(f"-{digest}") else f"{given}-{digest}"
-
-
-def sha256_bytes(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-def sha256_file(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 @dataclass

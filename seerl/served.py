@@ -38,6 +38,11 @@ import numpy as np
 
 from seerl.bundle import FORMAT_VERSION, Bundle, load_bundle, member_algorithm
 from seerl.combine import Combined, MemberOutputs, combine, member_outputs
+from seerl.default_answer import (
+    decision_summary,
+    resolve_default_members,
+    resolve_default_strategy,
+)
 from seerl.ensemble import StackedEnsemble, action_kind
 from seerl.spaces import BoxSpace, Space, check_observations
 from seerl.strategies import STRATEGIES, strategies_for
@@ -118,49 +123,6 @@ class ActBatchResult:
             member_actions=None if self.member_actions is None else self.member_actions[:, 0],
             bundle=self.bundle,
         )
-
-
-def resolve_default_strategy(
-    kind: str, manifest_default: Any, strategy: str | None
-) -> tuple[str, str | None]:
-    """(default strategy, note) by the module's rule; ValueError for an explicit misfit."""
-    valid = tuple(strategies_for(kind))
-    if strategy is not None:
-        if strategy not in valid:
-            raise ValueError(
-                f"strategy {strategy!r} does not fit this bundle's {kind} action space; "
-                f"valid: {list(valid)}"
-            )
-        return strategy, None
-    if manifest_default in valid:
-        return str(manifest_default), None
-    if manifest_default is None:
-        return valid[0], f"the bundle names no default_strategy; using {valid[0]!r}"
-    return valid[0], (
-        f"bundle default_strategy {manifest_default!r} does not fit its {kind} action space; "
-        f"using {valid[0]!r}"
-    )
-
-
-def resolve_default_members(
-    manifest_members: Any, loaded: Sequence[int], *, explicit_strategy: bool
-) -> tuple[tuple[int, ...] | None, str | None]:
-    """(the default answer's members, note): the manifest's ``default_members`` (the decision's)
-    when every one of them is loaded; None (the ensemble members) otherwise, or when a strategy
-    was chosen at load time."""
-    if manifest_members is None or explicit_strategy:
-        return None, None
-    try:
-        wanted = tuple(int(i) for i in manifest_members)
-    except (TypeError, ValueError):
-        return None, f"default_members {manifest_members!r} is not a list of member indices"
-    missing = [i for i in wanted if i not in loaded]
-    if not wanted or missing:
-        return None, (
-            f"the decision's members {list(wanted)} are not all loaded (loaded: {list(loaded)}); "
-            "the default answer aggregates the ensemble members"
-        )
-    return wanted, None
 
 
 def compact_space(space: dict) -> dict:
@@ -437,22 +399,3 @@ class ServedEnsemble:
             "ensemble_members": list(self.ensemble_members),
             "decision": decision_summary(manifest.get("decision")),
         }
-
-
-def decision_summary(decision: Any) -> dict[str, Any] | None:
-    """The manifest's decision as ``/info`` shows it: the winner, the settings and both tables
-    (mean, std, 95 % interval per candidate; the episodes themselves are in selection.json)."""
-    if not isinstance(decision, Mapping):
-        return None
-    keys = ("mean", "std", "ci95", "episodes", "name", "kind", "strategy", "members")
-
-    def rows(table: Any) -> list[dict[str, Any]]:
-        if not isinstance(table, list):
-            return []
-        return [{k: r.get(k) for k in keys} for r in table if isinstance(r, Mapping)]
-
-    return {
-        **{k: v for k, v in decision.items() if k not in ("candidates", "confirmation")},
-        "candidates": rows(decision.get("candidates")),
-        "confirmation": rows(decision.get("confirmation")),
-    }
