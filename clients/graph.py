@@ -17,8 +17,9 @@ import threading
 from typing import TYPE_CHECKING, Any, Protocol
 
 from clients.wire import SeerlError
+from seerl.act_contract import ActOptions, act_options
 from seerl.graph.runtime import OnnxPolicy
-from seerl.served import ActBatchResult, ActOptions, ActResult, act_options
+from seerl.served import ActBatchResult, ActResult
 
 if TYPE_CHECKING:
     from collections.abc import Sequence

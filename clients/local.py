@@ -13,7 +13,8 @@ import os
 from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any
 
-from seerl.served import ActBatchResult, ActOptions, ActResult, ServedEnsemble
+from seerl.act_contract import ActOptions
+from seerl.served import ActBatchResult, ActResult, ServedEnsemble
 
 if TYPE_CHECKING:
     from typing import Unpack

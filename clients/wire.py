@@ -1,7 +1,7 @@
 """What the HTTP clients and the WebSocket session share: the ``/act`` body a client sends, the
 answer it parses, the errors it raises, and the base of the HTTP clients (URL, codec, retries).
 
-The answers and the options are the core's (``seerl.served``), so the in-process ensemble and the
+The answers (``seerl.served``) and the options (``seerl.act_contract``) are the core's, so the in-process ensemble and the
 server agree.
 """
 
@@ -15,7 +15,8 @@ import httpx
 import numpy as np
 
 from clients.codec import CODECS, Codec, check_codec, decode_response
-from seerl.served import ActBatchResult, ActOptions, ActResult, act_options
+from seerl.act_contract import ACT_OPTIONS, ActOption, ActOptions, act_options, wire_value
+from seerl.served import ActBatchResult, ActResult
 
 if TYPE_CHECKING:
     from typing import Unpack
@@ -45,26 +46,24 @@ def _as_actions(value: Any) -> np.ndarray:
     return array.astype(np.float32)
 
 
-def act_body(key: str, observation: Any, **opts: Unpack[ActOptions]) -> dict:
+def act_body(
+    key: str,
+    observation: Any,
+    *,
+    contract: Sequence[ActOption] = ACT_OPTIONS,
+    **opts: Unpack[ActOptions],
+) -> dict:
     """The /act request body; ``key`` is ``"observation"`` or ``"observations"``.
 
-    An option left at its default is left out of the body, except ``deterministic``.
+    Every option of the contract (``seerl.act_contract``) as the body carries it; an option left
+    at its default is left out, except those the contract always sends (``deterministic``).
     """
-    options = act_options(opts)
-    body: dict[str, Any] = {
-        key: np.asarray(observation),
-        "deterministic": bool(options["deterministic"]),
-    }
-    if options["strategy"] is not None:
-        body["strategy"] = options["strategy"]
-    if options["params"]:
-        body["params"] = dict(options["params"])
-    if options["members"] is not None:
-        body["members"] = [int(k) for k in options["members"]]
-    if options["seed"] is not None:
-        body["seed"] = int(options["seed"])
-    if options["return_members"]:
-        body["return_members"] = True
+    options = act_options(opts, contract)
+    body: dict[str, Any] = {key: np.asarray(observation)}
+    for option in contract:
+        value = wire_value(option, options[option.name])  # type: ignore[literal-required]
+        if value is not None:
+            body[option.name] = value
     return body
 
 

@@ -27,9 +27,9 @@ from dataclasses import dataclass
 from typing import Any
 
 SCHEDULE_TYPES = ("cyclic_cosine", "constant", "linear")
-# Which schedule each training baseline ran (trainer.train): B1 trains one run per cycle at the
-# learner's constant rate; SEERL and B3 share the cyclic one.
-BASELINE_SCHEDULES = {
+# Bundles written before the manifest recorded its ``schedule``: the schedule their training
+# baseline ran (read_schedule). Newer bundles say it themselves (trainer.baselines decides it).
+_SCHEDULE_OF_OLD_BUNDLES = {
     "none": "cyclic_cosine",
     "random-perturbation": "constant",  # B3: a constant rate, perturbed parameters
     "cyclic-gradient-noise": "cyclic_cosine",  # the cyclic-rate ablation of B3
@@ -131,7 +131,7 @@ def read_schedule(manifest: Mapping[str, Any]) -> tuple[LrSchedule | None, str |
             return None, f"the manifest has no 'schedule' and lacks {', '.join(missing)}"
         values = {name: algorithm[key] for name, key in fields.items()}
         baseline = algorithm.get("baseline", "none")
-        kind = BASELINE_SCHEDULES.get(str(baseline))
+        kind = _SCHEDULE_OF_OLD_BUNDLES.get(str(baseline))
         if kind is None:
             return None, f"no known schedule for training baseline {baseline!r}"
     try:

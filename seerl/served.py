@@ -30,12 +30,13 @@ at load time replaces the decision: that strategy over the ensemble members.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, TypedDict
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from seerl.act_contract import ActOptions, act_options
 from seerl.bundle import FORMAT_VERSION, Bundle, load_bundle, member_algorithm
 from seerl.combine import Combined, MemberOutputs, combine, member_outputs
 from seerl.default_answer import (
@@ -52,40 +53,6 @@ if TYPE_CHECKING:
     from typing import Unpack  # Python 3.11; only an annotation here, so 3.10 imports the module
 
 _RECORD_KEYS = ("index", "cycle", "step", "weight", "selected", "kind", "averages")
-
-
-class ActOptions(TypedDict, total=False):
-    """The options of an act request, the keys of ``POST /act`` besides the observations.
-
-    Every act method (``ServedEnsemble``, ``LocalEnsemble``, ``SeerlClient``, the WebSocket
-    sessions) takes them as keywords; :func:`act_options` fills in the defaults.
-    """
-
-    strategy: str | None  # None: the bundle's default strategy
-    params: dict[str, Any] | None  # the strategy's parameters, e.g. {"bins": 7}
-    members: Sequence[int] | None  # snapshot indices to aggregate; None: every loaded member
-    deterministic: bool  # each member's mode (True) or a sample of its policy
-    seed: int | None  # vote tie breaks and sampling
-    return_members: bool  # also answer each member's actions
-
-
-_ACT_DEFAULTS: ActOptions = {
-    "strategy": None,
-    "params": None,
-    "members": None,
-    "deterministic": True,
-    "seed": None,
-    "return_members": False,
-}
-
-
-def act_options(opts: Mapping[str, Any]) -> ActOptions:
-    """``opts`` with every option's default filled in; TypeError naming the valid ones for any
-    other keyword (a misspelt option must not be dropped silently)."""
-    unknown = sorted(set(opts) - set(_ACT_DEFAULTS))
-    if unknown:
-        raise TypeError(f"unknown act options {unknown}; valid: {list(_ACT_DEFAULTS)}")
-    return {**_ACT_DEFAULTS, **opts}  # type: ignore[typeddict-item]
 
 
 @dataclass(frozen=True)

@@ -161,10 +161,10 @@ def parse_act(
     ``max_batch`` and ``max_observation_abs`` are the server's limits (its settings).
     """
     try:
-        request = ActRequest.model_validate(payload)
+        request: dict[str, Any] = vars(ActRequest.model_validate(payload))  # field -> value
     except ValidationError as exc:
         raise ApiError(422, validation_message(exc)) from None
-    has_one, has_batch = request.observation is not None, request.observations is not None
+    has_one, has_batch = request["observation"] is not None, request["observations"] is not None
     if has_one == has_batch:
         raise ApiError(
             422,
@@ -172,23 +172,23 @@ def parse_act(
             f"with a leading axis N); got {'both' if has_one else 'neither'}",
         )
     obs = _observations(
-        request.observations if has_batch else request.observation,
+        request["observations"] if has_batch else request["observation"],
         loaded,
         batched=has_batch,
         max_batch=max_batch,
         max_abs=max_observation_abs,
     )
-    strategy, rows, members = _resolve(request.strategy, request.members, loaded)
+    strategy, rows, members = _resolve(request["strategy"], request["members"], loaded)
     return ActQuery(
         observations=obs,
         batched=has_batch,
         strategy=strategy,
-        params=_params(strategy, request.params),
+        params=_params(strategy, request["params"]),
         rows=rows,
         members=members,
-        deterministic=request.deterministic,
-        seed=request.seed,
-        return_members=request.return_members,
+        deterministic=request["deterministic"],
+        seed=request["seed"],
+        return_members=request["return_members"],
     )
 
 

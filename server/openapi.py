@@ -1,10 +1,12 @@
 """``GET /openapi.json`` generated from the loaded bundle, so clients and fuzzers see the real contract.
 
-FastAPI's schema of ``POST /act`` only knows the pydantic model (``observation: Any``). This module
-replaces the request body with one built from the bundle being served: the observation space's
-shape as nested arrays (``minItems == maxItems`` per axis) with its number type and bounds, the
-strategies of its action kind as an enum, each strategy's params, the loaded member indices, and
-"exactly one of observation / observations" as a ``oneOf`` of required sets. Every constraint is
+``POST /act`` is answered ahead of FastAPI's router (``server.routes.act.ActFastPath``), so this
+module writes its operation (:func:`act_operation`); the generic body is the contract's pydantic
+model (``observation: Any``). With a bundle loaded the request body is built from it: the
+observation space's shape as nested arrays (``minItems == maxItems`` per axis) with its number
+type and bounds, the strategies of its action kind as an enum, each strategy's params, the loaded
+member indices, each option of the contract by its kind (``seerl.act_contract``), and "exactly
+one of observation / observations" as a ``oneOf`` of required sets. Every constraint is
 one the server enforces (:func:`server.inference.parse_act`), no more and no less, so a schema-valid
 body is accepted and a schema-invalid one refused. The document is rebuilt when the bundle changes
 (``POST /admin/reload``); the pydantic model's generic schema stands in before a bundle is loaded.
@@ -14,18 +16,19 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 from fastapi import FastAPI
 
+from seerl.act_contract import ACT_OPTIONS, MAX_SEED, ActOption
 from seerl.served import ServedEnsemble
 from seerl.spaces import BoxSpace, Space
 from seerl.strategies import STRATEGIES
 from seerl.strategies.checks import PARAM_SCHEMAS
 from server.codecs import JSON, MSGPACK
-from server.schemas import MAX_SEED
+from server.schemas import ActRequest, ActResponse, ErrorResponse
 from server.settings import ServerSettings
 from server.state import ServerState
 
@@ -97,29 +100,77 @@ def _ref(name: str) -> Schema:
     return {"$ref": f"#/components/schemas/{name}"}
 
 
-def act_schemas(loaded: ServedEnsemble, settings: ServerSettings) -> dict[str, Schema]:
+def _option_schemas(loaded: ServedEnsemble) -> dict[str, Callable[[ActOption], Schema]]:
+    """Per kind of act option (``seerl.act_contract``), its schema for ``loaded``."""
+    members = list(loaded.member_indices)
+    strategies = list(loaded.strategies)
+    return {
+        "strategy": lambda option: _nullable(
+            {
+                "type": "string",
+                "enum": strategies,
+                "description": f"valid for this {loaded.kind} action space; null or absent: "
+                f"the default answer ({loaded.default_strategy!r})",
+            }
+        ),
+        "params": lambda option: {
+            "anyOf": [{"type": "object"}, _NULL],
+            "description": "parameters of the strategy in force: "
+            + "; ".join(f"{name}: {dict(STRATEGIES[name].params) or '{}'}" for name in strategies),
+        },
+        "members": lambda option: _nullable(
+            {
+                "type": "array",
+                "items": {"type": "integer", "enum": members},
+                "minItems": 1,
+                "maxItems": len(members),
+                "uniqueItems": True,
+                "description": option.description,
+            }
+        ),
+        "flag": lambda option: {
+            "type": "boolean",
+            "default": option.default,
+            "description": option.description,
+        },
+        "seed": lambda option: _nullable(
+            {
+                "type": "integer",
+                "minimum": 0,
+                "maximum": MAX_SEED,
+                "description": option.description,
+            }
+        ),
+    }
+
+
+def act_schemas(
+    loaded: ServedEnsemble,
+    settings: ServerSettings,
+    options: Sequence[ActOption] = ACT_OPTIONS,
+) -> dict[str, Schema]:
     """The body of ``POST /act`` for ``loaded`` within the server's limits (``settings``).
 
     Named schemas for ``components.schemas``: ``ActRequest``, ``Observation`` (one) and
-    ``ObservationBatch``.
+    ``ObservationBatch``. The options are the contract's (``options``, by default
+    ``seerl.act_contract.ACT_OPTIONS``), each described by its kind.
     """
     max_batch = settings.max_batch
     one, batch = _ref("Observation"), _ref("ObservationBatch")
-    members = list(loaded.member_indices)
-    strategies = list(loaded.strategies)
     # `params` follows the strategy in force: the one named, else the server's default.
     by_strategy: list[Schema] = [
         {
             "properties": {"strategy": {"const": name}, "params": params_schema(name)},
             "required": ["strategy"],
         }
-        for name in strategies
+        for name in loaded.strategies
     ]
     by_strategy.append(
         {
             "properties": {"strategy": _NULL, "params": params_schema(loaded.default_strategy)},
         }
     )
+    by_kind = _option_schemas(loaded)
     request = {
         "title": "ActRequest",
         "description": "Exactly one of `observation` (one) or `observations` (a batch). In "
@@ -129,35 +180,7 @@ def act_schemas(loaded: ServedEnsemble, settings: ServerSettings) -> dict[str, S
         "properties": {
             "observation": _nullable(one),
             "observations": _nullable(batch),
-            "strategy": _nullable(
-                {
-                    "type": "string",
-                    "enum": strategies,
-                    "description": f"valid for this {loaded.kind} action space; null or "
-                    f"absent: {loaded.default_strategy!r}",
-                }
-            ),
-            "params": {
-                "anyOf": [{"type": "object"}, _NULL],
-                "description": "parameters of the strategy in force: "
-                + "; ".join(
-                    f"{name}: {dict(STRATEGIES[name].params) or '{}'}" for name in strategies
-                ),
-            },
-            "members": _nullable(
-                {
-                    "type": "array",
-                    "items": {"type": "integer", "enum": members},
-                    "minItems": 1,
-                    "maxItems": len(members),
-                    "uniqueItems": True,
-                    "description": "a subset of the loaded members (snapshot indices); null or "
-                    "absent: all of them",
-                }
-            ),
-            "deterministic": {"type": "boolean", "default": True},
-            "seed": _nullable({"type": "integer", "minimum": 0, "maximum": MAX_SEED}),
-            "return_members": {"type": "boolean", "default": False},
+            **{option.name: by_kind[option.kind](option) for option in options},
         },
         "allOf": [
             {
@@ -190,9 +213,66 @@ def act_schemas(loaded: ServedEnsemble, settings: ServerSettings) -> dict[str, S
     }
 
 
+_ACT_ERRORS = {
+    400: "malformed JSON/msgpack body",
+    401: "missing or wrong API key (when one is configured)",
+    413: "body larger than the server's limit",
+    415: "unsupported Content-Type",
+    422: "the request does not fit the bundle (shape, dtype, strategy, members, params)",
+    503: "not ready, or too many requests in flight (see Retry-After)",
+}
+
+
+def act_operation() -> tuple[Schema, dict[str, Schema]]:
+    """The ``POST /act`` operation (answered by ``server.routes.act.ActFastPath``, not a FastAPI
+    route) and the component schemas it names: the generic request body of the contract
+    (``server.schemas.ActRequest``), the answer and the error body."""
+    components = {
+        name: model.model_json_schema(ref_template="#/components/schemas/{model}")
+        for name, model in (
+            ("ActRequest", ActRequest),
+            ("ActResponse", ActResponse),
+            ("ErrorResponse", ErrorResponse),
+        )
+    }
+    body = {"schema": _ref("ActRequest")}
+    answer = {"schema": _ref("ActResponse")}
+    responses: Schema = {"200": {"description": "the ensemble's answer", "content": {JSON: answer}}}
+    for code, text in _ACT_ERRORS.items():
+        responses[str(code)] = {
+            "description": text,
+            "content": {JSON: {"schema": _ref("ErrorResponse")}},
+        }
+    operation = {
+        "tags": ["act"],
+        "summary": "Ensemble action for one observation or a batch",
+        "description": "Send `observation` (one) or `observations` (a batch); choose the "
+        "strategy, params, members, sampling and seed per request. The answer names the bundle "
+        "that produced it.",
+        "operationId": "act_act_post",
+        "requestBody": {
+            "required": True,
+            "description": "JSON, or application/msgpack with the same keys (arrays as "
+            "{__ndarray__: true, dtype, shape, data: bin}); the answer uses the same type.",
+            "content": {JSON: body, MSGPACK: copy.deepcopy(body)},
+        },
+        "responses": responses,
+    }
+    return operation, components
+
+
+def with_act(base: Schema) -> Schema:
+    """``base`` (FastAPI's document of the routes) with the ``POST /act`` operation."""
+    document = copy.deepcopy(base)
+    operation, components = act_operation()
+    document.setdefault("components", {}).setdefault("schemas", {}).update(components)
+    document["paths"]["/act"] = {"post": operation}
+    return document
+
+
 def bundle_openapi(base: Schema, loaded: ServedEnsemble, settings: ServerSettings) -> Schema:
     """``base`` (FastAPI's document) with ``POST /act`` described for ``loaded``."""
-    document = copy.deepcopy(base)
+    document = with_act(base)
     document["components"].setdefault("schemas", {}).update(act_schemas(loaded, settings))
     operation = document["paths"]["/act"]["post"]
     body = {"schema": _ref("ActRequest")}
@@ -241,7 +321,7 @@ def install_openapi(app: FastAPI) -> None:
         state: ServerState = app.state.seerl
         loaded = state.runtime.current
         if loaded is None:
-            return generic()
+            return with_act(generic())
         if cached is None or cached[0] is not loaded:
             cached = (loaded, bundle_openapi(generic(), loaded, state.settings))
         return cached[1]

@@ -2,10 +2,20 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Annotated, Any
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictBool, StrictInt
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StrictInt,
+    create_model,
+)
+
+from seerl.act_contract import ACT_OPTIONS, MAX_SEED, ActOption
 
 
 def error_message(
@@ -27,9 +37,6 @@ def error_message(
     return "; ".join(parts) or "invalid request"
 
 
-MAX_SEED = 2**64 - 1
-
-
 def _whole_number(value: Any) -> Any:
     # JSON has one number type: 5.0 is the integer 5 (JSON Schema's "integer" says so too), so a
     # client's serializer may write either; true/false and strings stay refused (StrictInt).
@@ -42,42 +49,45 @@ WholeInt = Annotated[StrictInt, BeforeValidator(_whole_number)]
 _ARRAY_DOC = (
     "nested lists (JSON) or, in msgpack, a map {__ndarray__: true, dtype, shape, data: bin}"
 )
+# How each kind of act option is validated (``seerl.act_contract``): its type and constraints.
+_KIND_FIELDS: dict[str, tuple[Any, dict[str, Any]]] = {
+    "strategy": (str | None, {}),
+    "params": (dict[str, Any] | None, {}),
+    "members": (list[WholeInt] | None, {}),
+    "flag": (StrictBool, {}),
+    "seed": (WholeInt | None, {"ge": 0, "le": MAX_SEED}),
+}
 
 
-class ActRequest(BaseModel):
-    """Body of POST /act and of each WS /act/ws message: exactly one of observation/observations."""
+def act_request_model(options: Sequence[ActOption] = ACT_OPTIONS) -> type[BaseModel]:
+    """The pydantic model of an /act body: exactly one of observation/observations, and the
+    contract's options (``seerl.act_contract``) with their defaults and descriptions."""
+    fields: dict[str, Any] = {
+        "observation": (
+            Any,
+            Field(default=None, description=f"one observation of the observation space: "
+                  f"{_ARRAY_DOC}"),
+        ),
+        "observations": (
+            Any, Field(default=None, description=f"a batch, leading axis N >= 1: {_ARRAY_DOC}")
+        ),
+    }  # fmt: skip
+    for option in options:
+        annotation, constraints = _KIND_FIELDS[option.kind]
+        fields[option.name] = (
+            annotation,
+            Field(default=option.default, description=option.description, **constraints),
+        )
+    return create_model(
+        "ActRequest",
+        __config__=ConfigDict(extra="forbid", arbitrary_types_allowed=True),
+        __doc__="Body of POST /act and of each WS /act/ws message: exactly one of "
+        "observation/observations.",
+        **fields,
+    )
 
-    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
 
-    observation: Any = Field(
-        default=None, description=f"one observation of the observation space: {_ARRAY_DOC}"
-    )
-    observations: Any = Field(
-        default=None, description=f"a batch, leading axis N >= 1: {_ARRAY_DOC}"
-    )
-    strategy: str | None = Field(
-        default=None, description="ensemble strategy (GET /info lists those valid here)"
-    )
-    params: dict[str, Any] | None = Field(
-        default=None, description="strategy parameters, e.g. {'bins': 5} or {'h': 1e-4}"
-    )
-    members: list[WholeInt] | None = Field(
-        default=None, description="subset of the loaded members (their snapshot indices)"
-    )
-    deterministic: StrictBool = Field(
-        default=True,
-        description="true: each member's deterministic action; false: sample each member's "
-        "action from its distribution with the request seed",
-    )
-    seed: WholeInt | None = Field(
-        default=None,
-        ge=0,
-        le=MAX_SEED,
-        description="seeds sampling and vote tie breaks; deterministic requests default to 0",
-    )
-    return_members: StrictBool = Field(
-        default=False, description="also return each member's action (member_actions)"
-    )
+ActRequest = act_request_model()
 
 
 class ActResponse(BaseModel):

@@ -17,7 +17,8 @@ from pathlib import Path
 import tomllib
 
 from seerl.cli import CommandError, HelpFormatter
-from trainer.config import BASELINES, coerce_value
+from trainer.baselines import BASELINES, get_baseline, trained
+from trainer.config import SEERL, coerce_value
 from trainer.indicator import check_epsilon
 from trainer.learners import ALGOS
 from trainer.presets import Layer, set_nested
@@ -139,18 +140,9 @@ def build_parser(command: str = "train") -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--baseline",
-        choices=BASELINES,
-        default="none",
-        help=(
-            "none = SEERL; independent = B1: M learners of c = ceil(T/M) steps each at the "
-            "constant rate alpha_0, member seeds drawn from SeedSequence(--seed); mixed = B2: several learners "
-            "(--algos a2c:2,acer:2,acktr:1), c steps each, in one bundle; "
-            "random-perturbation = B3: one learner at the constant rate alpha_0, its parameters "
-            "+ Gaussian noise (std = perturb_scale x each tensor's std, --set perturb_scale=0.1) "
-            "at the start of every c-step interval but the first, a snapshot at each interval's "
-            "end; cyclic-gradient-noise = ablation: SEERL's cyclic rate with random gradients for "
-            "the first perturb_updates updates of each cycle"
-        ),
+        choices=trained(),
+        default=SEERL,
+        help="; ".join(f"{name} = {BASELINES[name].summary}" for name in trained()),
     )
     add_selection_arguments(
         parser,
@@ -321,7 +313,7 @@ def run(command: str, args: argparse.Namespace) -> int:
         config.progress_bar = not args.no_progress
         members = config.members
     else:
-        mixed = args.baseline == "mixed" or args.algos is not None
+        mixed = get_baseline(args.baseline).several_learners or args.algos is not None
         missing = [
             f
             for f, v in (

@@ -12,17 +12,13 @@ from seerl import __version__
 from seerl.atomic import write_json_atomic
 from seerl.rundir import CONFIG_FILE
 
-# none: SEERL itself. independent: B1, M learners of T/M steps from SeedSequence-derived seeds.
-# mixed: B2, several learners (--algos) of T/M steps each, one bundle (trainer/mixed.py).
-# random-perturbation: B3, constant rate, parameters perturbed with Gaussian noise every c steps.
-# cyclic-gradient-noise: ablation, SEERL's cyclic rate with random gradients at each cycle start.
-# (trainer/train.py and trainer/perturbation.py describe each.)
-BASELINES = ("none", "independent", "mixed", "random-perturbation", "cyclic-gradient-noise")
-# The ones that train at Eq. 1's cyclic rate (their default alpha0 follows trainer.presets' rule)
-CYCLIC_BASELINES = ("none", "cyclic-gradient-noise")
-# The baseline of a run directory `seerl import` writes (trainer/importer.py): one snapshot per SB3
-# model trained elsewhere, nothing trained here; not a choice of `seerl train`.
-IMPORTED = "imported"
+# The names config.json's "baseline" takes; what each one is and does: trainer.baselines.
+SEERL = "none"
+INDEPENDENT = "independent"  # B1 (and a grid's plain learner)
+MIXED = "mixed"  # B2
+RANDOM_PERTURBATION = "random-perturbation"  # B3
+CYCLIC_GRADIENT_NOISE = "cyclic-gradient-noise"  # the ablation of B3's idea on SEERL's rate
+IMPORTED = "imported"  # seerl import's run directory: nothing trained here
 
 
 @dataclass
@@ -38,7 +34,7 @@ class TrainConfig:
     members: int = 3  # m, members the selection keeps
     seed: int = 0  # seeds learner, envs, reservoir; B1 derives member seeds (trainer.seeds)
     n_envs: int | None = None  # parallel envs (DummyVecEnv); None: the preset's
-    baseline: str = "none"  # one of BASELINES above ("none": SEERL itself), or IMPORTED
+    baseline: str = SEERL  # a name of trainer.baselines.BASELINES ("none": SEERL itself)
     selector: str = "eval-return"  # selection run at the end (trainer.selection)
     # greedy episodes per snapshot (its measured return), per candidate of the decision, and
     # of the decision's confirmation; None: the env family's (trainer.evaluation), 0: none

@@ -45,6 +45,13 @@ from typing import Any
 import tomllib
 
 from seerl.atomic import write_json_atomic
+from trainer.config import (
+    CYCLIC_GRADIENT_NOISE,
+    INDEPENDENT,
+    MIXED,
+    RANDOM_PERTURBATION,
+    SEERL,
+)
 
 DONE = "done.json"  # the marker of a finished run: its result, written last and atomically
 SUMMARY = "summary"  # summary.json + summary.md in --out
@@ -54,27 +61,37 @@ SUMMARY = "summary"  # summary.json + summary.md in --out
 class Method:
     """How one grid method maps onto ``seerl train``."""
 
-    baseline: str  # trainer.config.BASELINES
+    baseline: str  # a name of trainer.baselines.BASELINES
     single: bool  # one run of T steps, one member: the learner alone, its final policy
     help: str
 
+    @property
+    def several_learners(self) -> bool:
+        """Its baseline trains several learners from ``[train] algos`` (B2): one cell per env
+        and seed, M and the rates from the mix."""
+        from trainer.baselines import get_baseline
+
+        return get_baseline(self.baseline).several_learners
+
 
 METHODS: dict[str, Method] = {
-    "seerl": Method("none", False, "cyclic cosine LR (Eq. 1), M snapshots, selection of m"),
+    "seerl": Method(SEERL, False, "cyclic cosine LR (Eq. 1), M snapshots, selection of m"),
     "plain": Method(
-        "independent", True, "the base learner alone for T steps at its usual rate schedule"
+        INDEPENDENT, True, "the base learner alone for T steps at its usual rate schedule"
     ),
-    "b1": Method("independent", False, "B1: M independent learners of T/M steps, selection of m"),
+    "b1": Method(INDEPENDENT, False, "B1: M independent learners of T/M steps, selection of m"),
     "b2": Method(
-        "mixed", False, "B2: independent runs of several learners ([train] algos), selection of m"
+        MIXED, False, "B2: independent runs of several learners ([train] algos), selection of m"
     ),
     "b3": Method(
-        "random-perturbation",
+        RANDOM_PERTURBATION,
         False,
         "B3: constant LR, parameters + Gaussian noise every c steps, snapshot per interval",
     ),
     "b3-cyclic": Method(
-        "cyclic-gradient-noise", False, "ablation: cyclic LR with random gradients each cycle start"
+        CYCLIC_GRADIENT_NOISE,
+        False,
+        "ablation: cyclic LR with random gradients each cycle start",
     ),
 }
 
@@ -121,7 +138,7 @@ class RunSpec:
         """Keyword arguments of :func:`trainer.train.resolve_config` (besides env, algo, T)."""
         method = METHODS[self.method]
         single = method.single
-        if method.baseline == "mixed":  # B2: M and the rates come from the mix
+        if method.several_learners:  # B2: M and the rates come from the mix
             return {
                 "cycles": None,
                 "members": self.members,
@@ -189,7 +206,8 @@ def load_grid(path: str | os.PathLike) -> Grid:
         raise ValueError(f"grid: unknown keys {unknown}; known: {sorted(GRID_KEYS)}")
     seeds, methods = _list(table, "seeds", int), _list(table, "methods", str)
     envs = _list(table, "envs", str)
-    only_b2 = set(methods) == {"b2"}
+    several = [m for m in methods if m in METHODS and METHODS[m].several_learners]
+    only_b2 = bool(several) and len(set(methods)) == len(set(several))
     algos = [] if only_b2 and "algos" not in table else _list(table, "algos", str)
     for algo in algos:
         if algo not in ALGOS:
@@ -207,7 +225,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
     if "timesteps" not in train:
         raise ValueError("grid: [train] needs timesteps")
     mix: list[str] = []
-    if "b2" in methods:
+    if several:
         if "algos" not in train:
             raise ValueError(
                 'grid: method b2 needs its mix in [train], e.g. algos = "a2c:2,acer:2,acktr:1"'
@@ -229,7 +247,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
     for env in envs:
         for algo in algos:
             for method in methods:
-                if method == "b2":
+                if METHODS[method].several_learners:
                     continue
                 for seed in seeds:
                     runs.append(
@@ -243,13 +261,13 @@ def load_grid(path: str | os.PathLike) -> Grid:
                             **eval_args,
                         )
                     )
-        if "b2" in methods:
+        for method in dict.fromkeys(several):
             for seed in seeds:
                 runs.append(
                     RunSpec(
                         env_id=env,
                         algo=MIXED_ALGO,
-                        method="b2",
+                        method=method,
                         seed=seed,
                         settings=mixed_settings,
                         **train,

@@ -14,10 +14,10 @@ from torch import Tensor
 
 from seerl.bundle_write import write_bundle
 from seerl.default_answer import fallback_strategy
-from seerl.lr_schedule import BASELINE_SCHEDULES, LrSchedule
+from seerl.lr_schedule import LrSchedule
 from seerl.rundir import measured_return
 from seerl.spaces import space_to_json
-from trainer.config import IMPORTED
+from trainer.baselines import algorithm_manifest, get_baseline
 from trainer.learner import action_space_kind
 from trainer.learners import export_policy
 from trainer.run import list_snapshots, load_config, load_snapshot_model, snapshot_algo
@@ -28,17 +28,14 @@ SUMMARY_PER_MEMBER = ("match_rate", "error_rate")  # lists the manifest's select
 def run_schedule(config) -> LrSchedule | None:
     """The learning-rate schedule a run trained with, as the bundle's ``schedule`` records it.
 
-    None for a mixed run (B2): each learner trained at its own preset's rate.
+    None where its baseline's record names none (B2: each learner trained at its own preset's
+    rate; an import, trained elsewhere).
     """
-    if config.baseline == "mixed" or config.alpha0 is None:
+    kind = get_baseline(config.baseline).schedule
+    if kind is None or config.alpha0 is None:
         return None
-    kind = BASELINE_SCHEDULES.get(config.baseline)
-    if kind == "constant" and config.baseline == "independent" and config.lr_schedule == "linear":
+    if get_baseline(config.baseline).follows_preset_schedule and config.lr_schedule == "linear":
         kind = "linear"  # plain and B1 follow the preset's own schedule (trainer.members)
-    if kind is None:
-        raise ValueError(
-            f"no schedule known for baseline {config.baseline!r}; known: {sorted(BASELINE_SCHEDULES)}"
-        )
     return LrSchedule(
         type=kind, alpha0=float(config.alpha0), timesteps=config.timesteps, cycles=config.cycles
     )
@@ -47,31 +44,6 @@ def run_schedule(config) -> LrSchedule | None:
 def default_strategy_for(action_space) -> str:
     kind = "discrete" if action_space_kind(action_space) == "discrete" else "continuous"
     return fallback_strategy(kind)
-
-
-def _algorithm_manifest(config) -> dict:
-    """The manifest's ``algorithm``: the learner and its settings (a mixed run: the mix; an
-    imported one: the mix and the rollout)."""
-    if config.baseline == "mixed":
-        from trainer.mixed import algorithm_manifest
-
-        return algorithm_manifest(config)
-    if config.baseline == IMPORTED:
-        from trainer.import_run import algorithm_manifest
-
-        return algorithm_manifest(config)
-    return {
-        "name": config.algo,
-        "policy": config.policy,
-        "hyperparameters": config.hyperparameters,
-        "alpha0": config.alpha0,
-        "timesteps": config.timesteps,
-        "cycles": config.cycles,
-        "baseline": config.baseline,
-        "seed": config.seed,
-        "n_envs": config.n_envs,
-        "seerl_version": config.seerl_version,
-    }
 
 
 @dataclass
@@ -170,7 +142,7 @@ def build_run_bundle(
         raise ValueError(f"members must be 'all' or 'selected', got {members!r}")
     exported = records if members == "all" else [r for r in records if r["index"] in chosen]
 
-    own_specs = config.baseline in ("mixed", IMPORTED)  # members of several architectures
+    own_specs = get_baseline(config.baseline).several_learners  # several architectures
     specs: dict[int, dict] = {}
     algos: dict[int, str] = {}
     tensors: dict[int, dict[str, Tensor]] = {}
@@ -242,7 +214,7 @@ def build_run_bundle(
         "env": config.env,
         "observation_space": space_to_json(obs_space),
         "action_space": space_to_json(action_space),
-        "algorithm": _algorithm_manifest(config),
+        "algorithm": algorithm_manifest(config),
         "schedule": None if schedule is None else schedule.to_json(),
         "policy": shared_spec,
         "members": member_records,

@@ -158,19 +158,3 @@ def write_import_run(
             save_replay=False,
         )
     return run_dir
-
-
-def algorithm_manifest(config: TrainConfig) -> dict:
-    """The bundle's top-level ``algorithm`` of an imported run (members carry ``source``)."""
-    settings = config.resolved_settings
-    return {
-        "name": config.algo,
-        "baseline": IMPORTED,
-        "algos": config.algos,
-        "timesteps": config.timesteps,
-        "cycles": config.cycles,
-        "seed": config.seed,
-        "rollout_steps": settings.get("rollout_steps", {}).get("value"),
-        "rollout_switch": settings.get("rollout_switch", {}).get("value"),
-        "seerl_version": config.seerl_version,
-    }

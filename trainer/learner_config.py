@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from seerl.envspec import make_env
-from trainer.config import BASELINES, CYCLIC_BASELINES, TrainConfig
+from trainer.config import SEERL, TrainConfig
 from trainer.cycle_checks import check_cycle_fits
 from trainer.envs import default_env_spec, env_family
 from trainer.learners import check_algo_fits, get_algo
@@ -29,7 +29,8 @@ def resolve_learner_config(
     members: int | None = None,
     seed: int = 0,
     n_envs: int | None = None,
-    baseline: str = "none",
+    baseline: str = SEERL,
+    cyclic_rate: bool = True,
     selector: str = "eval-return",
     settings: dict | None = None,
     layers: Sequence[Layer] = (),
@@ -38,7 +39,8 @@ def resolve_learner_config(
     episodes: dict[str, Any] | None = None,
 ) -> TrainConfig:
     """The config of one learner's run; the arguments as :func:`trainer.train.resolve_config`'s
-    (``episodes``: its eval/decide/confirm episode counts, already checked)."""
+    (``episodes``: its eval/decide/confirm episode counts, already checked; ``baseline`` a name
+    already checked, whose record's ``cyclic_rate`` is given)."""
     episodes = dict(episodes or {})
     cycles = 5 if cycles is None else cycles
     members = min(3, cycles) if members is None else members
@@ -49,8 +51,6 @@ def resolve_learner_config(
         raise ValueError(f"--cycles must be in [1, timesteps={timesteps}], got {cycles}")
     if members < 1 or members > cycles:
         raise ValueError(f"--members must be in [1, cycles={cycles}], got {members}")
-    if baseline not in BASELINES:
-        raise ValueError(f"unknown baseline {baseline!r}; choose from {list(BASELINES)}")
     check_run_seed(seed)
     if tensorboard:
         try:
@@ -64,9 +64,9 @@ def resolve_learner_config(
         ("--n-envs", {"n_envs": n_envs}),
     ]
     explicit = [layer for layer in explicit if None not in layer[1].values()]
-    cyclic = baseline in CYCLIC_BASELINES  # Eq. 1's rate: alpha0 by the rule of trainer.presets
+    # Eq. 1's rate (the baseline's record says): alpha0 by the rule of trainer.presets
     resolved = resolve_settings(
-        env_id, spec.name, family, [*given, *layers, *explicit], cyclic=cyclic
+        env_id, spec.name, family, [*given, *layers, *explicit], cyclic=cyclic_rate
     )
     fields, hyper = split_settings(resolved.values)
     frame_stack = fields.pop("frame_stack", None)

@@ -32,7 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from seerl.envspec import make_env
-from trainer.config import TrainConfig
+from trainer.config import INDEPENDENT, MIXED, TrainConfig
 from trainer.envs import default_env_spec, env_family
 from trainer.learner_config import resolve_learner_config
 from trainer.learners import ALGOS, check_algo_fits, get_algo
@@ -127,7 +127,6 @@ def resolve_mixed_config(
     timesteps: int,
     *,
     algo: str | None = None,
-    baseline: str = "mixed",
     cycles: int | None = None,
     alpha0: float | None = None,
     members: int | None = None,
@@ -143,10 +142,6 @@ def resolve_mixed_config(
     Each member's own config (its preset, budget and seed) is resolved with
     :func:`trainer.learner_config.resolve_learner_config` and kept in ``member_configs``.
     """
-    if baseline != "mixed":
-        raise ValueError(
-            f"--algos only applies with --baseline mixed (B2); got --baseline {baseline}"
-        )
     if algos is None:
         raise ValueError(f"--baseline mixed needs --algos, e.g. --algos {ALGOS_EXAMPLE}")
     if algo not in (None, "mixed"):
@@ -199,7 +194,8 @@ def resolve_mixed_config(
                     members=1,
                     seed=seeds[k],
                     n_envs=n_envs,
-                    baseline="independent",
+                    baseline=INDEPENDENT,
+                    cyclic_rate=False,
                     selector="last-m",
                     settings=merge(shared, own.get(name, {})),
                     tensorboard=tensorboard,
@@ -219,7 +215,7 @@ def resolve_mixed_config(
         members=members,
         seed=int(seed),
         n_envs=n_envs,
-        baseline="mixed",
+        baseline=MIXED,
         selector=selector,
         env=first.env,
         family=first.family,

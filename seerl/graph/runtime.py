@@ -18,11 +18,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from seerl.act_contract import ActOptions, act_options
 from seerl.combine import MemberOutputs
 from seerl.ensemble import StackedEnsemble
 from seerl.graph.export import GRAPH_FORMAT, META_PREFIX, export_member_graph
 from seerl.graph.modules import OBSERVATION
-from seerl.served import ActBatchResult, ActOptions, ActResult, ServedEnsemble, act_options
+from seerl.served import ActBatchResult, ActResult, ServedEnsemble
 from seerl.spaces import check_observations, space_from_json
 from seerl.strategies import STRATEGIES
 from seerl.strategies.checks import resolve_params

@@ -2,10 +2,10 @@
 
 POST /act is answered by :class:`ActFastPath`, a plain ASGI layer ahead of FastAPI's router:
 routing, the Request object and the exception-handler machinery cost more than the ensemble's
-forward does for small MLPs (benchmarks/serve_bench.py). The FastAPI route below stays for
-the OpenAPI schema and docs, and answers /act only if the app is used without the fast path.
-Both call :func:`handle_act`, so they answer byte for byte the same; so does the WebSocket, once
-per message, with the same limits (its errors are messages in the frame's codec).
+forward does for small MLPs (benchmarks/serve_bench.py). It is the one HTTP path; its OpenAPI
+operation is generated (``server.openapi.act_operation``). The WebSocket calls the same
+:func:`handle_act` once per message, with the same limits (its errors are messages in the
+frame's codec).
 """
 
 from __future__ import annotations
@@ -15,39 +15,17 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from fastapi import APIRouter, Request, Response, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from server.codecs import JSON, MSGPACK, CodecError, decode, encode, error_body, media_type
 from server.frame_stack import Declared, SessionFrames
 from server.inference import ApiError, answer, parse_act
 from server.limits import ActLimits, ASGIApp, Receive, Scope, Send, send_response
 from server.metrics import strategy_label
-from server.schemas import ActRequest, ActResponse, ErrorResponse
-from server.state import API_KEY_HEADER, ServerState, check_api_key, current_bundle
+from server.state import ServerState, check_api_key, current_bundle
 
 log = logging.getLogger("seerl.server")
 router = APIRouter(tags=["act"])
-
-_BODY_SCHEMA = ActRequest.model_json_schema(ref_template="#/components/schemas/{model}")
-_ERRORS: dict[int | str, dict[str, Any]] = {
-    code: {"model": ErrorResponse, "description": text}
-    for code, text in {
-        400: "malformed JSON/msgpack body",
-        401: "missing or wrong API key (when one is configured)",
-        413: "body larger than the server's limit",
-        415: "unsupported Content-Type",
-        422: "the request does not fit the bundle (shape, dtype, strategy, members, params)",
-        503: "not ready, or too many requests in flight (see Retry-After)",
-    }.items()
-}
-_OPENAPI_BODY = {
-    "requestBody": {
-        "required": True,
-        "description": "JSON, or application/msgpack with the same keys (arrays as "
-        "{__ndarray__: true, dtype, shape, data: bin}); the answer uses the same type.",
-        "content": {JSON: {"schema": _BODY_SCHEMA}, MSGPACK: {"schema": _BODY_SCHEMA}},
-    }
-}
 
 
 async def run_act(state: ServerState, payload: dict[str, Any], transport: str) -> dict[str, Any]:
@@ -87,25 +65,6 @@ async def run_act(state: ServerState, payload: dict[str, Any], transport: str) -
         )
 
 
-@router.post(
-    "/act",
-    response_model=ActResponse,
-    response_model_exclude_none=True,
-    responses=_ERRORS,
-    openapi_extra=_OPENAPI_BODY,
-    summary="Ensemble action for one observation or a batch",
-)
-async def act(request: Request) -> Response:
-    """Send `observation` (one) or `observations` (a batch); choose the strategy, params, members,
-    sampling and seed per request. The answer names the bundle that produced it."""
-    state: ServerState = request.app.state.seerl
-    status, body, content_type, headers = await handle_act(
-        state, request.headers.get(API_KEY_HEADER), request.headers.get("content-type"),
-        await request.body(),
-    )  # fmt: skip
-    return Response(body, status_code=status, media_type=content_type, headers=headers)
-
-
 async def handle_act(
     state: ServerState,
     api_key: str | None,
@@ -117,7 +76,7 @@ async def handle_act(
 ) -> tuple[int, bytes, str, dict[str, str] | None]:
     """The one /act path: (status, body, content type, extra headers); never raises.
 
-    Every entry point calls it: the fast path and the FastAPI route with ``transport="http"``,
+    Every entry point calls it: the fast path with ``transport="http"``,
     the WebSocket once per message with ``transport="ws"`` and its ``limits``. HTTP requests met
     the body-size and concurrency limits in the middleware, before their body was read; a message
     meets the same checks (:class:`server.limits.ActLimits`) here. The batch-size and value limits
@@ -183,8 +142,12 @@ class ActFastPath:
         self.state = state
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or scope["path"] != "/act" or scope["method"] != "POST":
+        if scope["type"] != "http" or scope["path"] != "/act":
             await self.app(scope, receive, send)
+            return
+        if scope["method"] != "POST":
+            detail = f"method {scope['method']} not allowed on /act; send POST"
+            await send_response(send, 405, error_body(405, detail), JSON, {"allow": "POST"})
             return
         api_key = content_type = None
         for name, value in scope["headers"]:  # ASGI header names are lower-case bytes

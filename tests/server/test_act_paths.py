@@ -1,7 +1,7 @@
-"""POST /act's fast path, its FastAPI route and WS /act/ws give one answer (one /act path).
+"""POST /act and WS /act/ws give one answer (one /act path).
 
-Good and bad requests, each limit included: the body size, the batch size and the API key. The
-two HTTP entry points agree byte for byte; a WebSocket message gets the same status and payload
+Good and bad requests, each limit included: the body size, the batch size and the API key. Each
+HTTP request gets the status it should; a WebSocket message gets the same status and payload
 (errors as its {detail, status} message in the frame's codec), with the transport's own wording
 for the body limit and, for a wrong API key, the handshake refused (close code 1008).
 """
@@ -27,10 +27,8 @@ LIMITS = {"max_body_bytes": 2048, "max_batch": 4, "api_key": KEY}
 
 
 @contextlib.contextmanager
-def _client(bundle, *, fast: bool) -> Iterator[TestClient]:
+def _client(bundle) -> Iterator[TestClient]:
     app = create_app(ServerSettings(bundle=str(bundle), **LIMITS))
-    if not fast:  # the app as FastAPI alone would answer: its documented route
-        app.user_middleware = [m for m in app.user_middleware if m.cls.__name__ != "ActFastPath"]
     with TestClient(app, raise_server_exceptions=False) as client:
         yield client
 
@@ -65,32 +63,30 @@ def _http(client: TestClient, body: bytes, codec: str, key: str = KEY) -> tuple[
 
 @pytest.fixture(scope="module")
 def answers(bundles):
-    """(fast path, FastAPI route, WebSocket) answers per request name."""
+    """(HTTP, WebSocket) answers per request name."""
     bundle = bundles["squashed_gaussian"]
     cases = _requests()
     out: dict[str, dict[str, object]] = {name: {} for name, _, _ in cases}
     out["bad key"] = {}
-    for fast in (True, False):
-        with _client(bundle, fast=fast) as client:
+    with _client(bundle) as client:
+        for name, body, codec in cases:
+            out[name]["http"] = _http(client, body, codec)
+        out["bad key"]["http"] = _http(client, b"{}", JSON, "wrong")
+        with client.websocket_connect("/act/ws", headers={"x-api-key": KEY}) as ws:
             for name, body, codec in cases:
-                out[name]["fast" if fast else "route"] = _http(client, body, codec)
-            out["bad key"]["fast" if fast else "route"] = _http(client, b"{}", JSON, "wrong")
-            if fast:
-                with client.websocket_connect("/act/ws", headers={"x-api-key": KEY}) as ws:
-                    for name, body, codec in cases:
-                        if codec == MSGPACK:
-                            ws.send_bytes(body)
-                            out[name]["ws"] = ws.receive_bytes()
-                        else:
-                            ws.send_text(body.decode())
-                            out[name]["ws"] = ws.receive_text().encode()
-                wrong = {"x-api-key": "wrong"}
-                with (
-                    pytest.raises(WebSocketDisconnect) as refused,
-                    client.websocket_connect("/act/ws", headers=wrong) as ws,
-                ):
-                    ws.receive_text()
-                out["bad key"]["ws"] = refused.value.code
+                if codec == MSGPACK:
+                    ws.send_bytes(body)
+                    out[name]["ws"] = ws.receive_bytes()
+                else:
+                    ws.send_text(body.decode())
+                    out[name]["ws"] = ws.receive_text().encode()
+        wrong = {"x-api-key": "wrong"}
+        with (
+            pytest.raises(WebSocketDisconnect) as refused,
+            client.websocket_connect("/act/ws", headers=wrong) as ws,
+        ):
+            ws.receive_text()
+        out["bad key"]["ws"] = refused.value.code
     return out
 
 
@@ -112,14 +108,16 @@ EXPECTED_STATUS = {
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED_STATUS))
-def test_the_fast_path_and_the_route_answer_byte_for_byte_alike(answers, name):
-    assert answers[name]["fast"][0] == EXPECTED_STATUS[name]
-    assert answers[name]["fast"] == answers[name]["route"]
+def test_each_request_gets_its_status_and_a_json_error_body(answers, name):
+    status, body = answers[name]["http"]
+    assert status == EXPECTED_STATUS[name]
+    if status != 200:
+        assert json.loads(body)["status"] == status
 
 
 @pytest.mark.parametrize("name", sorted(set(EXPECTED_STATUS) - {"bad key"}))
 def test_a_websocket_message_gets_the_same_answer(answers, name):
-    status, http_body = answers[name]["fast"]
+    status, http_body = answers[name]["http"]
     ws_body = answers[name]["ws"]
     if status == 200:  # the same payload, encoded by the same codec
         assert ws_body == http_body
@@ -137,16 +135,15 @@ def test_a_websocket_message_gets_the_same_answer(answers, name):
 
 
 def test_a_wrong_api_key_is_refused_on_every_entry_point(answers):
-    assert answers["bad key"]["fast"][0] == answers["bad key"]["route"][0] == 401
-    assert b"X-API-Key" in answers["bad key"]["fast"][1]
+    assert answers["bad key"]["http"][0] == 401
+    assert b"X-API-Key" in answers["bad key"]["http"][1]
     assert answers["bad key"]["ws"] == 1008  # the WebSocket refuses at the handshake
 
 
-@pytest.mark.parametrize("fast", [True, False])
-def test_the_concurrency_limit_holds_on_every_entry_point(bundles, fast):
+def test_the_concurrency_limit_holds_on_every_entry_point(bundles):
     """With max_concurrency pieces of /act work in flight, HTTP and WebSocket both answer 503."""
     body = json.dumps({"observation": observations("squashed_gaussian", 1)[0].tolist()})
-    with _client(bundles["squashed_gaussian"], fast=fast) as client:
+    with _client(bundles["squashed_gaussian"]) as client:
         in_flight = client.app.state.seerl.in_flight
         limit = client.app.state.seerl.settings.max_concurrency
         with client.websocket_connect("/act/ws", headers={"x-api-key": KEY}) as ws:

@@ -88,40 +88,6 @@ def test_a_client_gone_before_its_body_gets_nothing_and_breaks_nothing(bundles):
     assert _asgi(app, "POST", "/act", [{"type": "http.disconnect"}]) == []
 
 
-def test_the_fast_path_and_the_fastapi_route_answer_byte_for_byte_alike(bundles):
-    """The app without the fast path (its FastAPI route) gives the same bytes, errors included."""
-    bundle = bundles["squashed_gaussian"]
-    obs = observations("squashed_gaussian", 2)
-    requests = [
-        ({"observations": obs.tolist(), "strategy": "density", "seed": 1}, "application/json"),
-        ({"observation": obs[0].tolist(), "return_members": True}, "application/json"),
-        ({"observation": obs[0].tolist(), "strategy": "majority_vote"}, "application/json"),
-        ({"observation": "nope"}, "application/json"),
-        ({"observation": obs[0].tolist()}, "text/plain"),
-    ]
-    answers = {}
-    for fast in (True, False):
-        app = create_app(ServerSettings(bundle=str(bundle)))
-        if not fast:
-            app.user_middleware = [
-                m for m in app.user_middleware if m.cls.__name__ != "ActFastPath"
-            ]
-        got = []
-        for payload, ctype in requests:
-            body = json.dumps(payload).encode()
-            sent = _asgi(
-                app,
-                "POST",
-                "/act",
-                [{"type": "http.request", "body": body}],
-                [(b"content-type", ctype.encode())],
-            )
-            got.append((sent[0]["status"], sent[1]["body"]))
-        answers[fast] = got
-    assert [s for s, _ in answers[True]] == [200, 200, 422, 422, 415]
-    assert answers[True] == answers[False]
-
-
 def test_an_unexpected_error_is_a_500_without_internals(bundles, caplog):
     obs = observations("squashed_gaussian", 1)
     with serve_in_process(bundles["squashed_gaussian"]) as client:
@@ -139,9 +105,14 @@ def test_an_unexpected_error_is_a_500_without_internals(bundles, caplog):
     assert any("POST /act" in r.getMessage() for r in caplog.records)
 
 
-def test_other_methods_and_routes_still_go_through_fastapi(bundles):
+def test_other_methods_are_refused_and_other_routes_go_through_fastapi(bundles):
     with serve_in_process(bundles["squashed_gaussian"]) as client:
-        assert client.get("/act").status_code == 405
+        refused = client.get("/act")
+        assert refused.status_code == 405 and refused.headers["allow"] == "POST"
+        assert refused.json() == {
+            "detail": "method GET not allowed on /act; send POST",
+            "status": 405,
+        }
         assert "/act" in client.get("/openapi.json").json()["paths"]
         ok = client.post(
             "/act", json={"observation": observations("squashed_gaussian", 1)[0].tolist()}

@@ -14,7 +14,7 @@ import pytest
 
 from seerl.bundle import load_bundle
 from seerl.cli import main
-from trainer.config import BASELINES
+from trainer.baselines import trained
 from trainer.run import list_snapshots
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -106,7 +106,7 @@ def test_help_says_what_each_baseline_trains(capsys, monkeypatch):
     with pytest.raises(SystemExit):
         main(["train", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    for name in BASELINES:
+    for name in trained():
         assert f"{name} =" in text
     assert "B3: one learner at the constant rate alpha_0" in text
     assert "SeedSequence(--seed)" in text

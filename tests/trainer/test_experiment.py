@@ -78,9 +78,9 @@ def test_bad_b2_grids_fail_with_a_message(tmp_path, text, message):
 
 
 def test_methods_name_registered_baselines():
-    from trainer.config import BASELINES
+    from trainer.baselines import trained
 
-    assert {m.baseline for m in METHODS.values()} <= set(BASELINES)
+    assert {m.baseline for m in METHODS.values()} <= set(trained())
     assert METHODS["b3"].baseline == "random-perturbation"  # the paper's B3: constant rate
     assert METHODS["b3-cyclic"].baseline == "cyclic-gradient-noise"
 

@@ -21,6 +21,7 @@ from tests.trainer.mixed_runs import (
 from trainer.divergence import pairwise_kl
 from trainer.error_terms import evaluate_snapshot
 from trainer.learners import export_policy
+from trainer.learning import cycle_ends
 from trainer.mixed import format_algos, member_algos, parse_algos
 from trainer.reservoir import Reservoir
 from trainer.run import (
@@ -33,7 +34,7 @@ from trainer.run import (
     snapshot_dir,
 )
 from trainer.seeds import member_seeds, mixed_member_seeds
-from trainer.train import cycle_ends, resolve_config, train
+from trainer.train import resolve_config, train
 
 
 @pytest.fixture(scope="module")
