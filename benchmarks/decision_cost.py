@@ -31,9 +31,9 @@ import torch  # noqa: E402
 
 from seerl.atomic import write_text_atomic  # noqa: E402
 from seerl.bundle import read_manifest  # noqa: E402
-from trainer.run import list_snapshots  # noqa: E402
-from trainer.select_run import select_and_export  # noqa: E402
-from trainer.train import resolve_config, train  # noqa: E402
+from trainer.selection.select import select_and_export  # noqa: E402
+from trainer.snapshots.store import list_snapshots  # noqa: E402
+from trainer.training.train import resolve_config, train  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "decision.json"
 CASES: dict[str, tuple[str, str, int]] = {  # name -> (env, algo, T)

@@ -33,8 +33,8 @@ import numpy as np
 import torch
 
 from trainer.reservoir import FIELDS, Reservoir, decode_sample, encode_sample
-from trainer.run import RESERVOIR, list_snapshots, snapshot_dir
-from trainer.train import resolve_config, train
+from trainer.snapshots.store import RESERVOIR, list_snapshots, snapshot_dir
+from trainer.training.train import resolve_config, train
 
 RESULTS = Path(__file__).parent / "results" / "reservoir_size.json"
 

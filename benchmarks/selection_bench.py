@@ -7,7 +7,7 @@ Two network sizes from the paper's settings:
   cycle = 10M steps / 5 cycles.
 
 Selection time for M snapshots = loading each model.zip + evaluating it on K transitions
-(``trainer.error_terms.evaluate_snapshot``) + the selection math (``trainer.selection.select``:
+(``trainer.learners.error_terms.evaluate_snapshot``) + the selection math (``trainer.selection.objective.select``:
 a_e, Eq. 4, KL, B, QP). Snapshots are evaluated one after another, so the per-snapshot times of the
 first M of 9 are summed; the math is timed for each M. The transitions are drawn from the spaces:
 the cost of a forward pass does not depend on the values. The training time of one cycle is
@@ -37,9 +37,9 @@ import torch
 from seerl.atomic import write_text_atomic
 from seerl.envspec import make_env
 from trainer.envs import build_vec_env, default_env_spec
-from trainer.error_terms import evaluate_snapshot
-from trainer.learners import ALGOS
-from trainer.selection import select
+from trainer.learners.error_terms import evaluate_snapshot
+from trainer.learners.registry import ALGOS
+from trainer.selection.objective import select
 from trainer.types import Transitions
 
 RESULTS = Path(__file__).parent / "results" / "selection.json"

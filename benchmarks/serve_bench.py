@@ -39,11 +39,12 @@ from pydantic import BaseModel
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from seerl.arrays import array_to_map  # noqa: E402
 from seerl.atomic import write_json_atomic  # noqa: E402
 from seerl.bundle_write import write_bundle  # noqa: E402
 from seerl.policies import MemberPolicy, PolicySpec  # noqa: E402
 from seerl.spaces import BoxSpace, DiscreteSpace, space_to_json  # noqa: E402
-from server.codecs import MSGPACK, pack_array  # noqa: E402
+from server.codecs import MSGPACK  # noqa: E402
 
 sys.path.insert(0, str(REPO / "benchmarks"))
 from loadgen import Server, http_request, measured_load, one_request  # noqa: E402
@@ -264,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
             "cnn_msgpack_c1": (
                 "cnn",
                 http_request(
-                    "POST", "/act", msgpack.packb({"observation": pack_array(image)}), MSGPACK
+                    "POST", "/act", msgpack.packb({"observation": array_to_map(image)}), MSGPACK
                 ),
                 1,
             ),

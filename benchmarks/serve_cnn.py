@@ -38,9 +38,10 @@ import msgpack  # noqa: E402
 from cnn_tables import cnn_tables  # noqa: E402
 from loadgen import Server, http_request, measured_load, one_request  # noqa: E402
 
+from seerl.arrays import array_to_map  # noqa: E402
 from seerl.atomic import write_json_atomic  # noqa: E402
 from seerl.envspec import make_env  # noqa: E402
-from server.codecs import MSGPACK, pack_array  # noqa: E402
+from server.codecs import MSGPACK  # noqa: E402
 
 RESULTS = HERE / "results" / "serve_cnn.json"
 TRAIN_STEPS = 8000
@@ -109,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         for m in MEMBER_COUNTS
         for b in ("on", "off")
     }
-    body = {"observation": pack_array(obs), "strategy": "majority_vote"}
+    body = {"observation": array_to_map(obs), "strategy": "majority_vote"}
     act = http_request("POST", "/act", msgpack.packb(body), MSGPACK)
     scenarios = {
         f"m{m}_c{c}_{b}": ((m, b), c)

@@ -11,9 +11,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from seerl.arrays import array_to_map
 from seerl.bundle import load_bundle
 from seerl.policies import build_member
-from server.codecs import JSON, MSGPACK, decode, encode, pack_array
+from server.codecs import JSON, MSGPACK, decode, encode
 
 PENDULUM_OBS = [0.6, -0.8, 0.3]
 
@@ -90,11 +91,11 @@ def codec_micro(bundle: Path) -> dict:
         parse_act(decode(body, JSON), loaded, max_batch=1024)
 
     def via_msgpack() -> None:
-        body = msgpack.packb({"observation": pack_array(obs)}, use_bin_type=True)
+        body = msgpack.packb({"observation": array_to_map(obs)}, use_bin_type=True)
         parse_act(decode(body, MSGPACK), loaded, max_batch=1024)
 
     json_bytes = len(json.dumps({"observation": obs.tolist()}))
-    mp_bytes = len(msgpack.packb({"observation": pack_array(obs)}, use_bin_type=True))
+    mp_bytes = len(msgpack.packb({"observation": array_to_map(obs)}, use_bin_type=True))
     reply = {
         "action": 3,
         "agreement": 1.0,

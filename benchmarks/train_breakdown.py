@@ -1,7 +1,7 @@
 """Where SEERL's training time goes: timers around the pieces it adds to a plain SB3 learner.
 
 Runs the plain learner on the same Eq. 1 schedule (``train_overhead.plain_run(cyclic=True)``) and
-the SEERL run (``trainer.train``) of one case, alternating, with wall-clock timers wrapped around
+the SEERL run (``trainer.training.train``) of one case, alternating, with wall-clock timers wrapped around
 the learner's rollout and update phases and around SEERL's own pieces: the transition recorder
 (the VecEnv wrapper, the inner env step excluded), the reservoir, the callback, the snapshots.
 Prints a table and writes ``benchmarks/results/train_breakdown_<algo>.json``. A profile of shares, not a
@@ -28,12 +28,12 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import train_overhead
 
-import trainer.callbacks as callbacks
 import trainer.envs as envs
 import trainer.reservoir as reservoir
-import trainer.train as train_module
-from trainer.learners import get_algo
-from trainer.train import resolve_config
+import trainer.training.callbacks as callbacks
+import trainer.training.train as train_module
+from trainer.learners.registry import get_algo
+from trainer.training.train import resolve_config
 
 RESULTS = Path(__file__).parent / "results"
 TIMES: dict[str, list] = collections.defaultdict(lambda: [0, 0.0])

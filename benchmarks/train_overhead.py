@@ -1,4 +1,4 @@
-"""SEERL's training overhead: a plain SB3 learner vs the same learner under ``trainer.train``.
+"""SEERL's training overhead: a plain SB3 learner vs the same learner under ``trainer.training.train``.
 
 Same env, seed, env steps and hyperparameters (the SEERL preset, resolved once); the plain run uses
 a constant learning rate and no callback (``--cyclic-plain`` adds the plain learner on exactly the
@@ -32,10 +32,10 @@ import torch
 from stable_baselines3.common.logger import Logger
 
 from trainer.envs import build_vec_env
-from trainer.learner import sb3_kwargs
-from trainer.learners import get_algo
+from trainer.learners.record import sb3_kwargs
+from trainer.learners.registry import get_algo
 from trainer.schedule import cyclic_cosine_lr
-from trainer.train import resolve_config, train
+from trainer.training.train import resolve_config, train
 
 # (name, env, algo, timesteps, cycles, overrides)
 CASES = [

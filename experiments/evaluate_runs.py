@@ -139,7 +139,7 @@ def evaluate_policies(
 
 def selector_choices(run_dir: Path, selectors: list[str]) -> dict:
     """The members each selector picks on the run (its own transitions), and the QP diagnostics."""
-    from trainer.select_run import run_selection
+    from trainer.selection.select import run_selection
 
     out = {}
     for name in selectors:

@@ -86,8 +86,8 @@ RECIPE_KEYS = {"--timesteps": "timesteps", "--cycles": "cycles", "--seed": "seed
 def check_run_matches(name: str, run_dir: Path) -> None:
     """Refuse to adopt a run that is not the recipe's: env, learner, T, M, seed and alpha0 (the
     one the recipe resolves to today, by the alpha0 rule) must match."""
-    from trainer.run import load_config
-    from trainer.train import resolve_config
+    from trainer.snapshots.store import load_config
+    from trainer.training.train import resolve_config
 
     config = load_config(run_dir).to_json()  # reads run directories that still say lr_max
     recipe_args = dict(zip(RECIPES[name][1::2], RECIPES[name][2::2], strict=True))

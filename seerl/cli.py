@@ -18,19 +18,19 @@ from seerl import __version__
 # command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "train": (
-        "trainer.cli",
+        "trainer.cli.train",
         "train one agent with a cyclic cosine learning rate; write snapshots and a bundle",
     ),
     "presets": (
-        "trainer.cli",
+        "trainer.cli.train",
         "print the hyperparameters a training run would use (RL Zoo's per env id), with sources",
     ),
     "select": (
-        "trainer.select_run",
+        "trainer.cli.select",
         "re-run policy selection on a run directory and write a new bundle",
     ),
     "import": (
-        "trainer.importer",
+        "trainer.cli.imports",
         "bundle Stable-Baselines3 models trained elsewhere (.zip) into one ensemble",
     ),
     "export": (
@@ -41,7 +41,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("clients.cli", "step an environment against a server or a bundle, per strategy"),
     "report": ("clients.cli", "plots of a run: LR schedule, training curve, KL heatmap, weights"),
     "experiment": (
-        "trainer.grid_runner",
+        "trainer.cli.experiment",
         "run a grid of trainings/evaluations (locally or on Ray)",
     ),
 }

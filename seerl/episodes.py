@@ -1,6 +1,6 @@
 """Episodes of a served ensemble: the one evaluator behind every measured return.
 
-Training-time returns of each snapshot, the decision between candidates (``trainer.decision``),
+Training-time returns of each snapshot, the decision between candidates (``trainer.selection.decision``),
 ``seerl evaluate`` (``clients.evaluate``) and the experiments all play episodes through
 :func:`play`, so one candidate scores the same on the same reset seeds wherever it is measured.
 

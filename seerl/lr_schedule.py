@@ -28,7 +28,7 @@ from typing import Any
 
 SCHEDULE_TYPES = ("cyclic_cosine", "constant", "linear")
 # Bundles written before the manifest recorded its ``schedule``: the schedule their training
-# baseline ran (read_schedule). Newer bundles say it themselves (trainer.baselines decides it).
+# baseline ran (read_schedule). Newer bundles say it themselves (trainer.training.baselines decides it).
 _SCHEDULE_OF_OLD_BUNDLES = {
     "none": "cyclic_cosine",
     "random-perturbation": "constant",  # B3: a constant rate, perturbed parameters

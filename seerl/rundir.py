@@ -11,7 +11,7 @@ Layout (docs/architecture.md "The run directory")::
       transitions.npz                      the reservoir sample over the whole run
       bundle/                              the exported bundle (seerl.bundle format)
 
-The trainer writes it (trainer/run.py, with these constants); selection, export and
+The trainer writes it (trainer/snapshots/store.py, with these constants); selection, export and
 ``seerl report`` read it. This reader is plain JSON/CSV: no SB3, no torch.
 """
 
@@ -115,7 +115,7 @@ class RunDir:
 
     @cached_property
     def selection(self) -> dict | None:
-        """The bundle's selection.json (trainer.selection.SelectionResult.to_json)."""
+        """The bundle's selection.json (trainer.selection.objective.SelectionResult.to_json)."""
         return read_json(self.bundle / SELECTION) if self.bundle is not None else None
 
     @cached_property

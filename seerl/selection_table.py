@@ -202,7 +202,7 @@ def _aligned(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
 
 
 def format_decision_table(decision: Mapping[str, Any]) -> str:
-    """The decision (``trainer.decision``): every candidate's decision episodes, the winner, and
+    """The decision (``trainer.selection.decision``): every candidate's decision episodes, the winner, and
     the confirmation of the winner and the last snapshot on fresh episodes."""
     winner = decision.get("winner") or {}
     header = ("candidate", "members", "mean", "std", "95 % interval")

@@ -2,7 +2,7 @@
 
 One object answers ``POST /act`` in the server (``server.runtime``), in the clients' in-process
 mode (``clients.local.LocalEnsemble``) and in the trainer's evaluation
-(``trainer.evaluation.evaluate_bundle``), so the three give the same actions on the same seeds.
+(``trainer.snapshots.measure.evaluate_bundle``), so the three give the same actions on the same seeds.
 
 The forward and the aggregation are separate steps (:meth:`ServedEnsemble.forward`,
 :meth:`ServedEnsemble.combine`): the server's micro-batcher runs ONE forward over the
@@ -19,7 +19,7 @@ The default strategy follows one rule (:func:`resolve_default_strategy`):
    ``ServedEnsemble.default_strategy_note`` (the server logs it).
 
 The default answer (a request that names neither ``strategy`` nor ``members``) is the bundle's
-decision (``trainer.decision``, docs/selection.md): the winning strategy over the winning members,
+decision (``trainer.selection.decision``, docs/selection.md): the winning strategy over the winning members,
 which may be one member alone (a snapshot, or the weight average of several). A request that names
 a strategy but no members aggregates the *ensemble members* (the selected ones that are loaded; all
 loaded snapshots when the bundle is served with ``members="all"`` or an explicit list); a request that

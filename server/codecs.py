@@ -128,8 +128,3 @@ def error_body(status: int, detail: str, codec: str = JSON) -> bytes:
     if codec == MSGPACK:
         return msgpack.packb(payload, use_bin_type=True)
     return json.dumps(payload, ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode()
-
-
-def pack_array(array: np.ndarray) -> dict[str, Any]:
-    """The msgpack map of one array (what a client sends as an observation)."""
-    return _to_msgpack(np.asarray(array))

@@ -2,8 +2,8 @@
 level, inside functions, and under ``TYPE_CHECKING``.
 
 Which package may import which is written once, in ``MAY_IMPORT`` (docs/architecture.md, "Parts
-and the direction of imports"); inside a package, modules may import each other only without a
-loop.
+and the direction of imports"), and which room of the trainer may import which, in
+``TRAINER_ROOMS``; inside a room, modules may import each other only without a loop.
 """
 
 from __future__ import annotations
@@ -18,6 +18,39 @@ MAY_IMPORT = {
     "server": {"seerl"},
     "clients": {"seerl"},
 }
+
+
+# The trainer's rooms, each with the rooms it may import ("trainer": the modules at its top,
+# which every room shares). Lower rooms never import higher ones.
+_FLOOR = "trainer"
+TRAINER_ROOMS = {
+    _FLOOR: set(),
+    "trainer.learners": {_FLOOR},
+    "trainer.presets": {_FLOOR, "trainer.learners"},
+    "trainer.snapshots": {_FLOOR, "trainer.learners"},
+    "trainer.training": {_FLOOR, "trainer.learners", "trainer.presets", "trainer.snapshots"},
+    "trainer.selection": {_FLOOR, "trainer.learners", "trainer.snapshots", "trainer.training"},
+    "trainer.importing": {
+        _FLOOR, "trainer.learners", "trainer.presets", "trainer.snapshots", "trainer.training",
+        "trainer.selection",
+    },
+    "trainer.experiments": {
+        _FLOOR, "trainer.learners", "trainer.presets", "trainer.snapshots", "trainer.training",
+        "trainer.selection",
+    },
+    "trainer.cli": set(),  # filled below: every other room
+}  # fmt: skip
+TRAINER_ROOMS["trainer.cli"] = set(TRAINER_ROOMS) - {"trainer.cli"}
+
+
+def trainer_room(module: str) -> str | None:
+    """The room of a trainer module (None outside the trainer)."""
+    if module.split(".")[0] != "trainer":
+        return None
+    rooms = [
+        r for r in TRAINER_ROOMS if r != _FLOOR and (module == r or module.startswith(r + "."))
+    ]
+    return rooms[0] if rooms else _FLOOR
 
 
 def modules() -> dict[str, Path]:
@@ -110,6 +143,33 @@ def test_packages_import_in_the_allowed_direction():
         and target.split(".")[0] not in MAY_IMPORT[module.split(".")[0]]
     )
     assert wrong == []
+
+
+def room_violations(graph: dict[str, set[str]]) -> list[str]:
+    """Imports from one trainer room into a room it may not import."""
+    wrong = []
+    for module, targets in graph.items():
+        here = trainer_room(module)
+        for target in targets:
+            there = trainer_room(target)
+            inside = here is not None and there is not None and there != here
+            if inside and there not in TRAINER_ROOMS[here]:  # type: ignore[index]
+                wrong.append(f"{module} ({here}) imports {target} ({there})")
+    return sorted(wrong)
+
+
+def test_the_trainers_rooms_import_in_the_allowed_direction():
+    graph = import_graph()
+    rooms = {trainer_room(m) for m in graph} - {None}
+    assert rooms == set(TRAINER_ROOMS)  # every room holds modules
+    assert room_violations(graph) == []
+
+
+def test_the_room_check_finds_an_import_upwards():
+    planted = {"trainer.learners.sb3": {"trainer.training.train", "trainer.config"}}
+    assert room_violations(planted) == [
+        "trainer.learners.sb3 (trainer.learners) imports trainer.training.train (trainer.training)"
+    ]
 
 
 def test_the_loop_finder_finds_a_loop():

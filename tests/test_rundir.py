@@ -10,9 +10,9 @@ import pytest
 from seerl import rundir
 from seerl.rundir import RunDir
 from tests.trainer.helpers import tiny_config
-from trainer.run import list_snapshots
-from trainer.select_run import select_and_export
-from trainer.train import train
+from trainer.selection.select import select_and_export
+from trainer.snapshots.store import list_snapshots
+from trainer.training.train import train
 
 
 @pytest.fixture(scope="module")

@@ -18,8 +18,11 @@ in ``seerl/rundir.py``)::
       transitions.npz             the reservoir sample over the whole run: obs, actions, rewards,
                                   next_obs, dones (raw observations; each snapshot normalises them
                                   with its own statistics); compressed, stacked frames stored once
-                                  (read it with trainer.run.load_transitions)
+                                  (read it with trainer.snapshots.store.load_transitions)
       bundle/                     the exported bundle (seerl.bundle format)
 
-Dependency direction: ``trainer`` imports ``seerl`` (never ``server`` or ``clients``).
+Dependency direction: ``trainer`` imports ``seerl`` (never ``server`` or ``clients``). Inside,
+one room per concern, each importing only the rooms below it: the modules here (config,
+reservoir, envs, schedules, seeds, logs, types), then ``learners``, ``presets``, ``snapshots``,
+``training``, ``selection``, ``importing``, ``experiments`` and ``cli`` (docs/architecture.md).
 """

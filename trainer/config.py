@@ -12,7 +12,7 @@ from seerl import __version__
 from seerl.atomic import write_json_atomic
 from seerl.rundir import CONFIG_FILE
 
-# The names config.json's "baseline" takes; what each one is and does: trainer.baselines.
+# The names config.json's "baseline" takes; what each one is and does: trainer.training.baselines.
 SEERL = "none"
 INDEPENDENT = "independent"  # B1 (and a grid's plain learner)
 MIXED = "mixed"  # B2
@@ -26,7 +26,7 @@ class TrainConfig:
     """Everything a run needs to be rebuilt or resumed; the resolved preset included."""
 
     env_id: str  # gymnasium id, e.g. CartPole-v1, HalfCheetah-v5, ALE/Pong-v5
-    algo: str  # key of trainer.learners.ALGOS; "mixed" for B2 (the members' are in member_configs)
+    algo: str  # key of trainer.learners.registry.ALGOS; "mixed" for B2 (the members' are in member_configs)
     timesteps: int  # T, env steps of the whole run (all cycles)
     cycles: int = 5  # M, cycles = snapshots
     alpha0: float | None = None  # alpha_0 of Eq. 1; None: the preset's rate
@@ -34,10 +34,10 @@ class TrainConfig:
     members: int = 3  # m, members the selection keeps
     seed: int = 0  # seeds learner, envs, reservoir; B1 derives member seeds (trainer.seeds)
     n_envs: int | None = None  # parallel envs (DummyVecEnv); None: the preset's
-    baseline: str = SEERL  # a name of trainer.baselines.BASELINES ("none": SEERL itself)
-    selector: str = "eval-return"  # selection run at the end (trainer.selection)
+    baseline: str = SEERL  # a name of trainer.training.baselines.BASELINES ("none": SEERL itself)
+    selector: str = "eval-return"  # selection run at the end (trainer.selection.objective)
     # greedy episodes per snapshot (its measured return), per candidate of the decision, and
-    # of the decision's confirmation; None: the env family's (trainer.evaluation), 0: none
+    # of the decision's confirmation; None: the env family's (trainer.snapshots.measure), 0: none
     eval_episodes: int | None = None
     decide_episodes: int | None = None
     confirm_episodes: int | None = None

@@ -26,7 +26,7 @@ class CyclicSchedule:
 
     ``t`` is the env step of the coming update, set by the callback. ``cap`` clamps it to the end
     of the cycle that is still open: an update whose rollout straddles a cycle end is run at the
-    cycle's minimum rate and closes the cycle (see ``trainer.callbacks``).
+    cycle's minimum rate and closes the cycle (see ``trainer.training.callbacks``).
     """
 
     def __init__(self, alpha0: float, total: int, cycles: int) -> None:

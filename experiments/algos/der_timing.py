@@ -19,10 +19,10 @@ from pathlib import Path
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
-from trainer.algos import EXTRA_PRESETS, Rainbow
 from trainer.envs import build_vec_env, default_env_spec
-from trainer.learner import sb3_kwargs
-from trainer.presets import split_settings
+from trainer.learners.algos import EXTRA_PRESETS, Rainbow
+from trainer.learners.record import sb3_kwargs
+from trainer.presets.resolve import split_settings
 
 HERE = Path(__file__).resolve().parent
 

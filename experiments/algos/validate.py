@@ -1,7 +1,7 @@
 """Small-budget validation of Rainbow, ACER and ACKTR against SB3 learners.
 
 Rainbow vs SB3 DQN / sb3-contrib QR-DQN (same env steps), ACER and ACKTR vs SB3 A2C; each with
-its trainer preset (``trainer.presets`` / ``trainer.algos.EXTRA_PRESETS``, classic family) plus
+its trainer preset (``trainer.presets.resolve`` / ``trainer.learners.algos.EXTRA_PRESETS``, classic family) plus
 the per-env overrides in ``ENV_OVERRIDES`` (RL Zoo's tuned values where it has them), at a
 constant learning rate (the base learners themselves, no cyclic schedule). Score: mean return of
 deterministic evaluation episodes after training, plus the mean training return of the last 100
@@ -29,9 +29,9 @@ from stable_baselines3 import A2C, DQN
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from trainer.algos import ACER, ACKTR, EXTRA_PRESETS, Rainbow
-from trainer.learner import sb3_kwargs
-from trainer.presets import PRESETS, split_settings
+from trainer.learners.algos import ACER, ACKTR, EXTRA_PRESETS, Rainbow
+from trainer.learners.record import sb3_kwargs
+from trainer.presets.resolve import PRESETS, split_settings
 
 HERE = Path(__file__).resolve().parent
 CLASSES = {"rainbow": Rainbow, "dqn": DQN, "qrdqn": QRDQN, "acer": ACER, "acktr": ACKTR, "a2c": A2C}

@@ -1,8 +1,8 @@
 """Rainbow, ACER and ACKTR evaluated over a whole ``Transitions`` in chunks, by a path of their own.
 
-The trainer evaluates these learners through ``trainer.error_terms.evaluate_snapshot`` and each
+The trainer evaluates these learners through ``trainer.learners.error_terms.evaluate_snapshot`` and each
 learner's record's ``error_terms``; the tests compare that path with this one, which builds its
-batches itself and calls the same formulas (``trainer.algos.evaluate``).
+batches itself and calls the same formulas (``trainer.learners.algos.evaluate``).
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from trainer.algos.evaluate import acer_terms, rainbow_terms
-from trainer.error_formulas import DEFAULT_CHUNK, normalize_observations, normalize_rewards
-from trainer.error_terms import _concat, evaluate_snapshot
+from trainer.learners.algos.evaluate import acer_terms, rainbow_terms
+from trainer.learners.error_formulas import DEFAULT_CHUNK, normalize_observations, normalize_rewards
+from trainer.learners.error_terms import _concat, evaluate_snapshot
 from trainer.types import SnapshotEvaluation, Transitions
 
 
@@ -57,7 +57,7 @@ def evaluate_acer(
 def evaluate_acktr(
     model, transitions: Transitions, normalization: Mapping[str, Any] | None = None
 ) -> SnapshotEvaluation:
-    """ACKTR is A2C with another optimiser: the A2C formula of Eq. 5-7 (``trainer.error_terms``)."""
+    """ACKTR is A2C with another optimiser: the A2C formula of Eq. 5-7 (``trainer.learners.error_terms``)."""
     return evaluate_snapshot(model, "a2c", transitions, normalization)
 
 

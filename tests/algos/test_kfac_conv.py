@@ -10,8 +10,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
 from tests.algos.image_env import BlockImageEnv
-from trainer.algos import ACKTR
-from trainer.algos.kfac import KFACOptimizer
+from trainer.learners.algos import ACKTR
+from trainer.learners.algos.kfac import KFACOptimizer
 
 torch.set_num_threads(1)
 

@@ -9,10 +9,10 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from trainer.algos.acer import retrace_targets, trust_region_direction
-from trainer.algos.kfac import KFACOptimizer
-from trainer.algos.rainbow_net import NoisyLinear, project_distribution
-from trainer.algos.replay import (
+from trainer.learners.algos.acer import retrace_targets, trust_region_direction
+from trainer.learners.algos.kfac import KFACOptimizer
+from trainer.learners.algos.rainbow_net import NoisyLinear, project_distribution
+from trainer.learners.algos.replay import (
     PrioritizedNStepReplayBuffer,
     SumTree,
     importance_weights,
@@ -203,7 +203,7 @@ def test_noisy_linear_mean_weights_without_noise():
 
 
 def test_per_buffer_survives_the_trainers_save_and_load(tmp_path):
-    from trainer.run import load_replay_buffer, save_replay_buffer
+    from trainer.snapshots.store import load_replay_buffer, save_replay_buffer
 
     space = spaces.Box(-1, 1, (1,))
     buffer = PrioritizedNStepReplayBuffer(16, space, spaces.Discrete(2), device="cpu", n_envs=2)
@@ -220,7 +220,7 @@ def test_per_buffer_survives_the_trainers_save_and_load(tmp_path):
 
 
 def test_cut_episodes_truncates_the_newest_step():
-    from trainer.algos.replay import cut_episodes
+    from trainer.learners.algos.replay import cut_episodes
 
     space = spaces.Box(-1, 1, (1,))
     buffer = PrioritizedNStepReplayBuffer(8, space, spaces.Discrete(2), device="cpu", n_steps=3)

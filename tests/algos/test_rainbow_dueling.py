@@ -17,9 +17,9 @@ from seerl.ensemble import StackedEnsemble
 from seerl.policies import PolicySpec, build_member, dueling_q
 from seerl.spaces import space_from_json, space_to_json
 from tests.algos.image_env import BlockImageEnv
-from trainer.algos import Rainbow
-from trainer.algos.export import export_rainbow
-from trainer.algos.rainbow_net import NoisyLinear
+from trainer.learners.algos import Rainbow
+from trainer.learners.algos.export import export_rainbow
+from trainer.learners.algos.rainbow_net import NoisyLinear
 
 torch.set_num_threads(1)
 

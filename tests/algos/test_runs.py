@@ -1,6 +1,6 @@
 """Tiny real runs on CartPole-v1: exported policies act like ``model.predict(deterministic=True)``,
 save/load round-trips, selection inputs, and the trainer's cycles/snapshots/resume through their
-records in ``trainer.learners.LEARNERS``."""
+records in ``trainer.learners.registry.LEARNERS``."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from seerl.policies import build_member
 from seerl.spaces import space_from_json, space_to_json
 from tests.algos.chunked_evaluators import EXTRA_EVALUATORS
-from trainer.algos import ACER, ACKTR, Rainbow
-from trainer.error_terms import evaluate_snapshot
-from trainer.learners import LEARNERS
+from trainer.learners.algos import ACER, ACKTR, Rainbow
+from trainer.learners.error_terms import evaluate_snapshot
+from trainer.learners.registry import LEARNERS
 from trainer.types import Transitions
 
 torch.set_num_threads(1)
@@ -107,8 +107,8 @@ def test_acktr_rate_schedule_drives_kfac():
 
 @pytest.mark.parametrize("algo", ["rainbow", "acer", "acktr"])
 def test_trainer_cycles_snapshots_and_resume(algo, tmp_path):
-    from trainer.run import list_snapshots, load_snapshot_model
-    from trainer.train import resolve_config, train
+    from trainer.snapshots.store import list_snapshots, load_snapshot_model
+    from trainer.training.train import resolve_config, train
 
     settings = {k: v for k, v in TINY[algo].items()}
     if algo == "rainbow":

@@ -6,9 +6,9 @@ import pytest
 from seerl.bundle import load_bundle
 from tests.server.conftest import serve_in_process
 from tests.trainer.helpers import tiny_config
-from trainer.run import list_snapshots, load_snapshot_model
-from trainer.select_run import select_and_export
-from trainer.train import train
+from trainer.selection.select import select_and_export
+from trainer.snapshots.store import list_snapshots, load_snapshot_model
+from trainer.training.train import train
 
 
 @pytest.mark.parametrize("algo", ["rainbow", "acer", "acktr"])

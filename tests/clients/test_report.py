@@ -53,7 +53,7 @@ def make_run_dir(root: Path, bundle: Path) -> Path:
         }
         (snap / "snapshot.json").write_text(json.dumps(record))
     shutil.copytree(bundle, run / "bundle")
-    # a decision as trainer.decision records it (selection.json's form, episodes included)
+    # a decision as trainer.selection.decision records it (selection.json's form, episodes included)
     selection_path = run / "bundle" / "selection.json"
     selection = json.loads(selection_path.read_text())
     rows = [

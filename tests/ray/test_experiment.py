@@ -10,8 +10,8 @@ import sys
 import pytest
 
 from tests.ray.conftest import REPO, ray_env, require_ray
-from trainer.experiment import DONE, load_grid
-from trainer.grid_runner import run_grid
+from trainer.experiments.grid import DONE, load_grid
+from trainer.experiments.runner import run_grid
 
 require_ray()
 

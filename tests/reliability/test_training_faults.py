@@ -131,11 +131,11 @@ def test_full_disk_bundle_write_is_a_clear_error(tmp_path, monkeypatch):
 def test_full_disk_during_training_is_a_clear_error(tmp_path, monkeypatch, capsys):
     with small_disk(tmp_path / "disk", "48k") as mounted:
         if not mounted:
-            import trainer.run
+            import trainer.snapshots.store
 
-            _enospc(monkeypatch, trainer.run, "save_replay_buffer")
+            _enospc(monkeypatch, trainer.snapshots.store, "save_replay_buffer")
             monkeypatch.setattr(
-                trainer.run.Reservoir,
+                trainer.snapshots.store.Reservoir,
                 "save",
                 lambda self, path: (_ for _ in ()).throw(
                     OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))

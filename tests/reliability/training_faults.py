@@ -19,7 +19,7 @@ import seerl.bundle_write
 from seerl.bundle import BundleError, load_bundle, verify_bundle
 from tests.factories import make_bundle
 from tests.reliability.harness import REPO
-from trainer.run import list_snapshots, load_snapshot_model
+from trainer.snapshots.store import list_snapshots, load_snapshot_model
 
 TINY = ["--set", "n_steps=16", "--set", "policy_kwargs.net_arch=[16,16]", "--no-progress"]
 

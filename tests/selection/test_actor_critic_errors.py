@@ -11,17 +11,17 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.error_formulas import (
+from trainer.learners.error_formulas import (
     ACTOR_CRITIC_C_V,
     SAC_VALUE_SAMPLES,
     normalize_observations,
     normalize_rewards,
     sac_standard_normals,
 )
-from trainer.error_terms import evaluate_snapshot
-from trainer.learner import exploration_sigma
-from trainer.learners import export_policy
-from trainer.run import list_snapshots, load_snapshot_model, load_transitions
+from trainer.learners.error_terms import evaluate_snapshot
+from trainer.learners.record import exploration_sigma
+from trainer.learners.registry import export_policy
+from trainer.snapshots.store import list_snapshots, load_snapshot_model, load_transitions
 from trainer.types import Transitions
 
 TD3_SIGMA = 0.3  # not SB3's or the bundle's 0.1 default
@@ -30,7 +30,7 @@ TD3_SIGMA = 0.3  # not SB3's or the bundle's 0.1 default
 @pytest.fixture(scope="module")
 def sac_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from tests.trainer.helpers import tiny_config
-    from trainer.train import train
+    from trainer.training.train import train
 
     run_dir = tmp_path_factory.mktemp("runs") / "sac"
     train(tiny_config("sac", timesteps=300, cycles=2, members=1), run_dir)
@@ -41,7 +41,7 @@ def sac_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def td3_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """n_envs = 2: SB3 wraps the configured noise in a VectorizedActionNoise."""
     from tests.trainer.helpers import tiny_config
-    from trainer.train import train
+    from trainer.training.train import train
 
     run_dir = tmp_path_factory.mktemp("runs") / "td3"
     config = tiny_config("td3", timesteps=300, cycles=2, members=1, n_envs=2,
@@ -178,7 +178,7 @@ def test_td3_sigma_agrees_between_bundle_and_selection(td3_run: Path, tmp_path: 
     log pi all use the configured sigma."""
     from stable_baselines3.common.noise import VectorizedActionNoise
 
-    from trainer.select_run import select_and_export
+    from trainer.selection.select import select_and_export
 
     model, norm, tr = last_snapshot(td3_run)
     assert isinstance(model.action_noise, VectorizedActionNoise)

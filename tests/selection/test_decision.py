@@ -21,8 +21,8 @@ from seerl.cli import main
 from seerl.episodes import Candidate, episode_seeds, play
 from seerl.served import ServedEnsemble
 from tests.servers import ServerProcess
-from trainer.run import list_snapshots
-from trainer.select_run import select_and_export
+from trainer.selection.select import select_and_export
+from trainer.snapshots.store import list_snapshots
 
 
 @pytest.fixture(scope="module")

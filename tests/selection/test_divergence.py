@@ -8,7 +8,7 @@ import torch
 from scipy import integrate, stats
 from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 
-from trainer.selection import kl_categorical, kl_diag_gaussian, pairwise_kl
+from trainer.selection.objective import kl_categorical, kl_diag_gaussian, pairwise_kl
 from trainer.types import ActionDistribution
 
 

@@ -1,4 +1,4 @@
-"""L'_i(s), action distributions, deterministic actions of real SB3 models (trainer.error_terms)."""
+"""L'_i(s), action distributions, deterministic actions of real SB3 models (trainer.learners.error_terms)."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ import torch
 from stable_baselines3 import A2C
 from stable_baselines3.common.noise import NormalActionNoise
 
-from trainer.error_formulas import normalize_observations
-from trainer.error_terms import evaluate_snapshot
-from trainer.learner import DEFAULT_EXPLORATION_SIGMA, exploration_sigma
-from trainer.learners import ALGOS
+from trainer.learners.error_formulas import normalize_observations
+from trainer.learners.error_terms import evaluate_snapshot
+from trainer.learners.record import DEFAULT_EXPLORATION_SIGMA, exploration_sigma
+from trainer.learners.registry import ALGOS
 from trainer.types import Transitions
 
 
@@ -194,7 +194,7 @@ def test_on_policy_with_separate_feature_extractors() -> None:
 
 
 def test_rewards_rescaled_like_vec_normalize() -> None:
-    from trainer.error_formulas import normalize_rewards
+    from trainer.learners.error_formulas import normalize_rewards
 
     rewards = np.array([1.0, -50.0, 3.0])
     np.testing.assert_array_equal(normalize_rewards(rewards, None), rewards.astype(np.float32))

@@ -8,8 +8,8 @@ import itertools
 import numpy as np
 import pytest
 
-from trainer.qp import solve_simplex_qp
-from trainer.selection import b_matrix, solve_weights, top_m
+from trainer.selection.objective import b_matrix, solve_weights, top_m
+from trainer.selection.qp import solve_simplex_qp
 
 
 def enumerate_qp(B: np.ndarray, q: np.ndarray | None = None) -> float:
@@ -139,8 +139,8 @@ def test_either_stage_alone_still_finds_the_optimum(
     monkeypatch: pytest.MonkeyPatch, broken: str
 ) -> None:
     """Solver failure: the active-set polish from uniform weights; polish failure: the solver's."""
-    import trainer.qp as qp
-    import trainer.selection as selection
+    import trainer.selection.objective as selection
+    import trainer.selection.qp as qp
 
     monkeypatch.setattr(qp, broken, lambda *args, **kwargs: None)
     for seed in range(20):

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trainer.qp import solve_simplex_qp
-from trainer.selection import (
+from trainer.selection.objective import (
     DIVERSE_RIDGE,
     b_matrix,
     b_vectors,
@@ -17,6 +16,7 @@ from trainer.selection import (
     solve_weights,
     top_m,
 )
+from trainer.selection.qp import solve_simplex_qp
 from trainer.types import ActionDistribution, SnapshotEvaluation
 
 

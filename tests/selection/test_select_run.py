@@ -12,9 +12,10 @@ import pytest
 
 from seerl.bundle import load_bundle
 from seerl.cli import main
-from trainer.learners import ALGOS
-from trainer.select_run import build_parser, select_and_export
-from trainer.selection import solve_weights
+from trainer.cli.select import build_parser
+from trainer.learners.registry import ALGOS
+from trainer.selection.objective import solve_weights
+from trainer.selection.select import select_and_export
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +30,7 @@ def a2c_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def sac_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from tests.trainer.helpers import tiny_config
-    from trainer.train import train
+    from trainer.training.train import train
 
     run_dir = tmp_path_factory.mktemp("runs") / "sac-pendulum"
     train(tiny_config("sac", timesteps=450, cycles=3, members=2), run_dir)
@@ -217,7 +218,7 @@ def test_help_lists_defaults(capsys: pytest.CaptureFixture) -> None:
 def test_every_learner_end_to_end(algo: str, tmp_path: Path) -> None:
     """A tiny real run per registered learner: train (2 cycles), then select into a new bundle."""
     from tests.trainer.helpers import tiny_config
-    from trainer.train import train
+    from trainer.training.train import train
 
     run_dir = tmp_path / algo
     train(tiny_config(algo, timesteps=300, cycles=2, members=1), run_dir)
@@ -294,8 +295,8 @@ def test_train_keeps_epsilon_in_the_run_config(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("run", ["a2c_run", "sac_run"])
 def test_qp_diverse_end_to_end(run: str, tmp_path: Path, request: pytest.FixtureRequest) -> None:
-    from trainer.qp import solve_simplex_qp
-    from trainer.selection import diversity_scores, top_m
+    from trainer.selection.objective import diversity_scores, top_m
+    from trainer.selection.qp import solve_simplex_qp
 
     run_dir = request.getfixturevalue(run)
     out = tmp_path / "diverse"
@@ -333,7 +334,7 @@ def test_each_member_is_evaluated_with_its_own_learner(a2c_run: Path, tmp_path: 
 def test_random_draws_from_the_run_seed(a2c_run: Path, tmp_path: Path) -> None:
     """Without --seed the random selector draws from the run's own seed: runs of other seeds
     pick other subsets, and an explicit --seed still wins."""
-    from trainer.select_run import run_selection
+    from trainer.selection.select import run_selection
 
     run = copy_run(a2c_run, tmp_path)
     config_path = run / "config.json"

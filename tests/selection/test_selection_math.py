@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from trainer.indicator import DEFAULT_EPSILON, action_half_range
-from trainer.selection import (
+from trainer.selection.indicator import DEFAULT_EPSILON, action_half_range
+from trainer.selection.objective import (
     SELECTORS,
     b_matrix,
     b_vectors,

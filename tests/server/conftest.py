@@ -126,3 +126,15 @@ def live(bundles) -> Iterator[LiveServer]:
         yield server
     finally:
         server.stop()
+
+
+def pack_array(array) -> dict:
+    """An array as a client sends it in msgpack, written here from the wire format
+    (docs/http-api.md), not with the server's encoder: {__ndarray__, dtype, shape, data}."""
+    array = np.ascontiguousarray(array, dtype=np.asarray(array).dtype.newbyteorder("<"))
+    return {
+        "__ndarray__": True,
+        "dtype": array.dtype.name,
+        "shape": list(array.shape),
+        "data": array.tobytes(),
+    }

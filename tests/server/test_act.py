@@ -10,9 +10,8 @@ from seerl.arrays import array_from_map
 from seerl.ensemble import action_kind
 from seerl.spaces import space_from_json
 from seerl.strategies import strategies_for
-from server.codecs import pack_array
 from tests.factories import HEAD_CASES
-from tests.server.conftest import CASES, core_answer, observations
+from tests.server.conftest import CASES, core_answer, observations, pack_array
 
 STRATEGY_CASES = [
     (case, name)

@@ -18,9 +18,9 @@ from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from server.app import create_app
-from server.codecs import JSON, MSGPACK, pack_array
+from server.codecs import JSON, MSGPACK
 from server.settings import ServerSettings
-from tests.server.conftest import observations
+from tests.server.conftest import observations, pack_array
 
 KEY = "act-paths-key"
 LIMITS = {"max_body_bytes": 2048, "max_batch": 4, "api_key": KEY}

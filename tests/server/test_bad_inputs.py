@@ -8,7 +8,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from server.codecs import pack_array
+from tests.server.conftest import pack_array
 
 OK3 = [0.1, 0.2, 0.3]  # a valid squashed_gaussian observation, shape (3,)
 MP = "application/msgpack"

@@ -17,8 +17,7 @@ from seerl.bundle_write import write_bundle
 from seerl.envspec import make_env
 from seerl.policies import MemberPolicy, PolicySpec
 from seerl.spaces import BoxSpace, DiscreteSpace, space_to_json
-from server.codecs import pack_array
-from tests.server.conftest import serve_in_process
+from tests.server.conftest import pack_array, serve_in_process
 from tests.servers import ServerProcess
 
 CARTPOLE_STACK = 3

@@ -14,8 +14,7 @@ import pytest
 from websockets.sync.client import connect
 
 from seerl.arrays import array_from_map
-from server.codecs import pack_array
-from tests.server.conftest import CASES, TOKEN, LiveServer, core_answer, observations
+from tests.server.conftest import CASES, TOKEN, LiveServer, core_answer, observations, pack_array
 
 AUTH = {"authorization": f"Bearer {TOKEN}"}
 

@@ -15,7 +15,7 @@ from seerl.embedded import embedded_bundle
 from seerl.strategies import strategies_for
 from tests.server.conftest import LiveServer, core_answer, serve_in_process
 from tests.trainer.mixed_runs import train_mixed_cartpole
-from trainer.run import list_snapshots, load_snapshot_model, load_transitions
+from trainer.snapshots.store import list_snapshots, load_snapshot_model, load_transitions
 
 
 @pytest.fixture(scope="module")

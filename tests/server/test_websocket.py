@@ -8,8 +8,7 @@ import msgpack
 import numpy as np
 
 from seerl.arrays import array_from_map
-from server.codecs import pack_array
-from tests.server.conftest import core_answer, observations
+from tests.server.conftest import core_answer, observations, pack_array
 
 
 def _hook(obj):

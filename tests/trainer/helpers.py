@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from trainer.config import TrainConfig
-from trainer.learners import ALGOS
-from trainer.train import resolve_config
+from trainer.learners.registry import ALGOS
+from trainer.training.train import resolve_config
 
 
 def tiny_settings(algo: str, **extra) -> dict:

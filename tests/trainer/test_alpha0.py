@@ -10,10 +10,10 @@ import pytest
 from seerl.cli import main
 from seerl.lr_schedule import LrSchedule, read_schedule
 from trainer.config import TrainConfig
-from trainer.export import run_schedule
-from trainer.run import load_config
 from trainer.seeds import member_seeds, mixed_member_seeds
-from trainer.train import resolve_config
+from trainer.selection.bundle import run_schedule
+from trainer.snapshots.store import load_config
+from trainer.training.train import resolve_config
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,4 @@
-"""Baselines are records (``trainer.baselines``): training, the recorded schedule, the manifest's
+"""Baselines are records (``trainer.training.baselines``): training, the recorded schedule, the manifest's
 fields and the CLI's choices all come from the record, so a record added alone is trained,
 exported and offered; no module compares baseline names."""
 
@@ -12,13 +12,13 @@ from pathlib import Path
 import pytest
 
 from tests.trainer.helpers import tiny_settings
-from trainer import baselines
-from trainer.baselines import BASELINES, Baseline, get_baseline, trained
-from trainer.cli import build_parser
+from trainer.cli.train import build_parser
 from trainer.config import IMPORTED, SEERL
-from trainer.run import list_snapshots
-from trainer.select_run import select_and_export
-from trainer.train import resolve_config, train
+from trainer.selection.select import select_and_export
+from trainer.snapshots.store import list_snapshots
+from trainer.training import baselines
+from trainer.training.baselines import BASELINES, Baseline, get_baseline, trained
+from trainer.training.train import resolve_config, train
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -14,8 +14,8 @@ import pytest
 
 from seerl.bundle import load_bundle
 from seerl.cli import main
-from trainer.baselines import trained
-from trainer.run import list_snapshots
+from trainer.snapshots.store import list_snapshots
+from trainer.training.baselines import trained
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ["--set", "n_steps=16", "--set", "policy_kwargs.net_arch=[8]", "--no-progress"]
@@ -191,15 +191,15 @@ def test_ctrl_c_prints_the_resume_command(tmp_path):
 
 
 def test_the_selection_flags_read_the_same_in_every_command():
-    import trainer.cli
-    import trainer.importer
-    import trainer.select_run
-    from trainer.select_run import SELECTOR_HELP
+    import trainer.cli.imports
+    import trainer.cli.select
+    import trainer.cli.train
+    from trainer.cli.flags import SELECTOR_HELP
 
     parsers = {
-        "train": trainer.cli.build_parser("train"),
-        "select": trainer.select_run.build_parser("select"),
-        "import": trainer.importer.build_parser("import"),
+        "train": trainer.cli.train.build_parser("train"),
+        "select": trainer.cli.select.build_parser("select"),
+        "import": trainer.cli.imports.build_parser("import"),
     }
     for name, parser in parsers.items():
         actions = {a.dest: a for a in parser._actions}

@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from tests.trainer.helpers import read_progress, tiny_config
-from trainer.perturbation import GradientPerturbation, learner_optimizers
-from trainer.run import list_snapshots, load_snapshot_model
 from trainer.schedule import cycle_length, cyclic_cosine_lr
-from trainer.train import train
+from trainer.snapshots.store import list_snapshots, load_snapshot_model
+from trainer.training.perturbation import GradientPerturbation, learner_optimizers
+from trainer.training.train import train
 
 
 def expected_steps(total: int, cycles: int, rollout: int) -> list[int]:

@@ -12,7 +12,7 @@ import pytest
 
 from seerl.envspec import atari_spec, make_env
 from trainer.envs import default_env_spec, env_family
-from trainer.train import resolve_config
+from trainer.training.train import resolve_config
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from seerl.cli import main
-from trainer.experiment import METHODS, RunSpec, load_grid
-from trainer.grid_runner import markdown_table, summarize
+from trainer.experiments.grid import METHODS, RunSpec, load_grid
+from trainer.experiments.runner import markdown_table, summarize
 
 REPO = Path(__file__).resolve().parents[2]
 GRID = REPO / "experiments" / "grids" / "tiny.toml"
@@ -78,7 +78,7 @@ def test_bad_b2_grids_fail_with_a_message(tmp_path, text, message):
 
 
 def test_methods_name_registered_baselines():
-    from trainer.baselines import trained
+    from trainer.training.baselines import trained
 
     assert {m.baseline for m in METHODS.values()} <= set(trained())
     assert METHODS["b3"].baseline == "random-perturbation"  # the paper's B3: constant rate

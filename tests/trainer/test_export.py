@@ -9,10 +9,10 @@ import torch
 from seerl.bundle import load_bundle
 from seerl.envspec import atari_spec
 from tests.trainer.helpers import tiny_config
-from trainer.export import write_run_bundle
-from trainer.learners import ALGOS
-from trainer.run import list_snapshots, load_snapshot_model, load_transitions
-from trainer.train import train
+from trainer.learners.registry import ALGOS
+from trainer.selection.bundle import write_run_bundle
+from trainer.snapshots.store import list_snapshots, load_snapshot_model, load_transitions
+from trainer.training.train import train
 
 
 def normalise(obs: np.ndarray, norm: dict | None) -> np.ndarray:

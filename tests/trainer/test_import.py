@@ -22,11 +22,11 @@ from tests.trainer.sb3_models import (
     train_normalized_ppo,
     train_pendulum_models,
 )
-from trainer.importer import import_models
-from trainer.learners import get_algo
-from trainer.run import list_snapshots, load_config, load_transitions
-from trainer.sb3_load import parse_model_arg
-from trainer.select_run import select_and_export
+from trainer.importing.importer import import_models
+from trainer.importing.sb3_load import parse_model_arg
+from trainer.learners.registry import get_algo
+from trainer.selection.select import select_and_export
+from trainer.snapshots.store import list_snapshots, load_config, load_transitions
 
 K = 300  # rollout steps: small, the tests need the code path, not good statistics
 

@@ -13,9 +13,9 @@ from seerl.cli import main
 from tests.trainer.helpers import default_env
 from tests.trainer.sb3_models import train_cartpole_models, unservable_models
 from trainer.envs import default_env_spec
-from trainer.learners import ALGOS, export_policy
-from trainer.sb3_load import ModelArg, load_models
-from trainer.sb3_zip import detect_algorithm, read_model_zip
+from trainer.importing.sb3_load import ModelArg, load_models
+from trainer.importing.sb3_zip import detect_algorithm, read_model_zip
+from trainer.learners.registry import ALGOS, export_policy
 
 
 @pytest.mark.parametrize("algo", sorted(ALGOS))

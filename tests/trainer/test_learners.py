@@ -1,5 +1,5 @@
 """The learner registry: every record is complete, and a real tiny model of each learner exports
-and evaluates through its own record (trainer.learners.LEARNERS)."""
+and evaluates through its own record (trainer.learners.registry.LEARNERS)."""
 
 from __future__ import annotations
 
@@ -15,10 +15,10 @@ from seerl.policies import HEAD_TYPES, build_member
 from seerl.spaces import space_from_json, space_to_json
 from tests.selection.test_error_terms import random_transitions
 from tests.trainer.helpers import tiny_settings
-from trainer import zoo
-from trainer.error_terms import evaluate_snapshot
-from trainer.learner import ACTION_KINDS, Learner
-from trainer.learners import LEARNERS, check_algo_fits, export_policy, get_algo
+from trainer.learners.error_terms import evaluate_snapshot
+from trainer.learners.record import ACTION_KINDS, Learner
+from trainer.learners.registry import LEARNERS, check_algo_fits, export_policy, get_algo
+from trainer.presets import zoo
 
 ENVS = {"discrete": "CartPole-v1", "box": "Pendulum-v1"}
 CASES = [(name, kind) for name, rec in LEARNERS.items() for kind in rec.actions]

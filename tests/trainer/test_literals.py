@@ -1,10 +1,10 @@
-"""trainer.literals: RL Zoo's Python-literal strings read without eval; everything else refused."""
+"""trainer.presets.literals: RL Zoo's Python-literal strings read without eval; everything else refused."""
 
 from __future__ import annotations
 
 import pytest
 
-from trainer.literals import parse_literal
+from trainer.presets.literals import parse_literal
 
 NAMES = {"nn.ReLU": "relu", "th.nn.Tanh": "tanh"}
 

@@ -10,10 +10,10 @@ from __future__ import annotations
 import pytest
 
 from tests.trainer.helpers import tiny_config
-from trainer.mixed import member_config
-from trainer.run import REPLAY, list_snapshots, load_snapshot_model, snapshot_dir
 from trainer.seeds import member_seeds, mixed_member_seeds
-from trainer.train import resolve_config, train
+from trainer.snapshots.store import REPLAY, list_snapshots, load_snapshot_model, snapshot_dir
+from trainer.training.mixed import member_config
+from trainer.training.train import resolve_config, train
 
 B1_KEYS = ["index", "cycle", "step", "train_return", "lr", "baseline", "seed", "eval"]
 ROWS = [(0, 1, 64), (1, 2, 128), (2, 3, 192)]  # (index, cycle, step): 3 members of 64 env steps

@@ -18,13 +18,12 @@ from tests.trainer.mixed_runs import (
     train_mixed_cartpole,
     train_mixed_pendulum,
 )
-from trainer.divergence import pairwise_kl
-from trainer.error_terms import evaluate_snapshot
-from trainer.learners import export_policy
-from trainer.learning import cycle_ends
-from trainer.mixed import format_algos, member_algos, parse_algos
+from trainer.learners.error_terms import evaluate_snapshot
+from trainer.learners.registry import export_policy
 from trainer.reservoir import Reservoir
-from trainer.run import (
+from trainer.seeds import member_seeds, mixed_member_seeds
+from trainer.selection.divergence import pairwise_kl
+from trainer.snapshots.store import (
     REPLAY,
     RESERVOIR,
     list_snapshots,
@@ -33,8 +32,9 @@ from trainer.run import (
     load_transitions,
     snapshot_dir,
 )
-from trainer.seeds import member_seeds, mixed_member_seeds
-from trainer.train import resolve_config, train
+from trainer.training.learning import cycle_ends
+from trainer.training.mixed import format_algos, member_algos, parse_algos
+from trainer.training.train import resolve_config, train
 
 
 @pytest.fixture(scope="module")
@@ -203,7 +203,7 @@ def test_an_interrupted_mixed_run_continues_with_its_member(cartpole_run, tmp_pa
 def test_a_continuous_mix_serves_in_process(tmp_path):
     from clients.local import LocalEnsemble
     from seerl.strategies import strategies_for
-    from trainer.evaluation import evaluate_bundle
+    from trainer.snapshots.measure import evaluate_bundle
 
     run_dir = train_mixed_pendulum(tmp_path / "run")
     bundle_dir = run_dir / "bundle"
@@ -237,7 +237,7 @@ def test_a_continuous_mix_serves_in_process(tmp_path):
 
 
 def test_the_grid_runs_a_b2_cell(tmp_path):
-    from trainer.experiment import RunSpec, run_one
+    from trainer.experiments.grid import RunSpec, run_one
 
     settings = {"policy_kwargs": {"net_arch": [8]}, "reservoir_size": 64, "a2c": {"n_steps": 16},
                 "acktr": {"n_steps": 16}}  # fmt: skip

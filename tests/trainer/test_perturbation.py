@@ -10,13 +10,13 @@ import torch
 
 from tests.trainer.helpers import read_progress, tiny_config
 from tests.trainer.test_cycles import expected_steps
-from trainer.learners import ALGOS
-from trainer.learning import build_env, new_model
-from trainer.perturbation import learner_parameters, perturb_learner
-from trainer.run import list_snapshots, load_snapshot_model
+from trainer.learners.registry import ALGOS
 from trainer.schedule import ConstantRate
 from trainer.seeds import perturbation_seed
-from trainer.train import train
+from trainer.snapshots.store import list_snapshots, load_snapshot_model
+from trainer.training.learning import build_env, new_model
+from trainer.training.perturbation import learner_parameters, perturb_learner
+from trainer.training.train import train
 
 B3 = "random-perturbation"
 

@@ -17,14 +17,13 @@ from stable_baselines3.common.sb2_compat.rmsprop_tf_like import RMSpropTFLike
 
 from seerl.cli import main
 from tests.trainer.helpers import read_progress
-from trainer import zoo
 from trainer.config import TrainConfig
 from trainer.envs import default_env_spec, env_family
-from trainer.learner import ACTIVATION_FNS, sb3_kwargs
-from trainer.learners import ALGOS
-from trainer.literals import parse_literal
-from trainer.presets import PRESETS, constructor_arguments, resolve_settings
-from trainer.run import load_config
+from trainer.learners.record import ACTIVATION_FNS, sb3_kwargs
+from trainer.learners.registry import ALGOS
+from trainer.presets import zoo
+from trainer.presets.literals import parse_literal
+from trainer.presets.resolve import PRESETS, constructor_arguments, resolve_settings
 from trainer.schedule import (
     ConstantRate,
     LinearRate,
@@ -33,13 +32,14 @@ from trainer.schedule import (
     scheduled_setting,
     usual_rate,
 )
-from trainer.train import resolve_config, train
+from trainer.snapshots.store import load_config
+from trainer.training.train import resolve_config, train
 
 ZOO_DIR = Path(next(iter(importlib.util.find_spec("rl_zoo3").submodule_search_locations)))
 
 
 def zoo_yaml(algo: str) -> dict:
-    """The installed file, read here on its own (not through trainer.zoo)."""
+    """The installed file, read here on its own (not through trainer.presets.zoo)."""
     return yaml.safe_load((ZOO_DIR / "hyperparams" / f"{algo}.yml").read_text())
 
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from tests.trainer.helpers import read_progress, tiny_config
-from trainer.run import (
+from trainer.snapshots.store import (
     REPLAY,
     RESERVOIR,
     list_snapshots,
@@ -16,7 +16,7 @@ from trainer.run import (
     load_transitions,
     snapshot_dir,
 )
-from trainer.train import train
+from trainer.training.train import train
 
 
 class Interrupt(Exception):
@@ -70,7 +70,7 @@ def test_resume_of_finished_run_is_a_no_op(tmp_path):
 def test_replay_buffer_round_trip(tmp_path):
     from stable_baselines3 import DQN
 
-    from trainer.run import load_replay_buffer, save_replay_buffer
+    from trainer.snapshots.store import load_replay_buffer, save_replay_buffer
 
     def model():
         return DQN("MlpPolicy", "CartPole-v1", buffer_size=500, learning_starts=1000, seed=0)

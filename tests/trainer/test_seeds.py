@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from tests.trainer.helpers import tiny_config
-from trainer.run import list_snapshots, load_snapshot_model
 from trainer.seeds import SEED_MASK, member_seed, member_seeds, perturbation_seed
-from trainer.train import train
+from trainer.snapshots.store import list_snapshots, load_snapshot_model
+from trainer.training.train import train
 
 
 @pytest.mark.parametrize("run_seed", [0, 1, 12345])

@@ -1,0 +1,1 @@
+"""seerl experiment: grids of runs, locally or as Ray tasks, and their summaries."""

@@ -1,0 +1,1 @@
+"""seerl import: SB3 models trained elsewhere, read, checked and rolled out into a run."""

@@ -1,0 +1,1 @@
+"""The base learners: one record each, their registry, exporters and selection formulas."""

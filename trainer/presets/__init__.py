@@ -1,0 +1,1 @@
+"""Hyperparameters: RL Zoo's files read without eval, the project's presets, their resolution."""
