@@ -14,10 +14,9 @@ import pytest
 from websockets.sync.client import connect
 
 from seerl.arrays import array_from_map
-from server.codecs import pack_array
 from tests.factories import make_bundle
 from tests.ray.conftest import RayServer, require_ray
-from tests.server.conftest import core_answer, observations, serve_in_process
+from tests.server.conftest import core_answer, observations, pack_array, serve_in_process
 from tests.server.test_bad_inputs import BAD
 
 require_ray()

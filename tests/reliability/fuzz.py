@@ -26,7 +26,8 @@ from hypothesis import strategies as st
 from schemathesis.generation import GenerationMode
 
 import tests.schemathesis_msgpack  # noqa: F401  registers the msgpack serializer
-from server.codecs import MSGPACK, CodecError, decode, pack_array
+from server.codecs import MSGPACK, CodecError, decode
+from tests.server.conftest import pack_array
 
 # --- schemathesis --------------------------------------------------------------------------------
 

@@ -131,7 +131,8 @@ def live(bundles) -> Iterator[LiveServer]:
 def pack_array(array) -> dict:
     """An array as a client sends it in msgpack, written here from the wire format
     (docs/http-api.md), not with the server's encoder: {__ndarray__, dtype, shape, data}."""
-    array = np.ascontiguousarray(array, dtype=np.asarray(array).dtype.newbyteorder("<"))
+    array = np.asarray(array)
+    array = array.astype(array.dtype.newbyteorder("<"), order="C")  # 0-d stays 0-d
     return {
         "__ndarray__": True,
         "dtype": array.dtype.name,

@@ -16,8 +16,8 @@ from server.codecs import (
     decode,
     encode,
     media_type,
-    pack_array,
 )
+from tests.server.conftest import pack_array
 
 
 @pytest.mark.parametrize(
