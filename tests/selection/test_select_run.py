@@ -351,3 +351,14 @@ def test_random_draws_from_the_run_seed(a2c_run: Path, tmp_path: Path) -> None:
     out = select_and_export(run, members=2, selector="random", out_dir=tmp_path / "b",
                             progress=False)  # fmt: skip
     assert json.loads((out / "selection.json").read_text())["seed"] == 5  # the run's, recorded
+
+
+def test_no_measuring_with_eval_return_is_refused_before_anything_is_written(
+    a2c_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    before = tree_state(a2c_run, skip=None)
+    out = tmp_path / "out"
+    argv = ["select", str(a2c_run), "--selector", "eval-return", "--eval-episodes", "0"]
+    assert main([*argv, "--quiet", "--out", str(out)]) == 2
+    assert "--eval-episodes 0 measures no snapshot" in capsys.readouterr().err
+    assert not out.exists() and tree_state(a2c_run, skip=None) == before

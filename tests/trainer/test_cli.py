@@ -42,6 +42,10 @@ def train_args(out, *extra, env="CartPole-v1", algo="a2c", timesteps="320"):
         (dict(extra=("--set", "perturb_scale=0")), "perturb_scale must be > 0"),
         (dict(extra=("--set", "perturb_scale=lots")), "perturb_scale must be a finite number"),
         (dict(extra=("--set", "perturb_updates=0")), "perturb_updates must be an integer >= 1"),
+        (
+            dict(extra=("--eval-episodes", "0")),
+            "--eval-episodes 0 measures no snapshot, but --selector eval-return ranks",
+        ),
     ],
 )
 def test_bad_arguments_fail_cleanly(tmp_path, capsys, args, message):

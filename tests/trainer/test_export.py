@@ -88,6 +88,7 @@ def test_atari_smoke(tmp_path):
         cycles=2,
         settings={"n_steps": 5, "policy_kwargs": {}, "reservoir_size": 64},
         eval_episodes=0,  # whole Pong games: the export is what is tested here
+        selector="last-m",  # eval-return would need the measured returns
     )
     assert config.policy == "CnnPolicy" and config.clip_reward
     run_dir = train(config, tmp_path / "run")
@@ -110,7 +111,13 @@ def test_atari_frames_reach_the_project_learners_scaled(algo, tmp_path):
     else:  # few updates: K-FAC on the 3136x512 layer costs ~0.7 s per update here
         settings.update(n_steps=40, inverse_every=1000)
     config = tiny_config(
-        algo, env_id="ALE/Pong-v5", timesteps=120, cycles=2, settings=settings, eval_episodes=0
+        algo,
+        env_id="ALE/Pong-v5",
+        timesteps=120,
+        cycles=2,
+        settings=settings,
+        eval_episodes=0,
+        selector="last-m",
     )
     assert config.policy == "CnnPolicy"
     run_dir = train(config, tmp_path / "run")

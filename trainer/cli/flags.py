@@ -50,7 +50,8 @@ def add_episode_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--eval-episodes", type=int, default=None, metavar="N",
         help="greedy episodes that measure each snapshot (its measured return; eval-return "
-        "ranks by it); default: the run's, else 10 (3 for Atari); 0: none",
+        "ranks by it, so 0 needs another --selector); default: the run's, else 10 (3 for Atari); "
+        "0: none",
     )  # fmt: skip
     parser.add_argument(
         "--decide-episodes", type=int, default=None, metavar="D",

@@ -33,7 +33,11 @@ from trainer.selection.select import (
     decide_into,
     select_and_export,
 )
-from trainer.snapshots.measure import check_episode_counts, episode_defaults
+from trainer.snapshots.measure import (
+    check_episode_counts,
+    check_measured_selector,
+    episode_defaults,
+)
 
 DEFAULT_ROLLOUT_STEPS = 10_000  # K, as the trainer's reservoir
 DEFAULT_MEMBERS = 3  # m, as a training run's
@@ -113,6 +117,7 @@ def import_models(
     )
     if selector not in SELECTORS:
         raise ValueError(f"unknown selector {selector!r}; choose from {sorted(SELECTORS)}")
+    check_measured_selector(selector, eval_episodes)
     if algo is not None and algo.lower() not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; choose from {sorted(ALGOS)}")
     if rollout_switch not in ROLLOUT_SWITCHES:

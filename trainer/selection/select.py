@@ -87,7 +87,11 @@ def run_selection(
     from trainer.learners.error_terms import (
         evaluate_snapshot,  # torch + SB3: only when selection runs
     )
-    from trainer.snapshots.measure import episode_defaults, measure_model
+    from trainer.snapshots.measure import (
+        check_measured_selector,
+        episode_defaults,
+        measure_model,
+    )
     from trainer.snapshots.store import (
         TRANSITIONS,
         list_snapshots,
@@ -102,6 +106,7 @@ def run_selection(
     seed = run_seed(config, seed)
     m = config.members if members is None else int(members)
     selector = config.selector if selector is None else selector
+    check_measured_selector(selector, eval_episodes)  # an explicit 0 here; the run's 0 is default
     epsilon = config.epsilon if epsilon is None else check_epsilon(epsilon)
     records = list_snapshots(run_dir)
     if not records:

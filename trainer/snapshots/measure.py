@@ -63,6 +63,16 @@ def check_episode_counts(**counts: int | None) -> None:
             _check_episodes(n, f"--{flag.replace('_', '-')}")
 
 
+def check_measured_selector(selector: str, eval_episodes: int | None) -> None:
+    """ValueError when ``--eval-episodes 0`` leaves ``eval-return`` nothing to rank by."""
+    if selector == "eval-return" and eval_episodes == 0:
+        raise ValueError(
+            "--eval-episodes 0 measures no snapshot, but --selector eval-return ranks the "
+            "snapshots by their measured returns: give --eval-episodes N >= 1, or choose another "
+            "--selector (qp, qp-diverse, last-m, top-return, all, random)"
+        )
+
+
 def measure_policy(
     spec: dict,
     tensors: dict[str, torch.Tensor],

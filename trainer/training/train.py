@@ -17,7 +17,7 @@ from typing import Any
 from trainer.config import TrainConfig
 from trainer.presets.resolve import Layer, merge
 from trainer.reservoir import Reservoir
-from trainer.snapshots.measure import check_episode_counts
+from trainer.snapshots.measure import check_episode_counts, check_measured_selector
 from trainer.snapshots.store import RESERVOIR, clean_partial, list_snapshots, snapshot_dir
 from trainer.training.baselines import get_baseline, trained
 from trainer.training.learner_config import resolve_learner_config
@@ -61,6 +61,7 @@ def resolve_config(
         decide_episodes=decide_episodes,
         confirm_episodes=confirm_episodes,
     )
+    check_measured_selector(selector, eval_episodes)
     episodes: dict[str, Any] = {
         "eval_episodes": eval_episodes,
         "decide_episodes": decide_episodes,
