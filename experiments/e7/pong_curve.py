@@ -1,10 +1,14 @@
 """The learning curve of a Pong run: its training returns over env steps, and the greedy games.
 
-    .venv/bin/python experiments/e7/pong_curve.py RUN_DIR [RUN_DIR ...] --out experiments/e7
+    .venv/bin/python experiments/e7/pong_curve.py RUN_DIR [RUN_DIR ...] [--zoo LOG_DIR ...] \
+        --out experiments/e7
 
 Reads each run's ``progress.csv`` (SB3's ``rollout/ep_rew_mean``: the mean score of the last 100
 whole games the 16 training envs finished, unclipped: SB3's Monitor sits under the Atari wrappers)
-and, when the run finished, its ``done.json`` (the greedy evaluation games). Writes
+and, when the run finished, its ``done.json`` (the greedy evaluation games). ``--zoo`` adds an RL
+Zoo run (``python -m rl_zoo3.train ... -f LOGS``; LOG_DIR is ``LOGS/a2c/PongNoFrameskip-v4_1``)
+from its Monitor files: every finished game of the 16 envs in wall-clock order, its length in
+frames / 4 (the frame skip) counted as env steps, the mean of the last 100 at each game. Writes
 ``pong_curve.png`` and ``pong_curve.json`` (the curve's points, per run) and prints one line per
 run. A random policy scores about -20.7 on Pong.
 """
@@ -31,9 +35,34 @@ def curve(run: Path) -> list[tuple[int, float]]:
     return points
 
 
+FRAME_SKIP = 4  # SB3's AtariWrapper: one env step is 4 frames; RL Zoo's Monitor counts frames
+
+
+def zoo_curve(log_dir: Path, every: int = 16) -> list[tuple[int, float]]:
+    """(env steps, mean of the last 100 games) of an RL Zoo run, from its ``*.monitor.csv``:
+    every ``every``-th game, as SB3's logger samples its own mean."""
+    games = []
+    for path in sorted(log_dir.glob("*.monitor.csv")):
+        with path.open() as f:
+            next(f)  # the Monitor's JSON header line
+            games += [(float(r["t"]), float(r["r"]), int(r["l"])) for r in csv.DictReader(f)]
+    games.sort()
+    points, frames, last = [], 0, []
+    for k, (_, score, length) in enumerate(games):
+        frames += length
+        last = [*last[-99:], score]
+        if k % every == every - 1 or k == len(games) - 1:
+            points.append((frames // FRAME_SKIP, statistics.fmean(last)))
+    return points
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", type=Path, help="run directories (seerl train --out)")
+    parser.add_argument("runs", nargs="*", type=Path, help="run directories (seerl train --out)")
+    parser.add_argument(
+        "--zoo", nargs="*", type=Path, default=[], metavar="LOG_DIR",
+        help="RL Zoo runs: LOGS/a2c/PongNoFrameskip-v4_1 directories with *.monitor.csv",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, required=True, help="directory for the figure")
     args = parser.parse_args(argv)
     doc = {}
@@ -51,6 +80,13 @@ def main(argv: list[str] | None = None) -> int:
             else "not finished"
         )
         print(f"{run.name}: {last[1]:.2f} at {last[0]:,} steps (training games); {greedy}")
+    for log_dir in args.zoo:
+        points = zoo_curve(log_dir)
+        if not points:
+            parser.error(f"{log_dir}: no finished game in *.monitor.csv")
+        name = f"rl_zoo3.train ({log_dir.name})"
+        doc[name] = {"curve": points, "greedy_games": None}
+        print(f"{name}: {points[-1][1]:.2f} at {points[-1][0]:,} steps (training games)")
     import matplotlib
 
     matplotlib.use("Agg")
