@@ -142,11 +142,12 @@ def summarize(results: Path, run_roots: list[Path]) -> dict:
             if not finite:
                 continue
             arr = np.asarray(finite, dtype=np.float64)
-            iqm, lo, hi = interval(arr) if arr.size > 1 else (float(arr[0]),) * 3
+            # one seed has no spread and no interval: None, shown as "—"
+            iqm, lo, hi = interval(arr) if arr.size > 1 else (float(arr[0]), None, None)
             rows[row] = {
                 "per_seed": {str(k): v for k, v in sorted(values.items())},
                 "mean": float(arr.mean()),
-                "std": float(arr.std(ddof=1)) if arr.size > 1 else 0.0,
+                "std": float(arr.std(ddof=1)) if arr.size > 1 else None,
                 "iqm": iqm,
                 "iqm_ci95": [lo, hi],
             }
@@ -213,10 +214,9 @@ def markdown(summary: dict) -> str:
                 f"{k}: {'—' if v is None else f'{v:.1f}'}" for k, v in r["per_seed"].items()
             )
             lo, hi = r["iqm_ci95"]
-            lines.append(
-                f"| {row} | {seeds} | {r['mean']:.1f} ± {r['std']:.1f} | "
-                f"{r['iqm']:.1f} [{lo:.1f}, {hi:.1f}] |"
-            )
+            std = "—" if r["std"] is None else f"{r['std']:.1f}"
+            ci = "(one seed)" if lo is None else f"[{lo:.1f}, {hi:.1f}]"
+            lines.append(f"| {row} | {seeds} | {r['mean']:.1f} ± {std} | {r['iqm']:.1f} {ci} |")
         poi = task["p_served_default_beats_plain"]
         if poi:
             lines += [
@@ -259,10 +259,11 @@ def figure(summary: dict, path: Path) -> None:
         for i, row in enumerate(names):
             values = [v for v in task["rows"][row]["per_seed"].values() if v is not None]
             ax.scatter([i] * len(values), values, color="tab:gray", s=18, zorder=3)
+            iqm = task["rows"][row]["iqm"]
             lo, hi = task["rows"][row]["iqm_ci95"]
+            lo, hi = (iqm, iqm) if lo is None else (lo, hi)  # one seed: no interval to draw
             ax.errorbar(
-                [i], [task["rows"][row]["iqm"]],
-                yerr=[[task["rows"][row]["iqm"] - lo], [hi - task["rows"][row]["iqm"]]],
+                [i], [iqm], yerr=[[iqm - lo], [hi - iqm]],
                 fmt="D", color="tab:orange" if row == "served default" else "black", capsize=4,
             )  # fmt: skip
         ax.set_xticks(range(len(names)), names, rotation=30, ha="right")
