@@ -31,10 +31,11 @@ def run_schedule(config) -> LrSchedule | None:
     None where its baseline's record names none (B2: each learner trained at its own preset's
     rate; an import, trained elsewhere).
     """
-    kind = get_baseline(config.baseline).schedule
+    baseline = get_baseline(config.baseline)
+    kind = baseline.schedule
     if kind is None or config.alpha0 is None:
         return None
-    if get_baseline(config.baseline).follows_preset_schedule and config.lr_schedule == "linear":
+    if baseline.follows_preset_schedule and config.lr_schedule == "linear":
         kind = "linear"  # plain and B1 follow the preset's own schedule (trainer.training.members)
     return LrSchedule(
         type=kind, alpha0=float(config.alpha0), timesteps=config.timesteps, cycles=config.cycles

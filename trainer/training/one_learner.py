@@ -61,7 +61,6 @@ def train_one_learner(
     ``perturb_parameters``: B3's noise at each interval's start; ``perturb_gradients``: the
     ablation's random gradients at each cycle's start."""
     spec = get_algo(config.algo)
-    b3 = perturb_parameters
     if config.alpha0 is None:  # resolve_config always sets it for one learner
         raise ValueError("a one-learner run needs its alpha0 (config.json has none)")
     alpha0 = float(config.alpha0)
@@ -97,7 +96,7 @@ def train_one_learner(
 
     def perturb(interval: int, t: int) -> dict | None:
         """B3: noise at the start of ``interval`` (never the first); its record, else None."""
-        if not b3 or interval < 2 or interval > config.cycles:
+        if not perturb_parameters or interval < 2 or interval > config.cycles:
             return None
         seed = perturbation_seed(config.seed, interval)
         done = perturb_learner(
@@ -120,7 +119,7 @@ def train_one_learner(
             "baseline": config.baseline,
             "seed": config.seed,
         }
-        if b3:
+        if perturb_parameters:
             record["perturbation"] = opened_by  # the noise that opened this interval (None: 1st)
         if perturbation is not None:  # ablation: this cycle's optimizer steps with random grads
             record["noisy_updates"] = perturbation.take_perturbed()
@@ -137,7 +136,7 @@ def train_one_learner(
         schedule=cyclic,
         logs_per_cycle=config.logs_per_cycle,
         target_kl=config.hyperparameters.get("target_kl", 0.01)
-        if spec.cycles_trust_region and not b3
+        if spec.cycles_trust_region and cyclic_rate
         else None,
         perturbation=perturbation,
         progress_bar=config.progress_bar,
