@@ -124,7 +124,7 @@ def test_summary_is_mean_and_sample_std_over_seeds():
     assert "| CartPole-v1 | ppo | seerl | 2 | 15.0 ± 7.1 |" in markdown_table(rows)
 
 
-EXPERIMENT_GRIDS = sorted((REPO / "experiments").glob("*/*.toml"))
+EXPERIMENT_GRIDS = sorted((REPO / "experiments").rglob("*.toml"))
 
 
 @pytest.mark.parametrize("path", EXPERIMENT_GRIDS, ids=lambda p: str(p.relative_to(REPO)))
