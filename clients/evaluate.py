@@ -129,6 +129,7 @@ def _row(plan: RowPlan, episodes: Episodes) -> dict:
         "agreements": [float(a) for a in episodes.agreements],
         "mean_return": float(returns.mean()),
         "std_return": float(returns.std()),
+        "min_return": float(returns.min()),
         "mean_length": float(np.mean(episodes.lengths)),
         "mean_agreement": float(np.mean(episodes.agreements)),
         "actions": steps,
@@ -193,8 +194,12 @@ def _members(plan: RowPlan) -> tuple[int, ...] | None:
 
 
 def format_table(document: dict) -> str:
-    """The human table: one line per row, mean ± std return first."""
-    header = ("name", "members", "return (mean ± std)", "length", "agreement", "actions/s")
+    """The human table: one line per row, mean ± std return first, then the worst episode.
+
+    The worst episode is the one number the mean hides: a policy that fails one episode in
+    thirty can have the best mean and still be the one a user should not serve.
+    """
+    header = ("name", "members", "return (mean ± std)", "worst", "length", "agreement", "actions/s")
     lines = [header]
     for r in document["results"]:
         lines.append(
@@ -202,6 +207,7 @@ def format_table(document: dict) -> str:
                 r["name"],
                 ",".join(str(k) for k in r["members"]),
                 f"{r['mean_return']:.2f} ± {r['std_return']:.2f}",
+                f"{min(r['returns']):.2f}",
                 f"{r['mean_length']:.1f}",
                 f"{r['mean_agreement']:.3f}",
                 f"{r['actions_per_s']:.0f}",

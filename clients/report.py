@@ -230,13 +230,13 @@ def _summary_lines(run: RunData) -> list[str]:
     if run.evaluation and run.evaluation.get("results"):
         lines += [
             "",
-            "| evaluation | return (mean ± std) | length | agreement |",
-            "|---|---:|---:|---:|",
+            "| evaluation | return (mean ± std) | worst | length | agreement |",
+            "|---|---:|---:|---:|---:|",
         ]
         for r in run.evaluation["results"]:
             lines.append(
                 f"| {r['name']} | {r['mean_return']:.2f} ± {r['std_return']:.2f} "
-                f"| {r['mean_length']:.1f} | {r['mean_agreement']:.3f} |"
+                f"| {min(r['returns']):.2f} | {r['mean_length']:.1f} | {r['mean_agreement']:.3f} |"
             )
     return lines
 

@@ -69,7 +69,8 @@ def make_run_dir(root: Path, bundle: Path) -> Path:
     }  # fmt: skip
     selection_path.write_text(json.dumps(selection))
     results = [
-        {"name": name, "kind": kind, "mean_return": mean, "std_return": 20.0, "mean_length": 200.0, "mean_agreement": 0.9}
+        {"name": name, "kind": kind, "mean_return": mean, "std_return": 20.0, "mean_length": 200.0, "mean_agreement": 0.9,
+         "returns": [mean - 20.0, mean + 20.0]}
         for name, kind, mean in [("average", "strategy", -300.0), ("density", "strategy", -280.0),
                                  ("member 4", "member", -350.0), ("last snapshot (4)", "last_snapshot", -350.0)]
     ]  # fmt: skip
@@ -95,7 +96,7 @@ def test_report_writes_every_plot_and_a_markdown_page(env_bundles, tmp_path: Pat
     assert all(f"]({name})" in page for name in PLOTS)
     assert "Skipped" not in page and "selected members: [2, 3, 4]" in page
     assert "run: sac on Pendulum-v1" in page
-    assert "| density | -280.00 ± 20.00" in page
+    assert "| density | -280.00 ± 20.00 | -300.00 |" in page  # mean ± std, then the worst episode
     assert "wrote" in capsys.readouterr().out
 
 
