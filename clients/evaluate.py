@@ -207,7 +207,7 @@ def format_table(document: dict) -> str:
                 r["name"],
                 ",".join(str(k) for k in r["members"]),
                 f"{r['mean_return']:.2f} ± {r['std_return']:.2f}",
-                f"{min(r['returns']):.2f}",
+                f"{r['min_return']:.2f}",
                 f"{r['mean_length']:.1f}",
                 f"{r['mean_agreement']:.3f}",
                 f"{r['actions_per_s']:.0f}",

@@ -122,10 +122,10 @@ def test_evaluate_cli_on_a_bundle_writes_table_json_and_plot(
     assert all(0.0 <= r["mean_agreement"] <= 1.0 for r in doc["results"])
     # the worst episode beside the mean, in the JSON and in each row of the table
     assert all(r["min_return"] == min(r["returns"]) for r in doc["results"])
-    lines = {line.split()[0] + line.split()[1]: line for line in table.splitlines()[3:]}
     assert "worst" in table.splitlines()[1]
-    for r in doc["results"][:2]:
-        assert f"{r['min_return']:.2f}" in lines[r["name"] + ",".join(map(str, r["members"]))]
+    for r in doc["results"][:2]:  # the strategy rows: their names start their lines
+        line = next(line for line in table.splitlines() if line.startswith(r["name"] + " "))
+        assert f"{r['min_return']:.2f}" in line
     assert out_png.stat().st_size > 5_000
 
 

@@ -36,25 +36,19 @@ from summarize import improvement, interval  # noqa: E402
 from seerl.atomic import write_text_atomic  # noqa: E402
 
 
+def _is_snapshot(entry: dict, index: int) -> bool:
+    return entry.get("kind") == "snapshot" and list(entry["members"]) == [index]
+
+
 def gate_run(doc: dict) -> dict:
     """The gate's choice on one SEERL run and the evaluation scores it rests on."""
     decision = doc["decision"]
     last = int(doc["last_member"])
     winner = decision["winner"]["name"]
-    confirmed = {c["name"]: float(c["mean"]) for c in decision.get("confirmation", [])}
-    last_name = next(
-        (
-            c["name"]
-            for c in decision.get("confirmation", [])
-            if c.get("kind") == "snapshot" and list(c["members"]) == [last]
-        ),
-        None,
-    )
-    winner_is_last = winner == last_name or (
-        decision["winner"].get("kind") == "snapshot"
-        and list(decision["winner"]["members"]) == [last]
-    )
-    if winner_is_last:
+    confirmation = decision.get("confirmation", [])
+    confirmed = {c["name"]: float(c["mean"]) for c in confirmation}
+    last_name = next((c["name"] for c in confirmation if _is_snapshot(c, last)), None)
+    if _is_snapshot(decision["winner"], last):
         serves, reason = "winner", "the winner is the last snapshot"
     elif last_name is None or winner not in confirmed:
         raise ValueError(f"{doc['run']}: the decision record has no confirmation of both policies")
