@@ -15,6 +15,9 @@ actions:
 - ``weight-average/<k>``: the weight-average member, when the bundle has one;
 - with ``--subsets``: ``subset/<i,j,..>/<strategy>``: every m-subset of the M snapshots under the
   subset strategies (RQ3: where each selector's choice ranks among all subsets);
+- a run that took its snapshots from another (``training_from``, e.g. ``seerl-paper`` beside
+  ``seerl``) copies that run's ``member/<k>`` and ``weight-average/<k>`` episodes where the
+  weights are the same file (sha256), and plays only its own ensembles and default;
 - with ``--selectors``: the members each selector picks on this run (the run's own sampled
   transitions; no new env samples), recorded beside the returns.
 
@@ -92,17 +95,22 @@ def evaluate_policies(
     max_live: int = 512,
     max_episode_steps: int | None = None,
     extra: list[Candidate] | None = None,
+    known: dict[str, dict] | None = None,
 ) -> dict:
     """Returns {label: [return per episode]} plus what was evaluated; see the module docstring.
 
     Played by the project's one evaluator (``seerl.episodes.play``) on a ServedEnsemble of all
     the bundle's members: ``default`` is exactly what ``POST /act`` answers with no strategy and
-    no members; ``extra`` adds candidates (e.g. a selector's pick).
+    no members; ``extra`` adds candidates (e.g. a selector's pick); ``known`` gives, by label,
+    the episodes of candidates already played on these seeds (``{"returns", "lengths",
+    "env_steps"}``), which are copied instead of played again.
     """
     served = ServedEnsemble.from_bundle(load_bundle(bundle_dir, members="all"))
     sub = subset_strategies or list(served.strategies)[:1]
     main, subset_candidates = _candidates(served, subsets, sub)
     main += extra or []
+    known = known or {}
+    main = [c for c in main if c.name not in known]
     env = served.bundle.manifest["env"]
     seeds = [seed + k for k in range(episodes)]
     n_sub = episodes if subset_episodes is None else min(subset_episodes, episodes)
@@ -113,6 +121,11 @@ def evaluate_policies(
             in_flight=max_live,
         )  # fmt: skip
     returns = {p.candidate.name: p.returns for p in played}
+    lengths = {p.candidate.name: p.lengths for p in played}
+    steps = {p.candidate.name: p.env_steps for p in played}
+    for label, episodes_of in known.items():
+        returns[label], lengths[label] = episodes_of["returns"], episodes_of["lengths"]
+        steps[label] = episodes_of["env_steps"]
     indices = list(served.member_indices)
     records = served.bundle.members
     return {
@@ -126,15 +139,45 @@ def evaluate_policies(
             int(r["index"]) for r in records if r.get("kind", "snapshot") == "snapshot"
         ),
         "default": {"strategy": played[0].strategy, "members": played[0].members},
+        "reused": sorted(known),
         "episodes": episodes,
         "subset_episodes": n_sub,
         "seed": seed,
-        "env_steps": sum(p.env_steps for p in played),
-        "env_steps_per_policy": {p.candidate.name: p.env_steps for p in played},
+        "env_steps": sum(p.env_steps for p in played),  # those played here, not the reused
+        "env_steps_per_policy": steps,
         "returns": returns,
-        "lengths": {p.candidate.name: p.lengths for p in played},
+        "lengths": lengths,
         "mean": {k: float(np.mean(v)) for k, v in returns.items()},
     }
+
+
+def shared_episodes(run_dir: Path, out: Path, *, episodes: int, seed: int) -> tuple[str, dict]:
+    """For a run that took its snapshots from another (a grid's ``training_from``), that run's
+    already evaluated single policies on the same seeds: ``(source, {label: episodes})``.
+
+    A label is reused only when the two bundles hold the same weights for it (the manifests'
+    sha256 of the member file), so what is copied is exactly the policy that would be played.
+    """
+    source = json.loads((run_dir / "done.json").read_text()).get("training_from")
+    if not source or not (out / f"{source}.json").is_file():
+        return "", {}
+    doc = json.loads((out / f"{source}.json").read_text())
+    source_manifest = run_dir.parent / source / "bundle" / "manifest.json"
+    if (doc["episodes"], doc["seed"]) != (episodes, seed) or not source_manifest.is_file():
+        return "", {}
+    theirs = json.loads(source_manifest.read_text())["files"]
+    ours = json.loads((run_dir / "bundle" / "manifest.json").read_text())["files"]
+    known = {}
+    for label in doc["returns"]:
+        kind, _, index = label.partition("/")
+        name = f"policies/member-{index}.safetensors"
+        if kind in ("member", "weight-average") and name in ours and ours[name] == theirs.get(name):
+            known[label] = {
+                "returns": doc["returns"][label],
+                "lengths": doc["lengths"][label],
+                "env_steps": doc["env_steps_per_policy"][label],
+            }
+    return source, known
 
 
 def selector_choices(run_dir: Path, selectors: list[str]) -> dict:
@@ -186,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     runs = find_runs(args.roots)
+    # a run that took its snapshots from another goes after it, to reuse its members' episodes
+    runs.sort(key=lambda r: bool(json.loads((r / "done.json").read_text()).get("training_from")))
     if not runs:
         parser.error(f"no finished run (done.json) under {[str(r) for r in args.roots]}")
     for run_dir in runs:
@@ -203,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         start = time.monotonic()
         done = json.loads((run_dir / "done.json").read_text())
+        source, known = shared_episodes(run_dir, args.out, episodes=args.episodes, seed=args.seed)
         doc = evaluate_policies(
             run_dir / "bundle",
             episodes=args.episodes,
@@ -211,10 +257,13 @@ def main(argv: list[str] | None = None) -> int:
             subset_strategies=args.subset_strategies.split(",") if args.subset_strategies else None,
             subset_episodes=args.subset_episodes,
             max_episode_steps=args.max_episode_steps,
+            known=known,
         )
         doc["run"] = run_dir.name
+        doc["reused_from"] = source or None  # the run whose single policies' episodes were copied
         doc["spec"] = done["spec"]
         doc["train_seconds"] = done.get("seconds")
+        doc["training_from"] = done.get("training_from")
         selection = json.loads((run_dir / "bundle" / "selection.json").read_text())
         doc["selection"] = {k: selection.get(k) for k in SELECTION_KEYS}
         doc["kl_mean"] = selection.get("kl_mean")

@@ -4,7 +4,9 @@ A grid is envs x algorithms x seeds x methods (:data:`METHODS`: SEERL, the plain
 B3 and B3's cyclic-rate ablation). Every run trains into its own directory under ``--out``, writes its
 bundle, evaluates it in-process (:func:`trainer.snapshots.measure.evaluate_bundle`) and, last, writes
 ``done.json`` atomically; a run with that marker is skipped, so an interrupted grid resumes where it
-stopped (an unfinished run continues from its last snapshot). With ``--ray`` each run is a Ray task
+stopped (an unfinished run continues from its last snapshot). A method that only differs from
+another after training (``seerl-paper`` beside ``seerl``) takes that run's finished snapshots
+instead of training them again (:mod:`trainer.experiments.shared_training`). With ``--ray`` each run is a Ray task
 with one CPU (on a local Ray, or the cluster at ``--address``); without it the same runs go one
 after another in this process (scheduling: :mod:`trainer.experiments.runner`). At the end ``summary.json`` and ``summary.md`` give, per env /
 algorithm / method, the mean ± std over seeds of each run's mean evaluation return.
@@ -39,7 +41,7 @@ import os
 import shutil
 import statistics
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +56,7 @@ from trainer.config import (
     RANDOM_PERTURBATION,
     SEERL,
 )
+from trainer.experiments.shared_training import can_share, derive_run
 
 DONE = "done.json"  # the marker of a finished run: its result, written last and atomically
 SUMMARY = "summary"  # summary.json + summary.md in --out
@@ -68,6 +71,9 @@ class Method:
     help: str
     # seerl train's settings this method fixes whatever [train] says (a protocol of its own)
     protocol: dict[str, Any] = field(default_factory=dict)
+    # a method whose finished run of the same cell trains exactly this one's snapshots: this
+    # run takes them instead of training again (trainer.experiments.shared_training)
+    shares_training: str | None = None
 
     @property
     def several_learners(self) -> bool:
@@ -91,6 +97,7 @@ METHODS: dict[str, Method] = {
             "decide_episodes": 0,
             "confirm_episodes": 0,
         },
+        shares_training="seerl",
     ),
     "plain": Method(
         INDEPENDENT, True, "the base learner alone for T steps at its usual rate schedule"
@@ -315,6 +322,19 @@ def read_done(run_dir: Path) -> dict | None:
     return json.loads(marker.read_text()) if marker.is_file() else None
 
 
+def _shared_training(spec: RunSpec, root: Path, config: Any) -> Path | None:
+    """The finished run of ``spec``'s cell whose snapshots ``spec`` may take, or None (its
+    method shares with none, that run has not finished, or it trained something else)."""
+    method = METHODS[spec.method].shares_training
+    if method is None:
+        return None
+    source = root.parent / replace(spec, method=method).name
+    if read_done(source) is None or not (source / "config.json").is_file():
+        return None
+    source_config = json.loads((source / "config.json").read_text())
+    return source if can_share(source_config, config.to_json()) else None
+
+
 def run_one(spec: RunSpec, run_dir: str) -> dict:
     """Train, select, evaluate one run into ``run_dir``; the done marker goes last.
 
@@ -341,7 +361,11 @@ def run_one(spec: RunSpec, run_dir: str) -> dict:
             shutil.rmtree(root)
     elif root.exists():
         shutil.rmtree(root)  # a run that died before writing its config
-    train(config, root, resume=resume)
+    shared = None if resume else _shared_training(spec, root, config)
+    if shared is not None:
+        derive_run(shared, root, config)
+    else:
+        train(config, root, resume=resume)
     bundle = select_and_export(
         root,
         members=config.members,
@@ -367,6 +391,8 @@ def run_one(spec: RunSpec, run_dir: str) -> dict:
         "mean_return": statistics.fmean(returns),
         "seconds": time.monotonic() - start,
         "resumed": resume,
+        # the finished run whose snapshots this one took (None: it trained them itself)
+        "training_from": None if shared is None else shared.name,
         "node": os.uname().nodename,
         "pid": os.getpid(),
     }
