@@ -11,6 +11,7 @@ a message that says what was expected.
 
 from __future__ import annotations
 
+import asyncio
 import math
 import time
 from dataclasses import dataclass
@@ -24,10 +25,11 @@ from seerl.combine import MemberOutputs
 from seerl.served import ServedEnsemble
 from seerl.spaces import BoxSpace, check_observations
 from seerl.strategies import STRATEGIES
+from server.auto import AUTO, AutoCandidate, check_episode_id
 from server.errors import ApiError
 from server.metrics import strategy_label
 from server.schemas import ActRequest, error_message
-from server.state import ServerState, current_bundle
+from server.state import ServerState, auto_state, current_bundle
 
 _OBS_TYPES = (list, tuple, int, float, bool, np.ndarray, np.generic)
 _NESTING = frozenset({list, tuple})
@@ -215,15 +217,79 @@ def answer(loaded: ServedEnsemble, query: ActQuery, out: MemberOutputs) -> dict[
     return payload
 
 
-async def run_act(state: ServerState, payload: dict[str, Any], transport: str) -> dict[str, Any]:
-    """One decoded request -> the response payload; ApiError for anything the client got wrong."""
+def _is_auto(payload: dict[str, Any], default_answer: str) -> bool:
+    """Whether the body asks for ``auto``: by name, or (under ``--default auto``) by naming
+    neither strategy nor members while carrying an episode."""
+    strategy = payload.get("strategy")
+    if strategy == AUTO:
+        return True
+    return (
+        default_answer == AUTO
+        and strategy is None
+        and payload.get("members") is None
+        and payload.get("episode") is not None
+    )
+
+
+async def _auto_payload(
+    state: ServerState, loaded: ServedEnsemble, payload: dict[str, Any], client: str
+) -> tuple[dict[str, Any], AutoCandidate | None, str | None]:
+    """The body with its episode resolved: under ``auto`` the assigned candidate's strategy and
+    members replace ``auto``; otherwise the episode is dropped (served as asked, never counted)."""
+    body = dict(payload)
+    episode = body.pop("episode", None)
+    if not _is_auto(payload, state.settings.default_answer):
+        if episode is not None:
+            check_episode_id(episode)
+            auto = state.autos.get(loaded.id)
+            if auto is not None and episode in auto.episodes:
+                raise ApiError(
+                    409,
+                    f"episode {episode!r} is served by 'auto' (candidate "
+                    f"{auto.episodes[episode]!r}); a request in it cannot name a strategy or "
+                    "members: send strategy 'auto' (or none, under --default auto)",
+                )
+        return body, None, None
+    if body.get("members") is not None:
+        raise ApiError(422, "strategy 'auto' chooses the members itself; leave out 'members'")
+    if body.get("params"):
+        raise ApiError(422, "strategy 'auto' takes no params; leave out 'params'")
+    if episode is None:
+        raise ApiError(
+            422,
+            "strategy 'auto' serves one candidate per episode: give the episode's id in "
+            "'episode' (1-64 characters from A-Z a-z 0-9 . _ : -, the same in every request of "
+            "the episode), then report its return to POST /episodes/{id}",
+        )
+    episode = check_episode_id(episode)
+    auto = auto_state(state, loaded)
+    candidate = auto.by_name.get(auto.episodes.get(episode, ""))
+    if candidate is None:  # a new episode: its assignment is written to the log first
+        candidate = await asyncio.to_thread(auto.assign, episode, client)
+    body["strategy"], body["members"] = candidate.strategy, list(candidate.members)
+    return body, candidate, episode
+
+
+async def run_act(
+    state: ServerState, payload: dict[str, Any], transport: str, client: str = ""
+) -> dict[str, Any]:
+    """One decoded request -> the response payload; ApiError for anything the client got wrong.
+
+    ``client`` (its address) is recorded with the episodes it opens under ``auto``.
+    """
     start = time.perf_counter()
     label = strategy_label(payload.get("strategy")) if isinstance(payload, dict) else "invalid"
     status = "200"
+    candidate: AutoCandidate | None = None
+    episode: str | None = None
     try:
         loaded = current_bundle(state)
         if payload.get("strategy") is None:
             label = loaded.default_strategy
+        if "episode" in payload or payload.get("strategy") == AUTO:
+            payload, candidate, episode = await _auto_payload(state, loaded, payload, client)
+            if candidate is not None:
+                label = AUTO
         state.in_flight.before_forward += 1  # the micro-batcher waits for these
         try:
             query = parse_act(
@@ -235,7 +301,16 @@ async def run_act(state: ServerState, payload: dict[str, Any], transport: str) -
             out = await state.forwarder.forward(loaded, query.observations, query.rows)
         finally:
             state.in_flight.before_forward -= 1
-        return answer(loaded, query, out)
+        result = answer(loaded, query, out)
+        if candidate is not None:
+            result["candidate"], result["episode"] = candidate.name, episode
+        elif (
+            state.settings.default_answer == AUTO
+            and payload.get("strategy") is None
+            and payload.get("members") is None
+        ):  # the default answer: the decision's winner
+            result["candidate"] = auto_state(state, loaded).winner.name
+        return result
     except ApiError as exc:
         status = str(exc.status)
         raise

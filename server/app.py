@@ -22,7 +22,7 @@ from server.errors import ApiError
 from server.limits import InFlight, LimitsMiddleware
 from server.metrics import ServerMetrics
 from server.openapi import install_openapi
-from server.routes import act, admin, health, info, model, page, stats
+from server.routes import act, admin, episodes, health, info, model, page, stats
 from server.runtime import Runtime, resolve_bundle_path
 from server.schemas import error_message
 from server.settings import ServerSettings
@@ -145,6 +145,7 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
     )
     app.include_router(act.router)
     app.include_router(info.router)
+    app.include_router(episodes.router)  # POST /episodes/{id}: reported returns (strategy auto)
     app.include_router(model.router)  # GET /model.onnx: the ensemble as one ONNX graph
     app.include_router(health.router)
     app.include_router(stats.router)

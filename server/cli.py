@@ -13,6 +13,8 @@ import os
 import sys
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from seerl.cli import CommandError
 from server.settings import MiB, ServerSettings
 
@@ -100,6 +102,40 @@ def build_parser(command: str) -> argparse.ArgumentParser:
     )
     parser.add_argument("--log-level", default=None, help="uvicorn log level (info)")
     parser.add_argument(
+        "--default",
+        choices=["decision", "auto"],
+        default=None,
+        help="what a request naming neither strategy nor members gets: the decision's winner, or "
+        "auto (per episode, the candidate a conservative bandit assigns, learning from reported "
+        "returns; needs --feedback-token, and loads every member unless --members is given) "
+        "(default decision)",
+    )
+    parser.add_argument(
+        "--feedback-token",
+        default=None,
+        help="bearer token of POST /episodes/{id}, the reported returns (distinct from --token); "
+        "without one strategy auto is off",
+    )
+    parser.add_argument(
+        "--auto-state",
+        default=None,
+        help="directory of auto's episode log, SQLite (default $XDG_STATE_HOME/seerl, "
+        "~/.local/state/seerl)",
+    )
+    parser.add_argument(
+        "--auto-alpha",
+        type=float,
+        default=None,
+        help="auto keeps its cumulative return >= (1 - alpha) x the decision's winner's (0.05)",
+    )
+    parser.add_argument(
+        "--auto-rank-by",
+        choices=["mean", "cvar10"],
+        default=None,
+        help="auto ranks candidates by the mean return or by the mean of the worst 10%% of "
+        "episodes (mean)",
+    )
+    parser.add_argument(
         "--ray",
         action="store_true",
         help="run as a Ray Serve deployment (extra 'ray'; docs/ray.md); --host/--port are Serve's",
@@ -117,6 +153,16 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         "--replica-cpus", type=float, default=None, help="logical CPUs per Ray replica (1)"
     )
     return parser
+
+
+def settings_message(exc: ValidationError) -> str:
+    """The settings' refusal as one line per field (flags and SEERL_* variables alike)."""
+    parts = []
+    for err in exc.errors(include_url=False):
+        where = ".".join(str(p) for p in err.get("loc", ()))
+        message = str(err.get("msg", "invalid")).removeprefix("Value error, ")
+        parts.append(f"{where}: {message}" if where else message)
+    return "; ".join(parts)
 
 
 def _environment(args: argparse.Namespace) -> dict[str, str]:
@@ -139,7 +185,14 @@ def _environment(args: argparse.Namespace) -> dict[str, str]:
         "torch_threads": args.torch_threads,
         "access_log": False if args.no_access_log else None,
         "log_level": args.log_level,
+        "default_answer": args.default,
+        "feedback_token": args.feedback_token,
+        "auto_state": args.auto_state,
+        "auto_alpha": args.auto_alpha,
+        "auto_rank_by": args.auto_rank_by,
     }
+    if args.default == "auto" and args.members is None:  # the candidates span every member
+        values["members"] = "all"
     return {f"SEERL_{k.upper()}": str(v) for k, v in values.items() if v is not None}
 
 
@@ -202,11 +255,16 @@ def run(command: str, args: argparse.Namespace) -> int:
     import torch
 
     from seerl.bundle import BundleError, bundle_dir_of
+    from server.auto import decision_table
+    from server.errors import ApiError
     from server.runtime import load, resolve_bundle_path
     from server.uvicorn_runner import run_uvicorn
 
     os.environ.update(_environment(args))
-    settings = ServerSettings()
+    try:
+        settings = ServerSettings()
+    except ValidationError as exc:
+        raise ServeError(settings_message(exc)) from None
     if settings.backend == "onnx":
         import importlib.util
 
@@ -232,7 +290,12 @@ def run(command: str, args: argparse.Namespace) -> int:
         # /admin/reload use too): a bundle that cannot serve is refused here, in one line. With
         # the server's torch threads: the warm-up forward would start a pool of its own otherwise.
         torch.set_num_threads(settings.torch_threads)
-        bundle_id = load(bundle, settings.members, settings.strategy).id
+        loaded = load(bundle, settings.members, settings.strategy)
+        bundle_id = loaded.id
+        if settings.default_answer == "auto":
+            decision_table(loaded)  # a bundle without a decision table cannot serve auto
+    except ApiError as exc:
+        raise ServeError(f"cannot serve {bundle} with --default auto: {exc.detail}") from None
     except BundleError as exc:
         raise ServeError(f"cannot serve {bundle}: {exc}") from None
     os.environ["SEERL_BUNDLE"] = str(bundle.resolve())

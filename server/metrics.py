@@ -29,7 +29,10 @@ BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024)
 
 
 def strategy_label(name: object) -> str:
-    """Only registered names become label values (a client cannot blow up the cardinality)."""
+    """Only registered names (and ``auto``) become label values (a client cannot blow up the
+    cardinality)."""
+    if name == "auto":
+        return "auto"
     return name if isinstance(name, str) and name in STRATEGIES else "invalid"
 
 

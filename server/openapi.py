@@ -27,6 +27,7 @@ from seerl.graph.strategies import GRAPH_KERNELS
 from seerl.served import ServedEnsemble
 from seerl.spaces import BoxSpace, Space
 from seerl.strategies import STRATEGIES
+from server.auto import AUTO, EPISODE_PATTERN
 from server.codecs import JSON, MSGPACK
 from server.schemas import ActRequest, ActResponse, ErrorResponse
 from server.settings import ServerSettings
@@ -98,10 +99,14 @@ def _ref(name: str) -> Schema:
     return {"$ref": f"#/components/schemas/{name}"}
 
 
-def _option_schemas(loaded: ServedEnsemble) -> dict[str, Callable[[ActOption], Schema]]:
+def _option_schemas(
+    loaded: ServedEnsemble, settings: ServerSettings
+) -> dict[str, Callable[[ActOption], Schema]]:
     """Per kind of act option (``seerl.act_contract``), its schema for ``loaded``."""
     members = list(loaded.member_indices)
     strategies = list(loaded.strategies)
+    if settings.feedback_token_bytes() is not None:
+        strategies.append(AUTO)
     return {
         "strategy": lambda option: _nullable(
             {
@@ -168,7 +173,22 @@ def act_schemas(
             "properties": {"strategy": _NULL, "params": params_schema(loaded.default_strategy)},
         }
     )
-    by_kind = _option_schemas(loaded)
+    by_kind = _option_schemas(loaded, settings)
+    auto_on = settings.feedback_token_bytes() is not None
+    if auto_on:  # strategy "auto": no params, no members, an episode (server.auto)
+        by_strategy.append(
+            {
+                "properties": {"strategy": {"const": AUTO}, "params": _NULL, "members": _NULL},
+                "required": ["strategy", "episode"],
+            }
+        )
+    episode = {
+        "anyOf": [{"type": "string", "pattern": EPISODE_PATTERN}, _NULL],
+        "description": "the episode this request belongs to: under strategy 'auto' (or, with "
+        "--default auto, no strategy) the episode is served by one candidate, named in the "
+        "answer, and its return is reported to POST /episodes/{id}; with a named strategy it "
+        "is not counted",
+    }
     request = {
         "title": "ActRequest",
         "description": "Exactly one of `observation` (one) or `observations` (a batch). In "
@@ -179,6 +199,7 @@ def act_schemas(
             "observation": _nullable(one),
             "observations": _nullable(batch),
             **{option.name: by_kind[option.kind](option) for option in options},
+            "episode": episode,
         },
         "allOf": [
             {

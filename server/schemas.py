@@ -107,6 +107,14 @@ class ActResponse(BaseModel):
         "batch, members in the order of `members`",
     )
     bundle: str = Field(description="id of the bundle that produced this answer")
+    candidate: str | None = Field(
+        default=None,
+        description="under 'auto' (and the default answer of --default auto): the decision "
+        "table's candidate that served this episode",
+    )
+    episode: str | None = Field(
+        default=None, description="under 'auto': the episode this answer belongs to"
+    )
 
 
 class ErrorResponse(BaseModel):
@@ -197,6 +205,18 @@ class InfoResponse(BaseModel):
         description="how the default answer was decided: every candidate's mean, std and 95 % "
         "interval over paired episodes, the winner, and its confirmation on fresh episodes "
         "beside the last snapshot; null for a bundle without a decision",
+    )
+    default_answer: str = Field(
+        default="decision",
+        description="'decision': a request naming neither strategy nor members gets the "
+        "decision's winner; 'auto': with an `episode` id it gets the candidate the bandit "
+        "assigned that episode",
+    )
+    auto: dict[str, Any] | None = Field(
+        default=None,
+        description="strategy 'auto' (null where it is off): per candidate its served episodes, "
+        "mean, 95 % interval (prior + served), share of auto traffic, the leader, the baseline "
+        "(the decision's winner), alpha and the conservative margin",
     )
     limits: dict[str, int]
 

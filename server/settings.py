@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, SecretStr
+from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 MiB = 1024 * 1024
@@ -97,8 +97,66 @@ class ServerSettings(BaseSettings):
     drain_timeout_s: float = Field(
         default=30.0, ge=0.0, description="graceful shutdown: wait this long for in-flight requests"
     )
+    default_answer: Literal["decision", "auto"] = Field(
+        default="decision",
+        description="what a request naming neither strategy nor members gets: the decision's "
+        "winner, or 'auto' (an /act body with an `episode` id, or a WebSocket session, is served "
+        "by the candidate the conservative bandit assigned it; needs feedback_token)",
+    )
+    feedback_token: SecretStr | None = Field(
+        default=None,
+        description="bearer token of POST /episodes/{id} (reported returns), distinct from the "
+        "admin token; without one strategy 'auto' is off",
+    )
+    auto_state: Path | None = Field(
+        default=None,
+        description="directory of the auto episodes' SQLite log (shared by the processes that "
+        "serve it); None: $XDG_STATE_HOME/seerl (~/.local/state/seerl)",
+    )
+    auto_alpha: float = Field(
+        default=0.05,
+        ge=0.0,
+        lt=1.0,
+        description="auto's conservative budget: its cumulative return stays >= (1 - alpha) x "
+        "always serving the decision's winner",
+    )
+    auto_rank_by: Literal["mean", "cvar10"] = Field(
+        default="mean",
+        description="what auto ranks candidates by: the mean return, or the mean of the worst "
+        "10 percent of episodes",
+    )
+    auto_episode_ttl_s: float = Field(
+        default=3600.0, gt=0.0, description="an auto episode not reported this long after it "
+        "opened expires (its report is then a 404)"
+    )  # fmt: skip
+    auto_reports_per_minute: float = Field(
+        default=120.0, gt=0.0, description="reports a client (its address) may make per minute; "
+        "429 beyond"
+    )  # fmt: skip
+    auto_return_bound: float | None = Field(
+        default=None,
+        gt=0.0,
+        description="largest |return| a report may claim; None: 10x the largest the bundle's "
+        "decision measured",
+    )
     access_log: bool = Field(default=True, description="uvicorn access log")
     log_level: str = Field(default="info", description="uvicorn log level")
+
+    @model_validator(mode="after")
+    def _feedback_token_is_its_own(self) -> ServerSettings:
+        feedback = self.feedback_token_bytes()
+        if feedback is not None and feedback == self.token_bytes():
+            raise ValueError("the feedback token must differ from the admin token")
+        if self.default_answer == "auto" and feedback is None:
+            raise ValueError(
+                "--default auto learns from reported returns, which need a feedback token: "
+                "give --feedback-token (SEERL_FEEDBACK_TOKEN)"
+            )
+        return self
+
+    def feedback_token_bytes(self) -> bytes | None:
+        """The feedback token, or None when reports (and so strategy 'auto') are off."""
+        return self.feedback_token.get_secret_value().encode() if self.feedback_token else None
 
     def token_bytes(self) -> bytes | None:
         """The admin token, or None when admin routes are off (unset or empty)."""

@@ -9,7 +9,9 @@ from typing import Annotated
 from fastapi import Depends, Request
 
 from seerl.served import ServedEnsemble
+from server.auto import AUTO, AutoState, RateLimit
 from server.batching import Forwarder
+from server.episode_log import EpisodeLog, default_state_dir
 from server.errors import ApiError
 from server.graphs import GraphCache
 from server.limits import InFlight
@@ -33,6 +35,10 @@ class ServerState:
     stats: StatsWindow = field(default_factory=StatsWindow)  # GET /stats's sliding window
     startup_refusal: str | None = None  # why the lifespan refused the bundle, for the log
     graphs: GraphCache = field(default_factory=GraphCache)  # GET /model.onnx's exported graphs
+    # strategy "auto": the episode log (opened on first use) and each bundle's bandit
+    episode_log: EpisodeLog | None = None
+    autos: dict[str, AutoState] = field(default_factory=dict)
+    report_limit: RateLimit | None = None
 
 
 # Dependencies are ``async def``: FastAPI runs plain ``def`` ones in a thread pool (~0.3 ms each).
@@ -50,6 +56,45 @@ def current_bundle(state: ServerState) -> ServedEnsemble:
         reason = "shutting down" if state.runtime.draining else "no bundle loaded yet"
         raise ApiError(503, f"not ready: {reason}; retry later", {"Retry-After": "1"})
     return loaded
+
+
+def auto_state(state: ServerState, loaded: ServedEnsemble) -> AutoState:
+    """The bandit of ``loaded`` (built on first use); ApiError(422) when auto is off here."""
+    auto = state.autos.get(loaded.id)
+    if auto is not None:
+        return auto
+    settings = state.settings
+    if settings.feedback_token_bytes() is None:
+        raise ApiError(
+            422,
+            f"strategy {AUTO!r} is off on this server: it learns from reported returns, which "
+            "need `seerl serve --feedback-token TOKEN`",
+        )
+    if state.episode_log is None:
+        state.episode_log = EpisodeLog(settings.auto_state or default_state_dir())
+    auto = AutoState(
+        loaded,
+        state.episode_log,
+        alpha=settings.auto_alpha,
+        rank_by=settings.auto_rank_by,
+        ttl_s=settings.auto_episode_ttl_s,
+        return_bound=settings.auto_return_bound,
+    )
+    if len(state.autos) >= 8:  # reloads: keep the newest bundles' bandits
+        state.autos.pop(next(iter(state.autos)))
+    state.autos[loaded.id] = auto
+    return auto
+
+
+def auto_summary(state: ServerState, loaded: ServedEnsemble) -> dict | None:
+    """``auto``'s table for ``loaded`` (/info, /stats, the page); None where auto is off or the
+    bundle has no decision table."""
+    if state.settings.feedback_token_bytes() is None:
+        return None
+    try:
+        return auto_state(state, loaded).state()
+    except ApiError:
+        return None
 
 
 def secret_matches(given: str | None, expected: bytes) -> bool:

@@ -11,13 +11,14 @@ frame's codec).
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from server.act import run_act
 from server.codecs import JSON, MSGPACK, CodecError, decode, encode, error_body, media_type
+from server.episodes import EpisodeSession
 from server.errors import ApiError
 from server.frame_stack import Declared, SessionFrames
 from server.limits import ActLimits, ASGIApp, Receive, Scope, Send, send_response
@@ -34,7 +35,8 @@ async def handle_act(
     raw: bytes,
     transport: str = "http",
     limits: ActLimits | None = None,
-    prepare: Callable[[Any], dict[str, Any] | Declared] | None = None,
+    prepare: Callable[[Any], Awaitable[dict[str, Any] | Declared]] | None = None,
+    client: str = "",
 ) -> tuple[int, bytes, str, dict[str, str] | None]:
     """The one /act path: (status, body, content type, extra headers); never raises.
 
@@ -53,7 +55,7 @@ async def handle_act(
         check_api_key(state, api_key)
         codec = media_type(content_type)
         if limits is None:  # HTTP: admitted by the middleware
-            result = await run_act(state, decode(raw, codec), transport)
+            result = await run_act(state, decode(raw, codec), transport, client)
         else:
             refusal = limits.body_refusal(len(raw), transport) or limits.busy_refusal(transport)
             if refusal is not None:
@@ -62,11 +64,11 @@ async def handle_act(
             try:
                 payload = decode(raw, codec)
                 if prepare is not None:
-                    prepared = prepare(payload)
+                    prepared = await prepare(payload)
                     if isinstance(prepared, Declared):
                         return 200, encode(prepared.payload, codec), codec, None
                     payload = prepared
-                result = await run_act(state, payload, transport)
+                result = await run_act(state, payload, transport, client)
             finally:
                 limits.in_flight.act -= 1
         return 200, encode(result, codec), codec, None
@@ -125,8 +127,9 @@ class ActFastPath:
             chunks.append(message.get("body", b""))
             if not message.get("more_body", False):
                 break
+        peer = scope.get("client")
         status, body, codec, headers = await handle_act(
-            self.state, api_key, content_type, b"".join(chunks)
+            self.state, api_key, content_type, b"".join(chunks), client=peer[0] if peer else ""
         )
         await send_response(send, status, body, codec, headers)
 
@@ -155,9 +158,15 @@ async def act_ws(websocket: WebSocket) -> None:
         in_flight=state.in_flight,
     )
     frames = SessionFrames()
+    client = websocket.client.host if websocket.client else ""
+    session = EpisodeSession(state, websocket.headers.get("authorization"), client)
 
-    def prepare(payload: Any) -> dict[str, Any] | Declared:
-        return frames.prepare(payload, current_bundle(state))
+    async def prepare(payload: Any) -> dict[str, Any] | Declared:
+        loaded = current_bundle(state)
+        prepared = frames.prepare(payload, loaded)
+        if isinstance(prepared, Declared):
+            return prepared
+        return await session.prepare(prepared, loaded)
 
     try:
         while True:
@@ -167,10 +176,14 @@ async def act_ws(websocket: WebSocket) -> None:
             data, text = message.get("bytes"), message.get("text")
             codec = MSGPACK if data is not None else JSON
             raw = data if data is not None else (text or "").encode()
-            _, body, _, _ = await handle_act(state, given, codec, raw, "ws", limits, prepare)
+            _, body, _, _ = await handle_act(
+                state, given, codec, raw, "ws", limits, prepare, client
+            )
             if codec == MSGPACK:
                 await websocket.send_bytes(body)
             else:
                 await websocket.send_text(body.decode())
     except WebSocketDisconnect:
         return
+    finally:
+        await session.close()
