@@ -26,7 +26,7 @@ from server.routes import act, admin, episodes, health, info, model, page, stats
 from server.runtime import Runtime, resolve_bundle_path
 from server.schemas import error_message
 from server.settings import ServerSettings
-from server.state import ServerState
+from server.state import ServerState, auto_summary
 
 log = logging.getLogger("seerl.server")
 
@@ -143,6 +143,13 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
         in_flight=in_flight,
         forwarder=forwarder,
     )
+    state: ServerState = app.state.seerl
+
+    def read_auto() -> dict | None:
+        loaded = state.runtime.current
+        return None if loaded is None else auto_summary(state, loaded)
+
+    metrics.track_auto(read_auto)
     app.include_router(act.router)
     app.include_router(info.router)
     app.include_router(episodes.router)  # POST /episodes/{id}: reported returns (strategy auto)

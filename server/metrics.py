@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+from prometheus_client.core import GaugeMetricFamily
+from prometheus_client.registry import Collector
 
 from seerl.strategies import STRATEGIES
 
@@ -116,6 +119,45 @@ class ServerMetrics:
         else:
             second.inc()
 
+    def track_auto(self, read: Callable[[], dict[str, Any] | None]) -> None:
+        """Export strategy auto's table at each scrape (``read``: its state, None where off)."""
+        self.registry.register(_AutoCollector(read))
+
     def set_bundle(self, bundle_id: str) -> None:
         self.bundle.clear()
         self.bundle.labels(bundle=bundle_id).set(1)
+
+
+class _AutoCollector(Collector):
+    """strategy auto's bandit, read when Prometheus scrapes (per candidate: served episodes,
+    mean, share of auto traffic; the conservative margin)."""
+
+    def __init__(self, read: Callable[[], dict[str, Any] | None]) -> None:
+        self.read = read
+
+    def collect(self) -> Iterator[GaugeMetricFamily]:
+        state = self.read()
+        if state is None:
+            return
+        episodes = GaugeMetricFamily(
+            "seerl_auto_episodes", "auto episodes reported, by candidate", labels=["candidate"]
+        )
+        mean = GaugeMetricFamily(
+            "seerl_auto_mean_return", "mean return (prior + served), by candidate",
+            labels=["candidate"],
+        )  # fmt: skip
+        share = GaugeMetricFamily(
+            "seerl_auto_share", "share of auto episodes, by candidate", labels=["candidate"]
+        )
+        for arm in state["arms"]:
+            episodes.add_metric([arm["name"]], arm["episodes"])
+            mean.add_metric([arm["name"]], arm["mean"])
+            share.add_metric([arm["name"]], arm["share"])
+        yield episodes
+        yield mean
+        yield share
+        yield GaugeMetricFamily(
+            "seerl_auto_margin",
+            "observed auto return minus (1 - alpha) x the decision's winner's, so far",
+            value=state["margin"],
+        )

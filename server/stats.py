@@ -15,6 +15,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from pydantic import BaseModel, Field
 
@@ -126,6 +127,11 @@ class StatsResponse(BaseModel):
     strategies: list[StrategyStats]
     error_counts: list[ErrorCount] = Field(
         description="refused or failed requests by route and status (413, 503, 4xx of /act, ...)"
+    )
+    auto: dict[str, Any] | None = Field(
+        default=None,
+        description="strategy 'auto' where it is on: its bandit's table, as GET /info shows it "
+        "(shared by every process of the state directory, unlike the counters above)",
     )
 
 

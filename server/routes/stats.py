@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from server.state import State
+from server.state import State, auto_summary
 from server.stats import StatsResponse
 
 router = APIRouter(tags=["health"])
@@ -18,8 +18,11 @@ router = APIRouter(tags=["health"])
 async def stats(state: State) -> StatsResponse:
     """Live serving statistics over the last few seconds (per process, like /metrics)."""
     loaded = state.runtime.current
-    return state.stats.read(
+    answer = state.stats.read(
         state.metrics,
         bundle=None if loaded is None else loaded.id,
         in_flight=state.in_flight.act,
     )
+    if loaded is not None:
+        answer.auto = auto_summary(state, loaded)
+    return answer

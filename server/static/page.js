@@ -336,12 +336,39 @@
       li.textContent = e.route + " → " + e.status + ": " + e.count;
       errors.appendChild(li);
     }
+    renderAuto(s.auto);
     status.className = "note";
     status.textContent =
       s.requests + " answered, " + s.errors + " refused · " + s.rate_per_s.toFixed(2) +
       " req/s over the last " + s.window_s.toFixed(1) + " s · " + s.in_flight + " in flight · updated " +
       new Date().toLocaleTimeString();
     live.dataset.state = "filled";
+  }
+
+  function renderAuto(auto) {
+    const panel = $("auto-panel");
+    panel.hidden = !auto;
+    if (!auto) return;
+    const body = $("auto-table").tBodies[0];
+    body.textContent = "";
+    const num = (v) => (v === null || v === undefined ? "—" : v.toFixed(1));
+    for (const arm of auto.arms) {
+      const tr = body.insertRow();
+      tr.dataset.candidate = arm.name;
+      const marks = [arm.baseline ? "decision's winner" : "", arm.leader ? "leader" : ""]
+        .filter(Boolean).join(", ");
+      cell(tr, arm.name + (marks ? " (" + marks + ")" : ""));
+      cell(tr, String(arm.episodes));
+      cell(tr, String(arm.in_flight));
+      cell(tr, num(arm.mean));
+      cell(tr, "[" + num(arm.ci95[0]) + ", " + num(arm.ci95[1]) + "]");
+      cell(tr, num(arm.cvar10));
+      cell(tr, (100 * arm.share).toFixed(1) + " %");
+    }
+    $("auto-status").textContent =
+      auto.episodes + " episodes reported, " + auto.in_flight + " in flight · ranked by " +
+      auto.rank_by + " · alpha " + auto.alpha + " · conservative margin " + num(auto.margin) +
+      " (>= 0: at least (1 - alpha) x the decision's winner so far)";
   }
 
   // ------------------------------------------------------------------ start

@@ -207,3 +207,21 @@ def test_every_acknowledged_return_survives_a_sigkill(tmp_path):
         assert old["name"] == new["name"] and old["episodes"] == new["episodes"]
         assert math.isclose(old["mean"], new["mean"], rel_tol=1e-12)
     assert after["in_flight"] == 1  # the episode open at the kill may still report
+
+
+def test_stats_metrics_and_the_page_show_the_bandit(server):
+    with httpx.Client(base_url=server.url, timeout=30) as client:
+        ret, length, name = _play(client, "ep-shown", seed=7, max_steps=20)
+        client.post("/episodes/ep-shown", json={"return": ret, "length": length}, headers=AUTH)
+        info = client.get("/info").json()["auto"]
+        stats = client.get("/stats").json()["auto"]
+        assert [a["episodes"] for a in stats["arms"]] == [a["episodes"] for a in info["arms"]]
+        served = next(a for a in stats["arms"] if a["name"] == name)
+        assert served["episodes"] >= 1 and 0.0 < served["share"] <= 1.0
+        metrics = client.get("/metrics").text
+        line = f'seerl_auto_episodes{{candidate="{name}"}} {float(served["episodes"])}'
+        assert line in metrics, metrics[-2000:]
+        assert "seerl_auto_margin " in metrics
+        page = client.get("/").text
+        assert 'id="auto-panel"' in page
+        assert "renderAuto" in client.get("/page/assets/page.js").text
