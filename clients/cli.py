@@ -90,8 +90,45 @@ def _evaluate_parser() -> argparse.ArgumentParser:
         "--video-steps", type=int, default=3_000,
         help="most env steps per video (frames stay in memory until the file is written)",
     )  # fmt: skip
+    p.add_argument(
+        "--report-returns", action="store_true",
+        help="--server: play the server's strategy auto instead, one POST /act per step with "
+        "an episode id, and report each episode's return (docs/auto.md); the table is per "
+        "candidate the server assigned. --n-envs episodes run side by side",
+    )  # fmt: skip
+    p.add_argument(
+        "--feedback-token", default=None,
+        help="the server's feedback token for --report-returns (default $SEERL_FEEDBACK_TOKEN)",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
+
+
+def _run_reported(args: argparse.Namespace) -> int:
+    from clients.client import SeerlClient
+    from clients.feedback import format_reported, play_reported
+    from seerl.atomic import write_json_atomic
+
+    if not args.server:
+        raise ValueError("--report-returns reports to a server: give --server URL")
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be at least 1, got {args.episodes}")
+    with SeerlClient(
+        args.server, codec=args.codec, timeout=args.timeout, feedback_token=args.feedback_token
+    ) as client:
+        if client.feedback_token is None:
+            raise ValueError(
+                "--report-returns needs the server's feedback token: --feedback-token or "
+                "SEERL_FEEDBACK_TOKEN"
+            )
+        document = play_reported(
+            client, episodes=args.episodes, seed=args.seed, n_envs=args.n_envs,
+            env_id=args.env, max_episode_steps=args.max_episode_steps,
+        )  # fmt: skip
+    print(format_reported(document))
+    if args.json:
+        print(f"wrote {write_json_atomic(args.json, document)}")
+    return 0
 
 
 def _report_parser() -> argparse.ArgumentParser:
@@ -136,6 +173,9 @@ def run(command: str, args: argparse.Namespace) -> int:
 def _run_evaluate(args: argparse.Namespace) -> int:
     from clients.evaluate import EvalConfig, evaluate, format_table
     from seerl.atomic import write_json_atomic
+
+    if args.report_returns:
+        return _run_reported(args)
 
     if args.video is not None:
         from clients.video import check_video_support, prepare_headless_rendering

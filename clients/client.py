@@ -33,7 +33,9 @@ from clients.wire import (
     act_body,
     error_message,
     model_query,
+    new_episode_id,
     parse_answer,
+    report_body,
 )
 
 # the client's whole surface in one import (the shared pieces live in clients.wire)
@@ -47,8 +49,18 @@ __all__ = [
     "SeerlUnavailable",
     "act_body",
     "error_message",
+    "new_episode_id",
     "parse_answer",
 ]
+
+
+def _outside_the_loop(episode: str | None) -> None:
+    if episode is not None:
+        raise ValueError(
+            "episode= is strategy auto's, which the server runs: a client with local=True acts "
+            "in this process, outside that loop (docs/auto.md)"
+        )
+
 
 if TYPE_CHECKING:
     from typing import Unpack
@@ -179,19 +191,45 @@ class SeerlClient(_Base):
         )
         return response.content, response.headers.get("x-seerl-bundle", "")
 
-    def act(self, observation: Any, **opts: Unpack[ActOptions]) -> ActResult:
-        """POST /act for one observation; ``opts``: :class:`seerl.served.ActOptions`."""
+    def act(
+        self, observation: Any, *, episode: str | None = None, **opts: Unpack[ActOptions]
+    ) -> ActResult:
+        """POST /act for one observation; ``opts``: :class:`seerl.served.ActOptions`.
+
+        ``episode``: the id of the episode this step belongs to (strategy ``auto``, docs/auto.md:
+        the answer's ``candidate`` serves the whole episode; report it with :meth:`report`).
+        """
         if self.local is not None:
+            _outside_the_loop(episode)
             return self.local.act(observation, **opts)
-        payload = self._request("POST", "/act", act_body("observation", observation, **opts))
+        body = act_body("observation", observation, **opts)
+        if episode is not None:
+            body["episode"] = episode
+        payload = self._request("POST", "/act", body)
         return parse_answer(payload, batched=False)  # type: ignore[return-value]
 
-    def act_batch(self, observations: Any, **opts: Unpack[ActOptions]) -> ActBatchResult:
+    def act_batch(
+        self, observations: Any, *, episode: str | None = None, **opts: Unpack[ActOptions]
+    ) -> ActBatchResult:
         """POST /act for a batch (leading axis N); the same ``opts`` as :meth:`act`."""
         if self.local is not None:
+            _outside_the_loop(episode)
             return self.local.act_batch(observations, **opts)
-        payload = self._request("POST", "/act", act_body("observations", observations, **opts))
+        body = act_body("observations", observations, **opts)
+        if episode is not None:
+            body["episode"] = episode
+        payload = self._request("POST", "/act", body)
         return parse_answer(payload, batched=True)  # type: ignore[return-value]
+
+    def report(self, episode: str, return_: float, length: int) -> dict:
+        """POST /episodes/{episode}: the return and length of an episode served by ``auto``,
+        with the feedback token; the server's acknowledgement (it names the candidate)."""
+        response = self._http.post(
+            f"/episodes/{episode}",
+            content=encode(report_body(return_, length), "json"),
+            headers={"content-type": CODECS["json"], **self._feedback_headers()},
+        )
+        return self._check(response)
 
     @contextmanager
     def session(self) -> Iterator[ActSession]:

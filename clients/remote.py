@@ -49,10 +49,11 @@ class EnsemblePolicy:
     ) -> None:
         self.backend = backend
         self.info = backend.info()
-        self.strategy = strategy or self.info.get("default_strategy")
+        self.strategy = strategy  # None: the backend's default answer (the decision's)
         self.members = None if members is None else [int(k) for k in members]
         self.params = params
         self.seed, self._calls = seed, 0
+        self.episode: str | None = None  # the open episode under strategy auto (ReportingEnv)
         self._obs_space = space_from_json(self.info["observation_space"])
         self._action_space = space_from_json(self.info["action_space"])
         self.last_agreement: np.ndarray | None = None  # (N,) of the last predict call
@@ -86,6 +87,8 @@ class EnsemblePolicy:
         if request.get("seed") is None and self.seed is not None:
             request["seed"] = self.seed + self._calls
         self._calls += 1
+        if self.episode is not None:  # a SeerlClient: the step belongs to that episode
+            return self.backend.act_batch(observations, episode=self.episode, **request)  # type: ignore[call-arg]
         return self.backend.act_batch(observations, **request)
 
     def predict(
@@ -113,6 +116,11 @@ class RemotePolicy(EnsemblePolicy):
     ``local=True``: the server's ensemble is fetched once as an ONNX graph (``GET /model.onnx``)
     and ``predict`` runs it in this process with ONNX Runtime, fetching it again when the
     server's bundle changes (checked every ``refresh_s`` seconds); see :class:`SeerlClient`.
+
+    ``report_returns=True`` (strategy ``auto``, docs/auto.md): step the env through
+    ``policy.reporting(env)``; each of its episodes is one ``auto`` episode whose return is
+    reported at its end with ``feedback_token`` (or ``SEERL_FEEDBACK_TOKEN``). Local acting is
+    outside that loop, so the two do not combine.
     """
 
     def __init__(
@@ -126,8 +134,15 @@ class RemotePolicy(EnsemblePolicy):
         seed: int | None = None,
         local: bool = False,
         refresh_s: float = 1.0,
+        report_returns: bool = False,
         **client_kwargs: Any,
     ) -> None:
+        if report_returns and local:
+            raise ValueError(
+                "report_returns=True reports to the server's strategy auto, which local=True "
+                "acting bypasses: choose one"
+            )
+        self.report_returns = report_returns
         if isinstance(url_or_client, SeerlClient):
             self.client, self._owns_client = url_or_client, False
             if local and self.client.local is None:
@@ -140,6 +155,15 @@ class RemotePolicy(EnsemblePolicy):
         super().__init__(self.client, strategy=strategy, members=members, params=params, seed=seed)
         if self.client.local is not None:  # fetched now, so the first predict pays no download
             self.client.local.policy(self.strategy, self.members, self.params)
+
+    def reporting(self, env: Any) -> Any:
+        """``env`` wrapped so that each episode is reported to the server (``report_returns``);
+        one env at a time: an episode is one id."""
+        if not self.report_returns:
+            raise ValueError("reporting() needs RemotePolicy(..., report_returns=True)")
+        from clients.feedback import ReportingEnv
+
+        return ReportingEnv(env, self)
 
     def close(self) -> None:
         if self._owns_client:

@@ -8,6 +8,8 @@ server agree.
 from __future__ import annotations
 
 import json
+import os
+import uuid
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -67,6 +69,16 @@ def act_body(
     return body
 
 
+def new_episode_id() -> str:
+    """A fresh episode id for strategy auto (the server takes 1-64 of A-Z a-z 0-9 . _ : -)."""
+    return uuid.uuid4().hex
+
+
+def report_body(return_: float, length: int) -> dict[str, Any]:
+    """The body of ``POST /episodes/{id}``."""
+    return {"return": float(return_), "length": int(length)}
+
+
 def model_query(
     strategy: str | None, members: Sequence[int] | None, params: dict[str, Any] | None
 ) -> dict[str, str]:
@@ -97,6 +109,8 @@ def parse_answer(payload: Any, *, batched: bool) -> ActResult | ActBatchResult:
             "members": members,
             "member_actions": member_actions,
             "bundle": str(payload.get("bundle", "")),
+            "candidate": payload.get("candidate"),
+            "episode": payload.get("episode"),
         }
         if batched:
             agreement = np.asarray(payload["agreement"], dtype=np.float64)
@@ -151,6 +165,7 @@ class _Base:
         retries: int = 3,
         backoff: float = 0.1,
         api_key: str | None = None,
+        feedback_token: str | None = None,
     ) -> None:
         if not url.startswith(("http://", "https://")):
             raise ValueError(f"server URL must start with http:// or https://, got {url!r}")
@@ -162,6 +177,16 @@ class _Base:
         self.headers = {"accept": CODECS[self.codec]}
         if api_key:  # the server's optional key on /act, /act/ws and /info
             self.headers[API_KEY_HEADER] = api_key
+        # the bearer token of POST /episodes/{id} (strategy auto's reported returns)
+        self.feedback_token = feedback_token or os.environ.get("SEERL_FEEDBACK_TOKEN") or None
+
+    def _feedback_headers(self) -> dict[str, str]:
+        if not self.feedback_token:
+            raise SeerlError(
+                "reporting a return needs the server's feedback token: "
+                "SeerlClient(url, feedback_token=...) or SEERL_FEEDBACK_TOKEN"
+            )
+        return {"authorization": f"Bearer {self.feedback_token}"}
 
     def _check(self, response: httpx.Response) -> Any:
         payload = _decoded(response)

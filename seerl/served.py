@@ -67,6 +67,8 @@ class ActResult:
     agreement: float  # in [0, 1], see docs/architecture.md
     member_actions: np.ndarray | None  # (m, *action_shape) when return_members was asked
     bundle: str  # the bundle id that answered
+    candidate: str | None = None  # the server's strategy auto: the candidate serving the episode
+    episode: str | None = None  # ... and the episode
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,8 @@ class ActBatchResult:
     agreement: np.ndarray  # (N,) float64 in [0, 1]
     member_actions: np.ndarray | None  # (m, N, ...) when asked
     bundle: str  # the bundle id that answered
+    candidate: str | None = None  # the server's strategy auto: the candidate serving the episode
+    episode: str | None = None  # ... and the episode
 
     def single(self) -> ActResult:
         """The answer to a batch of one observation, without the batch axis."""
@@ -91,6 +95,8 @@ class ActBatchResult:
             agreement=float(self.agreement[0]),
             member_actions=None if self.member_actions is None else self.member_actions[:, 0],
             bundle=self.bundle,
+            candidate=self.candidate,
+            episode=self.episode,
         )
 
 

@@ -225,3 +225,46 @@ def test_stats_metrics_and_the_page_show_the_bandit(server):
         page = client.get("/").text
         assert 'id="auto-panel"' in page
         assert "renderAuto" in client.get("/page/assets/page.js").text
+
+
+def test_the_clients_report_their_episodes(server, tmp_path, capsys):
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from clients.client import SeerlClient, SeerlError
+    from clients.remote import RemotePolicy
+    from seerl.cli import main
+
+    before = httpx.get(f"{server.url}/info", timeout=30).json()["auto"]["episodes"]
+    # seerl evaluate --server --report-returns: two episodes side by side, each reported
+    out = tmp_path / "reported.json"
+    code = main(["evaluate", "--server", server.url, "--report-returns", "--feedback-token",
+                 FEEDBACK, "--episodes", "4", "--n-envs", "2", "--max-episode-steps", "25",
+                 "--json", str(out)])  # fmt: skip
+    assert code == 0
+    document = json.loads(out.read_text())
+    assert len(document["episodes"]) == 4 and all(r["reported"] for r in document["episodes"])
+    assert sum(row["episodes"] for row in document["candidates"]) == 4
+    assert "episodes reported to bundle" in capsys.readouterr().out
+    # the SB3-style policy through its reporting wrapper, driven by SB3's own evaluate_policy
+    with RemotePolicy(server.url, report_returns=True, feedback_token=FEEDBACK) as policy:
+        env = policy.reporting(gym.make("CartPole-v1", max_episode_steps=30))
+        mean, _ = evaluate_policy(policy, env, n_eval_episodes=3, warn=False)
+        assert len(env.acknowledged) == 3 and all(a["recorded"] for a in env.acknowledged)
+        assert math.isclose(mean, sum(a["return"] for a in env.acknowledged) / 3)
+    # no token: a clear refusal, nothing sent
+    with SeerlClient(server.url) as client, pytest.raises(SeerlError, match="feedback token"):
+        client.report("anything", 1.0, 1)
+    after = httpx.get(f"{server.url}/info", timeout=30).json()["auto"]["episodes"]
+    assert after == before + 7
+
+
+def test_a_policy_without_a_strategy_gets_the_default_answer(server):
+    from clients.remote import RemotePolicy
+
+    obs = [[0.01, -0.02, 0.03, 0.2], [0.1, 0.5, -0.1, -0.4]]
+    with RemotePolicy(server.url) as policy:
+        actions, _ = policy.predict(obs)
+    plain = httpx.post(f"{server.url}/act", json={"observations": obs}, timeout=30).json()
+    assert actions.tolist() == plain["actions"]
+    assert plain["members"] == json.loads((BUNDLE / "manifest.json").read_text())[
+        "default_members"]  # fmt: skip
