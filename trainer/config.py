@@ -42,6 +42,7 @@ class TrainConfig:
     eval_episodes: int | None = None
     decide_episodes: int | None = None
     confirm_episodes: int | None = None
+    rank_by: str = "mean"  # the decision's ranking: mean | cvar10 (seerl.tail)
     epsilon: float = 0.01  # Eq. 4's match radius on actions rescaled to [-1, 1] (selection)
     env: dict = field(default_factory=dict)  # env spec (seerl.envspec) the manifest records
     family: str = "classic"  # preset family: classic | mujoco | atari

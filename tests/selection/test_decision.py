@@ -225,3 +225,34 @@ def test_seerl_evaluate_has_a_row_for_the_default_answer(manifest: dict, run_dir
     assert first["members"] == winner["members"] and first["strategy"] == winner["strategy"]
     full = {c["name"]: c for c in decision["candidates"]}
     assert first["returns"] == full[winner["name"]]["returns"]
+
+
+def test_rank_by_cvar10_serves_the_best_tail(run_dir: Path, tmp_path: Path) -> None:
+    """`seerl select --rank-by cvar10`: the winner has the best mean of its worst 10 % of the
+    decision's episodes (the same episodes as the mean's ranking: the seeds are the decision's)."""
+    out = tmp_path / "tail"
+    argv = ["select", str(run_dir), "--rank-by", "cvar10", "--decide-episodes", "10"]
+    assert main([*argv, "--confirm-episodes", "0", "--out", str(out), "--quiet"]) == 0
+    manifest = read_manifest(out)
+    decision = manifest["decision"]
+    assert decision["rank_by"] == "cvar10"
+    full = json.loads((out / "selection.json").read_text())["decision"]["candidates"]
+    worst = {c["name"]: float(np.mean(sorted(c["returns"])[:1])) for c in full}  # 10 % of 10
+    assert [c["cvar10"] for c in decision["candidates"]] == pytest.approx(list(worst.values()))
+    best = max(worst.values())
+    assert decision["winner"]["name"] == next(n for n, v in worst.items() if v == best)
+    assert manifest["default_members"] == decision["winner"]["members"]
+    with pytest.raises(SystemExit):  # argparse names the two choices
+        main([*argv[:2], "--rank-by", "median", "--out", str(tmp_path / "x")])
+
+
+def test_the_tail_ranks_otherwise_than_the_mean() -> None:
+    from seerl.episodes import Episodes
+    from trainer.selection.decision import _winner
+
+    steady = Episodes(Candidate("steady", "majority_vote", (0,)), list(range(10)))
+    steady.returns = [100.0] * 10
+    risky = Episodes(Candidate("risky", "majority_vote", (1,)), list(range(10)))
+    risky.returns = [200.0] * 9 + [-50.0]  # mean 175, but one episode in ten falls
+    assert _winner([steady, risky], "mean").candidate.name == "risky"
+    assert _winner([steady, risky], "cvar10").candidate.name == "steady"

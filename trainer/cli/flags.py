@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from trainer.selection.objective import SELECTORS
 
@@ -64,14 +65,22 @@ def add_episode_arguments(parser: argparse.ArgumentParser) -> None:
         help="fresh episodes that re-measure the winner and the last snapshot; default: the "
         "run's, else 20 (5 for Atari)",
     )  # fmt: skip
+    parser.add_argument(
+        "--rank-by", choices=("mean", "cvar10"), default=None,
+        help="what the decision ranks candidates by: the mean return, or cvar10, the mean of "
+        "the worst 10%% of episodes (for a task where a failure costs more than an average "
+        "gains); default: the run's, else mean",
+    )  # fmt: skip
 
 
-def episode_options(args: argparse.Namespace) -> dict[str, int | None]:
-    """The episode counts :func:`add_episode_arguments` declares, as keyword arguments."""
+def episode_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The episode counts and the ranking :func:`add_episode_arguments` declares, as keyword
+    arguments."""
     return {
         "eval_episodes": args.eval_episodes,
         "decide_episodes": args.decide_episodes,
         "confirm_episodes": args.confirm_episodes,
+        "rank_by": args.rank_by,
     }
 
 

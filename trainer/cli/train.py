@@ -349,6 +349,7 @@ def run(command: str, args: argparse.Namespace) -> int:
             algos=args.algos,
         )
         config.epsilon = epsilon  # the run's selection setting, saved in its config.json
+        config.rank_by = args.rank_by or config.rank_by  # the decision's, saved there too
         members = config.members
         if run_dir.exists() and args.force:
             shutil.rmtree(run_dir)

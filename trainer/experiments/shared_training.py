@@ -27,8 +27,8 @@ MARKER = "shared_training.json"
 # TrainConfig keys read only after training: the selection, the measurement (played on its own
 # random streams) and the decision. Everything else shapes the snapshots.
 AFTER_TRAINING = frozenset(
-    {"members", "selector", "eval_episodes", "decide_episodes", "confirm_episodes", "epsilon",
-     "progress_bar"}
+    {"members", "selector", "eval_episodes", "decide_episodes", "confirm_episodes", "rank_by",
+     "epsilon", "progress_bar"}
 )  # fmt: skip
 
 

@@ -75,6 +75,7 @@ def import_models(
     strategy: str | None = None,
     beta: float = 1.0,
     run_dir: str | os.PathLike | None = None,
+    rank_by: str | None = None,
     eval_episodes: int | None = None,
     decide_episodes: int | None = None,
     confirm_episodes: int | None = None,
@@ -173,6 +174,7 @@ def import_models(
     config.eval_episodes = eval_episodes
     config.decide_episodes = decide_episodes
     config.confirm_episodes = confirm_episodes
+    config.rank_by = rank_by or config.rank_by
 
     # --- the rollout, the run directory, selection and export
     reservoir = None
@@ -204,6 +206,7 @@ def import_models(
             eval_episodes=eval_episodes,
             decide_episodes=decide_episodes,
             confirm_episodes=confirm_episodes,
+            rank_by=rank_by,
             progress=progress,
         )
     finally:
@@ -247,5 +250,5 @@ def _export_all(
     decide = defaults.decide if config.decide_episodes is None else config.decide_episodes
     confirm = defaults.confirm if config.confirm_episodes is None else config.confirm_episodes
     if decide > 0:
-        decide_into(content, out, decide, confirm, progress=progress)
+        decide_into(content, out, decide, confirm, rank_by=config.rank_by, progress=progress)
     return content.write(out)

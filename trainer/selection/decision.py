@@ -23,9 +23,12 @@ from typing import Any
 from seerl.episodes import Candidate, Episodes, episode_seeds, play
 from seerl.random_streams import own_random_streams
 from seerl.served import ServedEnsemble
+from seerl.tail import RANK_BY, cvar, rank_value
 
 # Per-candidate keys the manifest keeps; selection.json keeps the episodes too.
-TABLE_KEYS = ("name", "kind", "strategy", "members", "episodes", "mean", "std", "ci95")
+TABLE_KEYS = (
+    "name", "kind", "strategy", "members", "episodes", "mean", "std", "ci95", "cvar10"
+)  # fmt: skip
 
 
 def candidates_for(served: ServedEnsemble, chosen: list[int]) -> list[Candidate]:
@@ -61,17 +64,19 @@ def last_snapshot(served: ServedEnsemble) -> Candidate:
     return Candidate(f"snapshot {index}", served.default_strategy, (index,), "snapshot")
 
 
-def _winner(results: list[Episodes]) -> Episodes:
-    best = results[0]
+def _winner(results: list[Episodes], rank_by: str = "mean") -> Episodes:
+    """The best candidate by ``rank_by`` (``seerl.tail``); ties keep the earlier candidate."""
+    best, best_value = results[0], rank_value(results[0].returns, rank_by)
     for r in results[1:]:
-        if r.summary()["mean"] > best.summary()["mean"]:  # ties keep the earlier candidate
-            best = r
+        value = rank_value(r.returns, rank_by)
+        if value > best_value:
+            best, best_value = r, value
     return best
 
 
 def _table(results: list[Episodes]) -> tuple[list[dict], list[dict]]:
     """(the manifest's rows, selection.json's rows with the episodes)."""
-    full = [r.summary() for r in results]
+    full = [{**r.summary(), "cvar10": cvar(r.returns)} for r in results]
     return [{k: row[k] for k in TABLE_KEYS} for row in full], full
 
 
@@ -83,6 +88,7 @@ def decide(
     selector: str,
     decide_episodes: int,
     confirm_episodes: int,
+    rank_by: str = "mean",
     progress: bool = False,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Play the candidates of the bundle at ``bundle_dir``; (manifest record, selection.json's).
@@ -92,8 +98,11 @@ def decide(
     confirmation table (mean, sample std, 95 % t-interval of the mean; selection.json's also
     every episode's return, length and seed), and the cost in env steps (and, in the manifest's
     record only, seconds: selection.json holds nothing that differs between two identical runs,
-    so the bundle id of identical episodes is the same).
+    so the bundle id of identical episodes is the same). ``rank_by``: the winner has the best
+    mean return, or (``cvar10``) the best mean of its worst 10 % of episodes.
     """
+    if rank_by not in RANK_BY:
+        raise ValueError(f"unknown rank_by {rank_by!r}; choose from {list(RANK_BY)}")
     if decide_episodes < 1:
         raise ValueError(f"the decision needs at least 1 episode, got {decide_episodes}")
     start = time.perf_counter()
@@ -104,7 +113,7 @@ def decide(
     results = play(
         served, env, candidates, decision_seeds, progress=progress, desc="decision episodes"
     )
-    winner = _winner(results)
+    winner = _winner(results, rank_by)
     confirmed: list[Episodes] = []
     confirmation_seeds = episode_seeds("confirmation", confirm_episodes)
     if confirm_episodes > 0:
@@ -128,6 +137,7 @@ def decide(
             "members": list(winner.members),
         },
         "selector": selector,
+        "rank_by": rank_by,
         "chosen": list(chosen),
         "decide_episodes": decide_episodes,
         "confirm_episodes": confirm_episodes,

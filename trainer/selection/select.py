@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from seerl.rundir import measured_return
 from seerl.strategies import get_strategy, strategies_for
+from seerl.tail import RANK_BY
 from trainer.selection.indicator import check_epsilon
 from trainer.selection.objective import BETA_RANGE, SELECTORS, SelectionResult, select, validate
 
@@ -185,6 +186,7 @@ def select_and_export(
     eval_episodes: int | None = None,
     decide_episodes: int | None = None,
     confirm_episodes: int | None = None,
+    rank_by: str | None = None,
     progress: bool = True,
 ) -> Path:
     """Select m members of RUN_DIR's snapshots, decide the default answer, write the bundle.
@@ -207,6 +209,8 @@ def select_and_export(
             0 keeps the selection's default (``strategy`` over the selected members).
         confirm_episodes: F, fresh episodes that re-measure the winner and the last snapshot.
         (The three default to the run's settings, else the env family's.)
+        rank_by: what the decision ranks candidates by, ``mean`` or ``cvar10`` (the mean of the
+            worst 10 % of episodes); default the run's, else ``mean``.
     """
     from trainer.selection.bundle import build_run_bundle
     from trainer.snapshots.measure import check_episode_counts, episode_defaults
@@ -220,6 +224,8 @@ def select_and_export(
         get_strategy(strategy)  # unknown name: ValueError listing the strategies
     if epsilon is not None:
         check_epsilon(epsilon)
+    if rank_by is not None and rank_by not in RANK_BY:
+        raise ValueError(f"unknown rank_by {rank_by!r}; choose from {list(RANK_BY)}")
     check_episode_counts(
         eval_episodes=eval_episodes,
         decide_episodes=decide_episodes,
@@ -267,7 +273,8 @@ def select_and_export(
     d = _episodes(decide_episodes, config.decide_episodes, defaults.decide)
     f = _episodes(confirm_episodes, config.confirm_episodes, defaults.confirm)
     if d > 0:
-        decide_into(content, out, d, f, progress=progress)
+        rank = str(rank_by or getattr(config, "rank_by", None) or "mean")
+        decide_into(content, out, d, f, rank_by=rank, progress=progress)
     return content.write(out)
 
 
@@ -281,7 +288,7 @@ def _episodes(given: int | None, run: int | None, family: int) -> int:
 
 def decide_into(
     content: BundleContent, out: Path, decide_episodes: int, confirm_episodes: int, *,
-    progress: bool,
+    rank_by: str = "mean", progress: bool,
 ) -> None:  # fmt: skip
     """Play the decision on a scratch copy of the bundle (beside ``out``) and record it in
     ``content``: the manifest's ``decision``, ``default_strategy`` and ``default_members``, and
@@ -300,6 +307,7 @@ def decide_into(
             selector=str(content.selection["selector"]),
             decide_episodes=decide_episodes,
             confirm_episodes=confirm_episodes,
+            rank_by=rank_by,
             progress=progress,
         )
     finally:
