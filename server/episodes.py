@@ -19,7 +19,7 @@ from server.act import _is_auto
 from server.auto import AutoState, RateLimit
 from server.errors import ApiError
 from server.frame_stack import Declared
-from server.state import ServerState, auto_state, secret_matches
+from server.state import ServerState, auto_state, check_bearer
 
 EPISODE_END = "episode_end"
 
@@ -29,15 +29,12 @@ def check_feedback_token(state: ServerState, authorization: str | None) -> None:
     expected = state.settings.feedback_token_bytes()
     if expected is None:
         raise ApiError(403, "this server takes no reports: start it with --feedback-token TOKEN")
-    scheme, _, given = (authorization or "").partition(" ")
-    if scheme.lower() != "bearer" or not given:
-        raise ApiError(
-            401,
-            "reporting a return needs 'Authorization: Bearer <feedback token>'",
-            {"WWW-Authenticate": "Bearer"},
-        )
-    if not secret_matches(given.strip(), expected):
-        raise ApiError(403, "wrong feedback token")
+    check_bearer(
+        authorization,
+        expected,
+        needs="reporting a return needs 'Authorization: Bearer <feedback token>'",
+        wrong="wrong feedback token",
+    )
 
 
 def check_rate(state: ServerState, client: str) -> None:

@@ -102,6 +102,16 @@ def secret_matches(given: str | None, expected: bytes) -> bool:
     return given is not None and hmac.compare_digest(given.encode(), expected)
 
 
+def check_bearer(authorization: str | None, expected: bytes, *, needs: str, wrong: str) -> None:
+    """ApiError 401 (``needs``: what the header must say) unless ``authorization`` is
+    ``Bearer <expected>``, 403 (``wrong``) for another secret; compared in constant time."""
+    scheme, _, given = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer" or not given:
+        raise ApiError(401, needs, {"WWW-Authenticate": "Bearer"})
+    if not secret_matches(given.strip(), expected):
+        raise ApiError(403, wrong)
+
+
 def check_api_key(state: ServerState, given: str | None) -> None:
     expected = state.settings.api_key_bytes()
     if expected is not None and not secret_matches(given, expected):

@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
+
+from tests.scripts import load_script
 
 GATE = Path(__file__).resolve().parents[1] / "experiments" / "e8" / "gate" / "gate.py"
 
 
 def _gate():
-    spec = importlib.util.spec_from_file_location("e8_gate", GATE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("experiments/e8/gate/gate.py", "e8_gate")
 
 
 def _doc(winner: dict, confirmation: list[dict], default: float, last: float) -> dict:

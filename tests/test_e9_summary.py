@@ -6,28 +6,18 @@ invented for the test and live only in tmp_path.
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
+
+from tests.scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 REPS = 100  # bootstrap resamples: enough to exercise the seeded intervals, fast
 
 
-def _load():
-    name = "e9_summarize"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, ROOT / "experiments/e9/summarize.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-S = _load()
+S = load_script("experiments/e9/summarize.py", "e9_summarize")
 RR, FW = "RoadRunnerNoFrameskip-v4", "FreewayNoFrameskip-v4"
 
 

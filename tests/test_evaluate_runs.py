@@ -4,28 +4,17 @@ it copies is what playing them again gives."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from dataclasses import replace
 from pathlib import Path
 
+from tests.scripts import load_script
 from trainer.experiments.grid import RunSpec, run_one
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _load():
-    name = "evaluate_runs"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, ROOT / "experiments/evaluate_runs.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-E = _load()
+E = load_script("experiments/evaluate_runs.py", "evaluate_runs")
 SPEC = RunSpec(
     "CartPole-v1", "a2c", "seerl", 5, 640, cycles=4, members=2, n_envs=1,
     eval_episodes=2, decide_episodes=2, confirm_episodes=0, episodes=2,

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
+
+from tests.scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 E8_README = "experiments/e8/README.md"
@@ -14,13 +14,7 @@ E8_README = "experiments/e8/README.md"
 
 @pytest.fixture(scope="module")
 def check():
-    spec = importlib.util.spec_from_file_location(
-        "check_numbers", ROOT / "experiments" / "check_numbers.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+    return load_script("experiments/check_numbers.py", "check_numbers")
 
 
 def _writeup(check, name: str):

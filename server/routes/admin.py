@@ -12,7 +12,7 @@ from seerl.bundle import MANIFEST, BundleError
 from server.codecs import decode, media_type
 from server.errors import ApiError
 from server.schemas import ErrorResponse, ReloadRequest, ReloadResponse, error_message
-from server.state import State, secret_matches
+from server.state import State, check_bearer
 
 log = logging.getLogger("seerl.server")
 router = APIRouter(prefix="/admin", tags=["admin"])
@@ -25,19 +25,6 @@ def _holds_a_manifest(path: str) -> bool:
         return (Path(path) / MANIFEST).is_file()
     except (OSError, ValueError):  # a name too long, a NUL byte: no bundle there either
         return False
-
-
-def _check_token(request: Request, expected: bytes) -> None:
-    header = request.headers.get("authorization", "")
-    scheme, _, given = header.partition(" ")
-    if scheme.lower() != "bearer" or not given:
-        raise ApiError(
-            401,
-            "admin routes need 'Authorization: Bearer <token>'",
-            {"WWW-Authenticate": "Bearer"},
-        )
-    if not secret_matches(given.strip(), expected):
-        raise ApiError(403, "wrong admin token")
 
 
 @router.post(
@@ -61,7 +48,12 @@ async def reload(request: Request, state: State) -> ReloadResponse:
     """Load another bundle atomically: the old one serves until the new one is verified."""
     expected = state.settings.token_bytes()
     assert expected is not None  # the router is only mounted with a token
-    _check_token(request, expected)
+    check_bearer(
+        request.headers.get("authorization"),
+        expected,
+        needs="admin routes need 'Authorization: Bearer <token>'",
+        wrong="wrong admin token",
+    )
     codec = media_type(request.headers.get("content-type"))
     try:
         body = ReloadRequest.model_validate(decode(await request.body(), codec))
