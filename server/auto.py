@@ -185,7 +185,10 @@ class AutoState:
                         self.bandit.begin(candidate.index)
                 elif event.kind == "report":
                     self.episodes.pop(event.episode, None)
-                    self.bandit.report(candidate.index, float(event.value or 0.0))
+                    # by client: one that floods or lies counts like one typical client
+                    self.bandit.report(
+                        candidate.index, float(event.value or 0.0), client=event.client
+                    )
                 else:  # expire
                     self.episodes.pop(event.episode, None)
                     self.bandit.cancel(candidate.index)

@@ -50,6 +50,7 @@ class Event:
     length: int | None
     origin: str  # the process that wrote it
     at: float  # wall-clock seconds
+    client: str  # the address of the client that opened or reported it ("" when unknown)
 
 
 class UnknownEpisode(LookupError):
@@ -210,7 +211,8 @@ class EpisodeLog:
         """The events of ``bundle`` after ``seq``, in order."""
         with self._lock:
             rows = self._db.execute(
-                "SELECT seq, episode, kind, candidate, value, length, origin, at FROM events "
+                "SELECT seq, episode, kind, candidate, value, length, origin, at, "
+                "COALESCE(client, '') FROM events "
                 "WHERE bundle = ? AND seq > ? ORDER BY seq",
                 (bundle, seq),
             ).fetchall()

@@ -444,3 +444,139 @@ def test_threads_share_one_bandit() -> None:
     state = bandit.state()
     assert (state["episodes"], state["in_flight"]) == (1000, 0)
     assert sum(a["episodes"] for a in state["arms"]) == 1000
+
+
+# --- reports from several clients (the robust view; tests/test_bandit_poisoning.py simulates it)
+
+
+def without_new_keys(state: dict[str, Any]) -> dict[str, Any]:
+    """``state`` less what only the robust bandit adds (its flag, its range, client counts)."""
+    state = {k: v for k, v in state.items() if k not in ("robust", "clip", "clients")}
+    state["arms"] = [{k: v for k, v in a.items() if k != "clients"} for a in state["arms"]]
+    return state
+
+
+@pytest.mark.parametrize("client", ["", "only-one"])
+def test_one_client_is_the_plain_bandit(client: str) -> None:
+    # a single client, lies included: nothing to tell them from the truth, the numbers stay plain
+    rng = np.random.default_rng(3)
+    priors = [drawn_prior(rng, mean, 100.0) for mean in BETTER]
+    bandits = [ConservativeBandit(priors, 0, seed=3, robust=robust) for robust in (True, False)]
+    for k in range(300):
+        arms = {b.choose() for b in bandits}
+        assert len(arms) == 1
+        arm = arms.pop()
+        value = 1e4 if k % 50 == 0 else float(rng.normal(BETTER[arm], 100.0))
+        for b in bandits:
+            b.report(arm, value, client)
+    robust, plain = (b.state() for b in bandits)
+    assert without_new_keys(robust) == without_new_keys(plain)
+    assert (robust["robust"], plain["robust"], plain["clip"]) == (True, False, None)
+    assert robust["clients"] == 1
+
+
+def test_state_counts_clients_and_restore_takes_them() -> None:
+    priors = [ArmPrior(20, 100.0, 10.0), ArmPrior(20, 90.0, 10.0)]
+    rng = np.random.default_rng(5)
+    history = []
+    live = ConservativeBandit(priors, 0, seed=5)
+    for k in range(120):
+        arm = live.choose()
+        client = f"10.0.0.{k % 4}" if arm == 0 else f"10.0.0.{k % 2}"
+        value = float(rng.normal((100.0, 90.0)[arm], 10.0))
+        live.report(arm, value, client)
+        history.append((arm, value, client))
+    restored = ConservativeBandit(priors, 0, seed=6)
+    for arm, value, client in history:
+        restored.restore(arm, value, client)
+    state = restored.state()
+    assert state == live.state()
+    assert state["clients"] == 4
+    for i, arm_state in enumerate(state["arms"]):
+        assert arm_state["clients"] == len({c for a, _, c in history if a == i})
+    assert json.loads(json.dumps(state)) == state
+    lo, hi = state["clip"]
+    # summaries: mean ± max(6 std, the largest |prior mean|)
+    assert (lo, hi) == pytest.approx((90.0 - 100.0, 100.0 + 100.0))
+
+
+def test_clip_range_from_the_priors() -> None:
+    from seerl.bandit import clip_range
+
+    known = ArmPrior(3, 10.0, 10.0, (0.0, 10.0, 20.0))
+    summary = ArmPrior(5, 20.0, 30.0)
+    # the known returns' extremes ± max(3 pooled, largest |mean|), a summary's mean ± 6 std
+    assert clip_range([known]) == pytest.approx((0.0 - 30.0, 20.0 + 30.0))
+    assert clip_range([known, summary]) == pytest.approx((20.0 - 180.0, 20.0 + 180.0))
+    steady = ArmPrior(5, 20.0, 1.0)  # its std is below the pooled one: the pooled one counts
+    pooled = math.sqrt((2 * 10.0**2 + 4 * 1.0**2) / 6)
+    assert clip_range([known, steady]) == pytest.approx((0.0 - 20.0, 20.0 + 6 * pooled))
+    assert clip_range([ArmPrior(4, -50.0, 30.0)]) == pytest.approx((-230.0, 130.0))
+    assert clip_range([ArmPrior(20, 500.0, 0.0)]) == pytest.approx((0.0, 1000.0))  # CartPole
+    assert clip_range([ArmPrior(3, 0.0, 0.0, (0.0, 0.0, 0.0))]) == (-1.0, 1.0)
+
+
+def test_capped_weights_match_the_median_of_the_other_clients() -> None:
+    from seerl.bandit import _capped_weights
+
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        n = rng.integers(1, 30, size=int(rng.integers(1, 8))).astype(float)
+        zeros = int(rng.integers(0, 4))
+        weights = _capped_weights(n, zeros)
+        for c in range(n.size):
+            others = [0.0] * zeros + [float(x) for j, x in enumerate(n) if j != c]
+            cap = max(1.0, float(np.median(others))) if others else math.inf
+            assert weights[c] == min(n[c], cap)
+
+
+def honest_and_liar(
+    liar_value: float | None, rank_by: str = "mean", robust: bool = True
+) -> ConservativeBandit:
+    """Arm 1 (N(100, 20²), prior 20 episodes) reported by 5 honest clients (20 episodes each) and,
+    unless ``liar_value`` is None, a liar reporting it 200 times; arm 0 is the baseline."""
+    rng = np.random.default_rng(11)
+    priors = [drawn_prior(rng, 100.0, 20.0), drawn_prior(rng, 100.0, 20.0)]
+    bandit = ConservativeBandit(priors, 0, seed=11, rank_by=rank_by, robust=robust)
+    for k in range(300 if liar_value is not None else 100):
+        honest = k % 3 == 0 or liar_value is None
+        bandit.begin(1)
+        value = float(rng.normal(100.0, 20.0)) if honest else liar_value
+        bandit.report(1, value, f"honest-{k % 5}" if honest else "liar")
+    return bandit
+
+
+@pytest.mark.parametrize("lie", [1e4, -1e4, 250.0, -50.0])
+def test_a_flooding_liar_moves_a_mean_and_the_budget_little(lie: float) -> None:
+    honest = honest_and_liar(None).state()
+    lied = honest_and_liar(lie).state()
+    se = (honest["arms"][1]["ci95"][1] - honest["arms"][1]["ci95"][0]) / (2 * 1.96)
+    shift = lied["arms"][1]["mean"] - honest["arms"][1]["mean"]
+    print(f"lie {lie:g}: mean moved {shift:+.2f} (honest se {se:.2f})")
+    assert abs(shift) <= 1.5 * se
+    # the budget: the 300 served episodes count at the robust mean, not at the liar's claims
+    mu0 = lied["arms"][0]["mean"]
+    observed = lied["margin"] + threshold(lied["episodes"], mu0, ALPHA)
+    assert lied["episodes"] == 300
+    assert abs(observed / 300 - 100.0) <= 6.0
+
+
+def test_a_liar_does_not_poison_the_cvar_ranking() -> None:
+    honest = honest_and_liar(None, "cvar10").state()["arms"][1]["cvar10"]
+    lied = honest_and_liar(-1e4, "cvar10").state()["arms"][1]["cvar10"]
+    plain = honest_and_liar(-1e4, "cvar10", robust=False).state()["arms"][1]["cvar10"]
+    print(f"cvar10 of N(100, 20²): honest {honest:.1f}, with a liar {lied:.1f}, plain {plain:.0f}")
+    assert abs(lied - honest) <= 10.0  # CVaR₀.₁ of N(100, 20²) is ≈ 65
+    assert plain < -1000.0
+
+
+def test_a_lone_client_on_an_arm_counts_as_one_episode() -> None:
+    priors = [ArmPrior(20, 100.0, 10.0), ArmPrior(20, 100.0, 10.0)]
+    bandit = ConservativeBandit(priors, 0, seed=0)
+    for client in ("a", "b", "c"):
+        bandit.restore(0, 100.0, client)
+    for _ in range(50):  # only client "x" reports arm 1: the others' median n there is 0
+        bandit.restore(1, 104.0, "x")  # within the pull to the prior (± 5.3)
+    arm = bandit.state()["arms"][1]
+    assert arm["episodes"] == 50
+    assert arm["mean"] == pytest.approx((20 * 100.0 + 104.0) / 21)
