@@ -15,7 +15,7 @@ import statistics
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -24,8 +24,13 @@ from clients.client import SeerlClient
 from clients.envs import build_env, env_spec_for
 from clients.wire import new_episode_id
 
-if TYPE_CHECKING:
-    from clients.remote import RemotePolicy
+
+class EpisodePolicy(Protocol):
+    """What :class:`ReportingEnv` drives (a :class:`clients.remote.RemotePolicy`): the open
+    episode's id, and the client that reports it."""
+
+    episode: str | None
+    client: SeerlClient
 
 
 def play_one(
@@ -158,7 +163,7 @@ def format_reported(document: dict[str, Any]) -> str:
 class ReportingEnv(gym.Wrapper):
     """Opens an episode of ``policy`` at each reset and reports its return at its end."""
 
-    def __init__(self, env: gym.Env, policy: RemotePolicy) -> None:
+    def __init__(self, env: gym.Env, policy: EpisodePolicy) -> None:
         super().__init__(env)
         self.policy = policy
         self.total, self.length = 0.0, 0

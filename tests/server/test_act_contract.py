@@ -61,7 +61,8 @@ def test_an_added_option_reaches_the_openapi_body(bundles):
     loaded = ServedEnsemble.load(bundles["squashed_gaussian"])
     settings = ServerSettings(bundle=str(bundles["squashed_gaussian"]))
     shipped = act_schemas(loaded, settings)["ActRequest"]["properties"]
-    assert sorted(shipped) == sorted(["observation", "observations", *NAMES])
+    # the contract's options, and the server's own `episode` (strategy auto, docs/auto.md)
+    assert sorted(shipped) == sorted(["observation", "observations", "episode", *NAMES])
     extended = act_schemas(loaded, settings, EXTENDED)["ActRequest"]["properties"]
     assert extended["clip"] == {
         "type": "boolean",
