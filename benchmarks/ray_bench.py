@@ -74,24 +74,14 @@ def batched_application(bundle: str, max_batch: int, wait_s: float):
 
             torch.set_num_threads(1)
             self.loaded = load(bundle)
+            # "average" over every loaded member, resolved once for all requests
+            self.average = self.loaded.resolve("average", self.loaded.member_indices)
 
         @serve.batch(max_batch_size=max_batch, batch_wait_timeout_s=wait_s)
         async def forward(self, observations: list[np.ndarray]) -> list[dict]:
-            from seerl.combine import combine
-
             loaded = self.loaded
-            out = loaded.forward(np.stack(observations))  # (N, 3) -> members' outputs
-            result = combine(
-                out,
-                kind=loaded.kind,
-                head=loaded.ensemble.heads,
-                action_shape=tuple(loaded.action_space.shape),
-                rows=np.arange(len(loaded.member_indices)),
-                strategy="average",
-                weights=loaded.weights,
-                low=loaded.low,
-                high=loaded.high,
-            )
+            out = loaded.forward(np.stack(observations))  # (N, 3) -> every member's outputs
+            result = loaded.combine(out, self.average)
             return [
                 {
                     "action": result.actions[i].tolist(),

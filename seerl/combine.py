@@ -10,7 +10,7 @@ a seed).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -18,7 +18,7 @@ import torch
 
 from seerl.ensemble import StackedEnsemble
 from seerl.policies import HEADS
-from seerl.strategies import STRATEGIES, aggregate_checked
+from seerl.strategies import Strategy, aggregate_checked
 from seerl.strategies.agreement import agreement_checked
 from seerl.strategies.checks import check_bounds, check_weights
 
@@ -112,11 +112,11 @@ def combine(
     head: str | Sequence[str],
     action_shape: tuple[int, ...],
     rows: np.ndarray,
-    strategy: str,
+    strategy: Strategy,
+    params: Mapping[str, Any],
     weights: np.ndarray,
     low: np.ndarray | None = None,
     high: np.ndarray | None = None,
-    params: dict[str, Any] | None = None,
     deterministic: bool = True,
     seed: int | None = None,
     checked_bounds: tuple[np.ndarray, np.ndarray] | None = None,
@@ -124,21 +124,21 @@ def combine(
 ) -> Combined:
     """Aggregate the members ``rows`` of one forward with ``strategy``.
 
-    ``head``: the head type of every member of the forward, or one per member (the ensemble's
-    ``heads``; only sampled actions need it). ``weights`` are the selection weights of those
-    rows. Raises ``ValueError`` (from the core's checks) for strategy parameters it does not
-    accept. ``checked_bounds``: ``check_bounds(low, high, action_shape)`` computed once by a
-    caller that combines often (the server, per bundle). ``row_seeds`` (deterministic only):
-    one seed per observation instead of ``seed``, row n answering exactly as a one-row call with
-    seed ``row_seeds[n]`` (the episode evaluator batches paired episodes with it).
+    ``strategy`` is the record a request resolved to and ``params`` its parameters as
+    ``strategy.resolve_params`` returned them (``seerl.served.ServedEnsemble.resolve`` does
+    both, once per request): neither is looked up or checked again here. ``head``: the head
+    type of every member of the forward, or one per member (the ensemble's ``heads``; only
+    sampled actions need it). ``weights`` are the selection weights of those rows.
+    ``checked_bounds``: ``check_bounds(low, high, action_shape)`` computed once by a caller that
+    combines often (the server, per bundle). ``row_seeds`` (deterministic only): one seed per
+    observation instead of ``seed``, row n answering exactly as a one-row call with seed
+    ``row_seeds[n]`` (the episode evaluator batches paired episodes with it).
 
     The member outputs come from this package's own forward, so their shapes and dtypes are known;
-    only what can vary is checked (params, weights, bounds, finite actions), once, and the
+    only what can vary per call is checked (weights, bounds, finite actions), once, and the
     strategy and agreement kernels then run without re-checking (``aggregate_checked``). The
     result is the one ``aggregate_batch``/``agreement_batch`` give (tested).
     """
-    strategy_ = STRATEGIES[strategy]
-    resolved = strategy_.resolve_params(params)
     per_row = None if row_seeds is None else tuple(int(r) for r in row_seeds)
     if per_row is not None and not deterministic:
         raise ValueError("row_seeds applies to deterministic actions only")
@@ -162,15 +162,15 @@ def combine(
     checked_weights = check_weights(weights, len(rows))
     if kind == "discrete":
         probs = None
-        if strategy_.needs_probs:
+        if strategy.needs_probs:
             assert out.logits is not None
             probs = softmax(out.logits[rows])
         actions = aggregate_checked(
-            strategy_,
+            strategy,
             member_actions,
             probs=probs,
             weights=checked_weights,
-            params=resolved,
+            params=params,
             seed=tie_seed,
             row_seeds=per_row,
             smallest_tie=smallest_tie,
@@ -180,12 +180,12 @@ def combine(
         raise ValueError("the members produced non-finite actions (NaN or inf)")
     low_flat, high_flat = checked_bounds or check_bounds(low, high, action_shape)
     actions = aggregate_checked(
-        strategy_,
+        strategy,
         member_actions,
         low=low_flat,
         high=high_flat,
         weights=checked_weights,
-        params=resolved,
+        params=params,
         seed=tie_seed,
         row_seeds=per_row,
     )

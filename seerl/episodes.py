@@ -35,6 +35,7 @@ import numpy as np
 from seerl.combine import MemberOutputs
 from seerl.envspec import make_env
 from seerl.random_streams import own_random_streams
+from seerl.resolved import ResolvedRequest
 from seerl.served import ServedEnsemble
 from seerl.strategies import get_strategy
 
@@ -156,7 +157,7 @@ def _by_candidate(live: list[_Live]) -> dict[int, list[int]]:
 def _actions_fused(
     served: ServedEnsemble,
     live: list[_Live],
-    plans: list[tuple[str, np.ndarray, list[int]]],
+    plans: list[ResolvedRequest],
     seeds: Sequence[int],
     clock: list[float],
 ) -> tuple[list[Any], list[float]]:
@@ -165,24 +166,23 @@ def _actions_fused(
     groups = _by_candidate(live)
     by_set: dict[tuple[int, ...] | None, list[int]] = {}
     for c in groups:
-        by_set.setdefault(served.stack_key(plans[c][1]), []).append(c)
+        by_set.setdefault(served.stack_key(plans[c].rows), []).append(c)
     actions: list[Any] = [None] * len(live)
     agreement: list[float] = [0.0] * len(live)
     for cands in by_set.values():
         start = time.perf_counter()
         episodes = sorted(j for c in cands for j in groups[c])
-        out = served.forward(np.stack([live[j].obs for j in episodes]), plans[cands[0]][1])
+        out = served.forward(np.stack([live[j].obs for j in episodes]), plans[cands[0]].rows)
         share = (time.perf_counter() - start) / len(episodes)
         column = {j: i for i, j in enumerate(episodes)}
         for c in cands:
             t0 = time.perf_counter()
-            strategy, rows, _ = plans[c]
             js = groups[c]
             cols = np.asarray([column[j] for j in js])
             part = MemberOutputs(*(None if f is None else f[:, cols] for f in out))  # type: ignore[arg-type]
             # each episode's own request seed: one combine for all, each row as if alone
             row_seeds = [request_seed(seeds[live[j].k], live[j].steps) for j in js]
-            combined = served.combine(part, strategy=strategy, rows=rows, row_seeds=row_seeds)
+            combined = served.combine(part, plans[c], row_seeds=row_seeds)
             for i, j in enumerate(js):
                 actions[j] = combined.actions[i]
                 agreement[j] = float(combined.agreement[i])
@@ -194,18 +194,18 @@ def _actions_remote(
     actor: Any,
     live: list[_Live],
     candidates: Sequence[Candidate],
+    seeded: Sequence[bool],
     seeds: Sequence[int],
     clock: list[float],
     answered: list[tuple[str, list[int]] | None],
 ) -> tuple[list[Any], list[float]]:
-    """One ``act_batch`` per candidate (per episode for seeded strategies) over the live ones."""
+    """One ``act_batch`` per candidate (per episode for the ``seeded`` ones) over the live ones."""
     actions: list[Any] = [None] * len(live)
     agreement: list[float] = [0.0] * len(live)
     for c, js in _by_candidate(live).items():
         t0 = time.perf_counter()
         cand = candidates[c]
-        seeded = cand.strategy is None or _seeded(cand.strategy)
-        for call in [[j] for j in js] if seeded else [js]:
+        for call in [[j] for j in js] if seeded[c] else [js]:
             first = live[call[0]]
             result = actor.act_batch(
                 np.stack([live[j].obs for j in call]),
@@ -256,14 +256,15 @@ def play(
     factory = env_factory or make_env
     seeds = [int(s) for s in seeds]
     served = _served(actor)
-    plans: list[tuple[str, np.ndarray, list[int]]] = []
+    plans: list[ResolvedRequest] = []  # each candidate resolved once, before any episode
+    seeded: list[bool] = []  # another actor's: whether a candidate's ties draw from the seed
+    answered: list[tuple[str, list[int]] | None] = [None] * len(candidates)
     if served is not None:
-        for cand in candidates:
-            plans.append(served.resolve(cand.strategy, cand.members))
+        plans = [served.resolve(c.strategy, c.members) for c in candidates]
+        answered = [(p.name, list(p.members)) for p in plans]
+    else:  # the actor resolves each request itself
+        seeded = [c.strategy is None or _seeded(c.strategy) for c in candidates]
     results = [Episodes(c, list(seeds)) for c in candidates]
-    answered: list[tuple[str, list[int]] | None] = [(p[0], list(p[2])) for p in plans] or [
-        None
-    ] * len(candidates)
     done: list[dict[int, tuple[float, int, float]]] = [{} for _ in candidates]
     clock = [0.0] * len(candidates)
     queue = [(c, k) for k in range(len(seeds)) for c in range(len(candidates))]
@@ -288,7 +289,7 @@ def play(
                 actions, agreement = _actions_fused(served, live, plans, seeds, clock)
             else:
                 actions, agreement = _actions_remote(
-                    actor, live, candidates, seeds, clock, answered
+                    actor, live, candidates, seeded, seeds, clock, answered
                 )
             still = []
             for e, action, agree in zip(live, actions, agreement, strict=True):

@@ -4,11 +4,13 @@ One object answers ``POST /act`` in the server (``server.runtime``), in the clie
 mode (``clients.local.LocalEnsemble``) and in the trainer's evaluation
 (``trainer.snapshots.measure.evaluate_bundle``), so the three give the same actions on the same seeds.
 
-The forward and the aggregation are separate steps (:meth:`ServedEnsemble.forward`,
-:meth:`ServedEnsemble.combine`): the server's micro-batcher runs ONE forward over the
-observations of many requests, splits the rows back (``MemberOutputs.rows``) and combines each
-request with its own strategy, members and seed. :meth:`ServedEnsemble.act_batch` does both for
-one caller.
+A request's strategy, members and params are resolved once (:meth:`ServedEnsemble.resolve`,
+one :class:`~seerl.resolved.ResolvedRequest`: the strategy's record, its checked params, the rows
+of the stack); the forward and the aggregation are separate steps that take it as it is
+(:meth:`ServedEnsemble.forward` of its rows, :meth:`ServedEnsemble.combine`): the server's
+micro-batcher runs ONE forward over the observations of many requests, splits the rows back
+(``MemberOutputs.rows``) and combines each request with its own resolved request and seed.
+:meth:`ServedEnsemble.act_batch` does all three for one caller.
 
 The default strategy follows one rule (:func:`resolve_default_strategy`):
 
@@ -30,7 +32,7 @@ at load time replaces the decision: that strategy over the ensemble members.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -45,8 +47,9 @@ from seerl.default_answer import (
     resolve_default_strategy,
 )
 from seerl.ensemble import StackedEnsemble, action_kind
+from seerl.resolved import ResolvedRequest
 from seerl.spaces import BoxSpace, Space, check_observations
-from seerl.strategies import STRATEGIES, strategies_for
+from seerl.strategies import STRATEGIES, Strategy, strategies_for
 from seerl.strategies.checks import check_bounds
 
 if TYPE_CHECKING:
@@ -245,32 +248,37 @@ class ServedEnsemble:
             stack = self._stacks[key] = self.ensemble.subset(list(key))
         return stack
 
-    def strategy(self, name: str | None) -> str:
-        """The strategy to use: ``name``, or the default when None; ValueError naming valid ones."""
-        if name is None:
-            return self.default_strategy
-        valid = list(self.strategies)
-        if name not in STRATEGIES:
+    def strategy(self, name: str | None) -> Strategy:
+        """The record of strategy ``name`` (the default's when None), looked up once; ValueError
+        naming the valid ones for a name that is unknown or does not fit the action kind."""
+        record = STRATEGIES.get(self.default_strategy if name is None else name)
+        if record is None:
             raise ValueError(
-                f"unknown strategy {name!r}; valid for this {self.kind} action space: {valid}"
+                f"unknown strategy {name!r}; valid for this {self.kind} action space: "
+                f"{list(self.strategies)}"
             )
-        if name not in self.strategies:
+        if record.name not in self.strategies:
             raise ValueError(
                 f"strategy {name!r} does not fit this bundle's {self.kind} action space; "
-                f"choose from {valid}"
+                f"choose from {list(self.strategies)}"
             )
-        return name
+        return record
 
     def resolve(
-        self, strategy: str | None, members: Sequence[int] | None
-    ) -> tuple[str, np.ndarray, list[int]]:
-        """A request's (strategy, rows of the stack, snapshot indices) by the module's rule:
-        neither given is the default answer (the decision); ValueError naming the valid ones."""
+        self,
+        strategy: str | None,
+        members: Sequence[int] | None,
+        params: Mapping[str, Any] | None = None,
+    ) -> ResolvedRequest:
+        """A request's strategy, members and params, resolved once by the module's rule:
+        neither strategy nor members is the default answer (the decision). ValueError naming
+        the valid ones for an unknown or unfit strategy, unknown, repeated or no members; a
+        ``seerl.strategies.ParamsError`` (a ValueError) for params the strategy refuses."""
         if strategy is None and members is None and self.default_members is not None:
             members = self.default_members
-        name = self.strategy(strategy)
+        record = self.strategy(strategy)
         rows, used = self.rows(members)
-        return name, rows, used
+        return ResolvedRequest(record, record.resolve_params(params), rows, used)
 
     def rows(self, members: Sequence[int] | None) -> tuple[np.ndarray, list[int]]:
         """Snapshot indices (None: the ensemble members) -> (rows of the stack, the indices)."""
@@ -291,20 +299,15 @@ class ServedEnsemble:
     def combine(
         self,
         out: MemberOutputs,
+        request: ResolvedRequest,
         *,
-        strategy: str,
-        rows: np.ndarray,
-        params: dict[str, Any] | None = None,
         deterministic: bool = True,
         seed: int | None = None,
         row_seeds: Sequence[int] | None = None,
     ) -> Combined:
-        """Aggregate the members at ``rows`` of the stack with ``strategy``
-        (``seerl.combine.combine``); ``out`` is their forward, ``forward(obs, rows)``.
-
-        ``strategy`` must be one of :attr:`strategies` (see :meth:`strategy`); ValueError for
-        params the strategy does not accept.
-        """
+        """Aggregate the members of ``request`` (:meth:`resolve`) with its strategy and params
+        (``seerl.combine.combine``); ``out`` is their forward, ``forward(obs, request.rows)``."""
+        rows = request.rows
         if out.action.shape[0] != len(rows):
             raise ValueError(
                 f"out holds {out.action.shape[0]} members' outputs, rows names {len(rows)}: "
@@ -317,11 +320,11 @@ class ServedEnsemble:
             head=tuple(heads[int(r)] for r in rows),
             action_shape=tuple(self.action_space.shape),
             rows=np.arange(len(rows)),
-            strategy=strategy,
+            strategy=request.strategy,
+            params=request.params,
             weights=self.weights[rows],
             low=self.low,
             high=self.high,
-            params=params,
             deterministic=deterministic,
             seed=seed,
             checked_bounds=self.flat_bounds,
@@ -335,20 +338,18 @@ class ServedEnsemble:
         ``TypeError`` for an option that does not exist (:func:`act_options`).
         """
         options = act_options(opts)
-        name, rows, used = self.resolve(options["strategy"], options["members"])
+        request = self.resolve(options["strategy"], options["members"], options["params"])
         obs = check_observations(observations, self.observation_space, batched=True)
         actions, agreement, member_actions = self.combine(
-            self.forward(obs, rows),
-            strategy=name,
-            rows=rows,
-            params=options["params"],
+            self.forward(obs, request.rows),
+            request,
             deterministic=options["deterministic"],
             seed=options["seed"],
         )
         return ActBatchResult(
             actions=actions.astype(np.int64 if self.kind == "discrete" else np.float32),
-            strategy=name,
-            members=used,
+            strategy=request.name,
+            members=request.members,
             agreement=np.asarray(agreement, dtype=np.float64),
             member_actions=member_actions if options["return_members"] else None,
             bundle=self.id,

@@ -1,9 +1,11 @@
 """One /act request, top to bottom and transport-free: parse -> forward -> combine -> answer.
 
 :func:`run_act` reads as TorchServe's ``handle()`` does: :func:`parse_act` validates a decoded
-body against the loaded bundle and resolves its strategy, members and params once into an
-:class:`ActQuery`; the forward of those members runs on the server's forwarder (inline or
-micro-batched, ``server.batching``); :func:`answer` combines them into the response payload.
+body against the loaded bundle and resolves its strategy, members and params once
+(``ServedEnsemble.resolve``: one ``seerl.resolved.ResolvedRequest``, the one lookup of the
+strategy's name) into an :class:`ActQuery`; the forward of those members runs on the server's
+forwarder (inline or micro-batched, ``server.batching``); :func:`answer` combines them with that
+same resolved request into the response payload.
 The transports (``server.routes.act``: the HTTP fast path, the WebSocket) only hand it decoded
 bodies. Every failure the client can cause is a ``server.errors.ApiError`` with a 4xx status and
 a message that says what was expected.
@@ -22,9 +24,10 @@ import numpy as np
 from pydantic import ValidationError
 
 from seerl.combine import MemberOutputs
+from seerl.resolved import ResolvedRequest
 from seerl.served import ServedEnsemble
 from seerl.spaces import BoxSpace, check_observations
-from seerl.strategies import STRATEGIES
+from seerl.strategies import ParamsError
 from server.auto import AUTO, AutoCandidate, check_episode_id
 from server.errors import ApiError
 from server.metrics import strategy_label
@@ -41,10 +44,7 @@ class ActQuery:
 
     observations: np.ndarray  # (N, *obs_shape), dtype of the space
     batched: bool
-    strategy: str
-    params: dict[str, Any] | None
-    rows: np.ndarray  # rows of the member stack to use, in request order
-    members: list[int]  # their snapshot indices
+    resolved: ResolvedRequest  # the strategy's record, its checked params, the members' rows
     deterministic: bool
     seed: int | None
     return_members: bool
@@ -124,23 +124,19 @@ def _observations(
     return checked
 
 
-def _params(strategy: str, params: dict[str, Any] | None) -> dict[str, Any] | None:
-    """The request's params checked once, by the strategy's record (one rule, one message)."""
-    if not params:
-        return None
-    try:
-        return STRATEGIES[strategy].resolve_params(params)
-    except ValueError as exc:
-        raise ApiError(422, f"strategy {strategy!r}: {exc}") from None
-
-
 def _resolve(
-    strategy: str | None, members: list[int] | None, loaded: ServedEnsemble
-) -> tuple[str, np.ndarray, list[int]]:
-    """The request's strategy and members by the served ensemble's rule (the default answer
-    when it names neither); ApiError(422) naming the valid ones otherwise."""
+    strategy: str | None,
+    members: list[int] | None,
+    params: dict[str, Any] | None,
+    loaded: ServedEnsemble,
+) -> ResolvedRequest:
+    """The request's strategy, members and params, resolved once by the served ensemble's rule
+    (the default answer when it names neither strategy nor members); ApiError(422) naming the
+    valid ones otherwise, a refused param's message after the strategy it was given to."""
     try:
-        return loaded.resolve(strategy, members)
+        return loaded.resolve(strategy, members, params)
+    except ParamsError as exc:  # the strategy's record refused a param (one rule, one message)
+        raise ApiError(422, f"strategy {exc.strategy!r}: {exc}") from None
     except ValueError as exc:  # unknown strategy or member, empty or repeated members
         raise ApiError(422, str(exc)) from None
 
@@ -174,14 +170,10 @@ def parse_act(
         max_batch=max_batch,
         max_abs=max_observation_abs,
     )
-    strategy, rows, members = _resolve(request["strategy"], request["members"], loaded)
     return ActQuery(
         observations=obs,
         batched=has_batch,
-        strategy=strategy,
-        params=_params(strategy, request["params"]),
-        rows=rows,
-        members=members,
+        resolved=_resolve(request["strategy"], request["members"], request["params"], loaded),
         deterministic=request["deterministic"],
         seed=request["seed"],
         return_members=request["return_members"],
@@ -190,17 +182,11 @@ def parse_act(
 
 def answer(loaded: ServedEnsemble, query: ActQuery, out: MemberOutputs) -> dict[str, Any]:
     """Aggregate the members' outputs for ``query`` into the /act response payload."""
+    resolved = query.resolved
     try:
-        combined = loaded.combine(
-            out,
-            strategy=query.strategy,
-            rows=query.rows,
-            params=query.params,
-            deterministic=query.deterministic,
-            seed=query.seed,
-        )
+        combined = loaded.combine(out, resolved, deterministic=query.deterministic, seed=query.seed)
     except ValueError as exc:  # what the core refuses after parsing (non-finite member actions)
-        raise ApiError(422, f"strategy {query.strategy!r}: {exc}") from None
+        raise ApiError(422, f"strategy {resolved.name!r}: {exc}") from None
     actions, agreement, member_actions = combined
     payload: dict[str, Any] = {}
     if query.batched:
@@ -209,8 +195,8 @@ def answer(loaded: ServedEnsemble, query: ActQuery, out: MemberOutputs) -> dict[
     else:
         payload["action"] = int(actions[0]) if loaded.kind == "discrete" else actions[0]
         payload["agreement"] = float(agreement[0])
-    payload["strategy"] = query.strategy
-    payload["members"] = query.members
+    payload["strategy"] = resolved.name
+    payload["members"] = resolved.members
     if query.return_members:
         payload["member_actions"] = member_actions if query.batched else member_actions[:, 0]
     payload["bundle"] = loaded.id
@@ -270,6 +256,17 @@ async def _auto_payload(
     return body, candidate, episode
 
 
+def _refused_label(payload: Any, default: str | None) -> str:
+    """The metrics label of a request refused before its strategy was resolved: the name it
+    sent when registered (``strategy_label``), the default strategy when it sent none."""
+    if not isinstance(payload, dict):
+        return "invalid"
+    strategy = payload.get("strategy")
+    if strategy is None and default is not None:
+        return default
+    return strategy_label(strategy)
+
+
 async def run_act(
     state: ServerState, payload: dict[str, Any], transport: str, client: str = ""
 ) -> dict[str, Any]:
@@ -278,18 +275,16 @@ async def run_act(
     ``client`` (its address) is recorded with the episodes it opens under ``auto``.
     """
     start = time.perf_counter()
-    label = strategy_label(payload.get("strategy")) if isinstance(payload, dict) else "invalid"
+    label: str | None = None  # the metrics label: the resolved strategy's name, or auto
+    default: str | None = None  # the bundle's default strategy, once it is known
     status = "200"
     candidate: AutoCandidate | None = None
     episode: str | None = None
     try:
         loaded = current_bundle(state)
-        if payload.get("strategy") is None:
-            label = loaded.default_strategy
+        default = loaded.default_strategy
         if "episode" in payload or payload.get("strategy") == AUTO:
             payload, candidate, episode = await _auto_payload(state, loaded, payload, client)
-            if candidate is not None:
-                label = AUTO
         state.in_flight.before_forward += 1  # the micro-batcher waits for these
         try:
             query = parse_act(
@@ -298,7 +293,8 @@ async def run_act(
                 max_batch=state.settings.max_batch,
                 max_observation_abs=state.settings.max_observation_abs,
             )
-            out = await state.forwarder.forward(loaded, query.observations, query.rows)
+            label = AUTO if candidate is not None else query.resolved.name
+            out = await state.forwarder.forward(loaded, query.observations, query.resolved.rows)
         finally:
             state.in_flight.before_forward -= 1
         result = answer(loaded, query, out)
@@ -318,6 +314,8 @@ async def run_act(
         status = "500"
         raise
     finally:
+        if label is None:  # refused before its strategy was resolved
+            label = AUTO if candidate is not None else _refused_label(payload, default)
         state.metrics.request_done(
             transport,
             label,

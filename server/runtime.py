@@ -100,7 +100,7 @@ def load(
             raise BundleError(f"the onnx backend cannot run this bundle: {exc}") from exc
     try:
         warm = loaded.forward(zero_observation(bundle.observation_space))
-        _, rows, _ = loaded.resolve(None, None)
+        rows = loaded.resolve(None, None).rows
         loaded.forward(zero_observation(bundle.observation_space), rows)  # the default's stack
     except Exception as exc:  # a bundle whose forward fails must not replace a working one
         raise BundleError(f"warm-up forward failed: {type(exc).__name__}: {exc}") from exc

@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
 from seerl.combine import MemberOutputs, combine, sample_members, softmax
 from seerl.policies import DISCRETE_HEADS
-from seerl.strategies import STRATEGIES, aggregate_batch, agreement_batch, strategies_for
+from seerl.strategies import (
+    STRATEGIES,
+    Strategy,
+    aggregate_batch,
+    agreement_batch,
+    strategies_for,
+)
 
 M, N = 5, 7
 
@@ -29,6 +37,13 @@ def continuous_outputs(rng: np.random.Generator, shape: tuple[int, ...]) -> Memb
 PARAMS = {"binning": [None, {"bins": 3}], "density": [None, {"h": 0.5}]}
 
 
+def resolved(name: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
+    """combine's strategy and params as ``ServedEnsemble.resolve`` hands them over: the
+    registered record and the params it checked."""
+    record = STRATEGIES[name]
+    return {"strategy": record, "params": record.resolve_params(params)}
+
+
 @pytest.mark.parametrize("deterministic", [True, False])
 @pytest.mark.parametrize("seed", [None, 3])
 @pytest.mark.parametrize("strategy", strategies_for("discrete"))
@@ -43,7 +58,7 @@ def test_discrete_matches_public_api(strategy: str, seed: int | None, determinis
         head="categorical",
         action_shape=(),
         rows=rows,
-        strategy=strategy,
+        **resolved(strategy),
         weights=weights,
         deterministic=deterministic,
         seed=seed,
@@ -115,11 +130,10 @@ def test_continuous_matches_public_api(strategy: str, shape: tuple[int, ...]) ->
             head="gaussian",
             action_shape=shape,
             rows=rows,
-            strategy=strategy,
+            **resolved(strategy, params),
             weights=weights,
             low=low,
             high=high,
-            params=params,
         )
         members = out.action[rows]
         want = aggregate_batch(
@@ -140,7 +154,7 @@ def test_unbounded_dimensions_match_public_api() -> None:
         head="gaussian",
         action_shape=(2,),
         rows=np.arange(M),
-        strategy="average",
+        **resolved("average"),
         weights=np.full(M, 0.2),
         low=low,
         high=high,
@@ -160,16 +174,33 @@ def test_what_can_vary_is_still_checked() -> None:
         kind="continuous", head="gaussian", action_shape=(1,), rows=np.arange(M), low=-np.ones(1),
         high=np.ones(1),
     )  # fmt: skip
-    with pytest.raises(ValueError, match="bins must be an int >= 1"):
-        combine(out, strategy="binning", weights=None, params={"bins": 0}, **common)
-    with pytest.raises(ValueError, match="accepts"):
-        combine(out, strategy="average", weights=None, params={"bogus": 1}, **common)
     with pytest.raises(ValueError, match="weights must be >= 0"):
-        combine(out, strategy="weighted_average", weights=np.array([1, -1, 1, 1, 1.0]), **common)
+        combine(out, **resolved("weighted_average"), weights=np.array([1, -1, 1, 1, 1.0]), **common)
     bad = MemberOutputs(out.action.copy(), None, out.mean, out.log_std)
     bad.action[2, 0, 0] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
-        combine(bad, strategy="average", weights=None, **common)
+        combine(bad, **resolved("average"), weights=None, **common)
+
+
+def test_combine_runs_the_record_it_is_given_without_a_lookup() -> None:
+    """The record and params come resolved (ServedEnsemble.resolve): combine neither looks the
+    name up in STRATEGIES nor checks the params again."""
+    out = continuous_outputs(np.random.default_rng(4), (2,))
+    seen: list[dict[str, Any]] = []
+
+    def first_member(actions: np.ndarray, ctx: Any) -> np.ndarray:
+        seen.append(dict(ctx.params))
+        return actions[0]
+
+    unregistered = Strategy("first_member", "continuous", {}, "member 0's action", first_member)
+    assert unregistered.name not in STRATEGIES
+    got = combine(
+        out, kind="continuous", head="gaussian", action_shape=(2,), rows=np.array([2, 0]),
+        strategy=unregistered, params={"as": "given"}, weights=None, low=-np.ones(2),
+        high=np.ones(2),
+    )  # fmt: skip
+    np.testing.assert_array_equal(got.actions, out.action[2])
+    assert seen == [{"as": "given"}]
 
 
 def test_row_seeds_break_each_rows_ties_as_that_row_alone() -> None:
@@ -186,19 +217,19 @@ def test_row_seeds_break_each_rows_ties_as_that_row_alone() -> None:
     for strategy in ("majority_vote", "soft_vote"):
         batched = combine(
             out, kind="discrete", head="categorical", action_shape=(), rows=rows,
-            strategy=strategy, weights=np.ones(m), row_seeds=seeds,
+            **resolved(strategy), weights=np.ones(m), row_seeds=seeds,
         )  # fmt: skip
         for i in range(n):
             one = MemberOutputs(action=actions[:, i : i + 1], logits=logits[:, i : i + 1],
                                 mean=None, log_std=None)  # fmt: skip
             alone = combine(
                 one, kind="discrete", head="categorical", action_shape=(), rows=rows,
-                strategy=strategy, weights=np.ones(m), seed=seeds[i],
+                **resolved(strategy), weights=np.ones(m), seed=seeds[i],
             )  # fmt: skip
             assert batched.actions[i] == alone.actions[0], (strategy, i)
         # the ties are real: without per-row seeds one seed decides them all differently
         shared = combine(
             out, kind="discrete", head="categorical", action_shape=(), rows=rows,
-            strategy=strategy, weights=np.ones(m), seed=seeds[0],
+            **resolved(strategy), weights=np.ones(m), seed=seeds[0],
         )  # fmt: skip
         assert (shared.actions != batched.actions).any()

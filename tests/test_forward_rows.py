@@ -32,7 +32,7 @@ def test_an_answer_from_k_members_runs_their_stack_alone(served):
     every = list(range(len(served.member_indices)))
     assert served.stack(None) is served.ensemble and served.stack(every) is served.ensemble
     with pytest.raises(ValueError, match="combine takes the forward of exactly those rows"):
-        served.combine(full, strategy="average", rows=np.array([1]))
+        served.combine(full, served.resolve("average", [served.member_indices[1]]))
 
 
 def test_a_candidate_scores_the_same_whatever_is_played_beside_it():

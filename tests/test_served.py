@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import pickle
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,6 +22,7 @@ from clients.client import ActBatchResult, ActResult
 from clients.local import LocalEnsemble
 from seerl.embedded import embedded_bundle
 from seerl.served import ServedEnsemble
+from seerl.strategies import STRATEGIES, ParamsError
 from server import runtime
 from tests.server.conftest import LiveServer
 
@@ -92,6 +94,8 @@ def test_info_equals_the_servers_info(served_live) -> None:
     served, server = served_live
     body = httpx.get(f"{server.url}/info").json()
     body.pop("limits")
+    # the server's own settings, beside the bundle's summary: the default answer's mode, auto
+    assert (body.pop("default_answer"), body.pop("auto")) == ("decision", None)
     mine = json.loads(json.dumps(served.info()))
     every = mine.pop("all_members")
     assert mine == body
@@ -194,3 +198,42 @@ def test_member_subsets() -> None:
             two.act_batch(obs, members=bad)
     with pytest.raises(ValueError, match=r"unknown strategy 'nope'.*'average'"):
         two.act_batch(obs, strategy="nope")
+
+
+# -- a request resolved once --------------------------------------------------------------------
+
+
+def test_resolve_checks_a_request_once_into_one_record() -> None:
+    served = ServedEnsemble.load(embedded_bundle("pendulum-sac"), members="all")
+    request = served.resolve("binning", None, {"bins": 3})
+    assert request.strategy is STRATEGIES["binning"] and request.name == "binning"
+    assert request.params == {"bins": 3}
+    assert request.members == list(served.ensemble_members)
+    np.testing.assert_array_equal(request.rows, [served.position[i] for i in request.members])
+    assert served.resolve("density", None).params == {"h": 1e-4}  # the defaults filled in
+    assert served.resolve("average", None, {}).params == {}
+    default = served.resolve(None, None)  # the decision: its strategy over its members
+    assert default.name == served.default_strategy
+    assert default.members == list(served.default_members or served.ensemble_members)
+    some = served.resolve(None, [2, 0])  # members without a strategy: the default strategy
+    assert (some.name, some.members, list(some.rows)) == (served.default_strategy, [2, 0], [2, 0])
+    for params, message in [
+        ({"bins": 0}, "^bins must be an int >= 1"),
+        ({"bogus": 1}, r"^unknown params \['bogus'\] for strategy 'binning'; it accepts \{'bins': 5\}$"),
+        ([("bins", 3)], "^params must be a mapping"),
+    ]:  # fmt: skip
+        with pytest.raises(ParamsError, match=message) as refused:
+            served.resolve("binning", None, params)
+        assert refused.value.strategy == "binning"
+        again = pickle.loads(pickle.dumps(refused.value))  # it crosses processes (Ray) whole
+        assert (str(again), again.strategy) == (str(refused.value), "binning")
+    obs = _observations(served, 2, seed=0)
+    with pytest.raises(ValueError, match=r"^bins must be an int >= 1"):  # act_batch's own
+        served.act_batch(obs, strategy="binning", params={"bins": 0})
+    for strategy, members, message in [
+        ("nope", None, r"unknown strategy 'nope'; valid for this continuous action space"),
+        ("majority_vote", None, "does not fit this bundle's continuous action space"),
+        ("average", [99], r"unknown members \[99\]"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            served.resolve(strategy, members, {"bins": 0})  # the strategy and members first

@@ -32,7 +32,6 @@ from seerl.graph.modules import ENSEMBLE_OUTPUTS, OBSERVATION, EnsembleGraph, Me
 from seerl.graph.strategies import TIE_RULE, NotExportable, graph_kernel
 from seerl.served import ServedEnsemble, compact_space
 from seerl.spaces import BoxSpace, DiscreteSpace, Space
-from seerl.strategies import STRATEGIES
 
 GRAPH_FORMAT = 1  # the version of the graph's contract (inputs, outputs, metadata keys)
 ONNX_EXTRA = "ONNX export needs the 'onnx' extra: pip install 'seerl[onnx]' (onnx, onnxscript)"
@@ -62,10 +61,11 @@ def resolve_decision(
     take the default strategy. ``ValueError`` for a strategy of the other action kind, unknown
     members or params; :class:`NotExportable` for a strategy that is not a tensor program.
     """
-    name, rows, used = served.resolve(strategy, None if members is None else list(members))
-    graph_kernel(name)  # refuses a strategy without a tensor kernel, saying why
-    resolved = STRATEGIES[name].resolve_params(dict(params) if params else None)
-    return Decision(name, tuple(used), resolved), rows
+    request = served.resolve(
+        strategy, None if members is None else list(members), dict(params) if params else None
+    )
+    graph_kernel(request.name)  # refuses a strategy without a tensor kernel, saying why
+    return Decision(request.name, tuple(request.members), request.params), request.rows
 
 
 def example_observations(space: Space, n: int = 2) -> torch.Tensor:

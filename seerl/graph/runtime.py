@@ -209,8 +209,7 @@ def with_onnx_forward(served: ServedEnsemble, threads: int = 1) -> OnnxServedEns
         **same, onnx_forward=OnnxForward(served.ensemble, threads), onnx_threads=threads
     )
     if served.default_members is not None:
-        _, rows, _ = served.resolve(None, None)
-        key = onnx.stack_key(rows)
+        key = onnx.stack_key(served.resolve(None, None).rows)
         if key is not None:
             onnx.member_set_forward(key)
     return onnx

@@ -1,4 +1,5 @@
-"""What a strategy is: its record (``Strategy``), what its kernel may use (``Context``), its kind.
+"""What a strategy is: its record (``Strategy``), what its kernel may use (``Context``), its kind,
+and the error for params the record refuses (``ParamsError``).
 
 The bottom of ``seerl.strategies``: it imports nothing of the package, and the checks, the kernels
 and the aggregation all import it.
@@ -66,10 +67,24 @@ class Param:
     coerce: Callable[[str, Any], Any] = field(repr=False)
 
 
+class ParamsError(ValueError):
+    """Params a strategy's record refuses (``Strategy.resolve_params``); ``strategy`` names it,
+    so a caller can say whose params they were (the server's 422 does)."""
+
+    def __init__(self, message: str, strategy: str) -> None:
+        super().__init__(message, strategy)  # both in args: the error pickles (Ray) as it is
+        self.strategy = strategy
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
 @dataclass(frozen=True)
 class Strategy:
     """A registered ensemble strategy: its name, the action kind it fits, its parameters and its
-    kernel. Adding a strategy is its kernel and this record (``seerl.strategies.kernels``)."""
+    kernel. Adding a strategy is its kernel and this record in ``seerl.strategies.kernels``, plus
+    its tensor kernel in ``seerl.graph.strategies`` or the reason it has none (docs/architecture.md,
+    "Where to add things"); every caller gets the record from ``ServedEnsemble.resolve``."""
 
     name: str
     kind: Kind
@@ -85,18 +100,23 @@ class Strategy:
 
     def resolve_params(self, params: Mapping[str, Any] | None) -> dict[str, Any]:
         """The defaults updated with ``params``, each value checked and coerced by its record;
-        a ValueError naming what was expected otherwise (the one message for a bad parameter)."""
+        a :class:`ParamsError` (a ValueError) naming what was expected otherwise (the one message
+        for a bad parameter)."""
         if params is None:
             return self.defaults
         if not isinstance(params, Mapping):
-            raise ValueError(f"params must be a mapping; got {type(params).__name__}")
+            raise ParamsError(f"params must be a mapping; got {type(params).__name__}", self.name)
         unknown = sorted(set(params) - set(self.params))
         if unknown:
             accepted = self.defaults or "no params"
-            raise ValueError(
-                f"unknown params {unknown} for strategy {self.name!r}; it accepts {accepted}"
+            raise ParamsError(
+                f"unknown params {unknown} for strategy {self.name!r}; it accepts {accepted}",
+                self.name,
             )
         resolved = self.defaults
         for name, value in params.items():
-            resolved[name] = self.params[name].coerce(name, value)
+            try:
+                resolved[name] = self.params[name].coerce(name, value)
+            except ValueError as exc:  # the check's own message, kept whole
+                raise ParamsError(str(exc), self.name) from None
         return resolved

@@ -7,6 +7,7 @@ from fastapi.testclient import TestClient
 
 from seerl.bundle import load_bundle
 from seerl.spaces import space_from_json
+from seerl.strategies import strategies_for
 from server.app import create_app
 from server.settings import ServerSettings
 from tests.server.conftest import serve_in_process
@@ -25,12 +26,9 @@ def test_info_fields(clients, bundles, case):
     for m in info["members"]:
         assert {"index", "cycle", "step", "weight"} <= set(m)
     names = [s["name"] for s in info["strategies"]]
-    expected = (
-        ["majority_vote", "soft_vote"]
-        if info["action_space"]["type"] == "discrete"
-        else ["average", "binning", "density", "elimination", "weighted_average"]
-    )
-    assert names == expected
+    # every registered strategy of the action kind, in the registry's order (whose names
+    # tests/test_strategies.py pins): a strategy added to the registry is listed with no edit here
+    assert names == strategies_for(info["action_space"]["type"])
     assert info["default_strategy"] in names
     params = {s["name"]: s["params"] for s in info["strategies"]}
     if "binning" in params:
