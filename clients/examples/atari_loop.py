@@ -23,7 +23,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--url", default="http://127.0.0.1:8000", help="the seerl server")
     parser.add_argument("--episodes", type=int, default=1, help="episodes to play")
-    parser.add_argument("--strategy", default="majority_vote", help="majority_vote or soft_vote")
+    parser.add_argument(
+        "--strategy",
+        default=None,
+        help="majority_vote or soft_vote over the selected members (default: the bundle's "
+        "default answer, the decision's winner)",
+    )
     parser.add_argument(
         "--max-steps",
         type=int,
@@ -43,7 +48,8 @@ def main() -> None:
                     result = session.act(obs, strategy=args.strategy, seed=steps)
                     obs, reward, terminated, truncated, _ = env.step(int(result.action))
                     total, steps, done = total + float(reward), steps + 1, terminated or truncated
-                print(f"episode {episode}: score {total:.0f} in {steps} steps "
+                print(f"episode {episode}: score {total:.0f} in {steps} steps by "
+                      f"{result.strategy} over members {result.members} "
                       f"(last agreement {result.agreement:.2f})")  # fmt: skip
         env.close()
 
