@@ -6,6 +6,7 @@ app from ``create_app()``; tests pass a :class:`ServerSettings` directly.
 
 from __future__ import annotations
 
+import hmac
 from pathlib import Path
 from typing import Literal
 
@@ -144,8 +145,8 @@ class ServerSettings(BaseSettings):
 
     @model_validator(mode="after")
     def _feedback_token_is_its_own(self) -> ServerSettings:
-        feedback = self.feedback_token_bytes()
-        if feedback is not None and feedback == self.token_bytes():
+        feedback, admin = self.feedback_token_bytes(), self.token_bytes()
+        if feedback is not None and admin is not None and hmac.compare_digest(feedback, admin):
             raise ValueError("the feedback token must differ from the admin token")
         if self.default_answer == "auto" and feedback is None:
             raise ValueError(

@@ -268,3 +268,17 @@ def test_a_policy_without_a_strategy_gets_the_default_answer(server):
     assert actions.tolist() == plain["actions"]
     assert plain["members"] == json.loads((BUNDLE / "manifest.json").read_text())[
         "default_members"]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--token", "same", "--feedback-token", "same"], "must differ from the admin token"),
+        (["--default", "auto"], "needs a feedback token"),
+    ],
+)
+def test_serve_refuses_a_feedback_setup_that_cannot_work(args, words, capsys):
+    from seerl.cli import main
+
+    assert main(["serve", str(BUNDLE), *args]) == 2
+    assert words in capsys.readouterr().err
