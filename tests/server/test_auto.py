@@ -277,8 +277,11 @@ def test_a_policy_without_a_strategy_gets_the_default_answer(server):
         (["--default", "auto"], "needs a feedback token"),
     ],
 )
-def test_serve_refuses_a_feedback_setup_that_cannot_work(args, words, capsys):
+def test_serve_refuses_a_feedback_setup_that_cannot_work(args, words, capsys, monkeypatch):
     from seerl.cli import main
 
+    for name in ("TOKEN", "FEEDBACK_TOKEN", "DEFAULT_ANSWER", "MEMBERS", "BUNDLE"):
+        monkeypatch.setenv(f"SEERL_{name}", "")  # serve sets them: undone after the test
+        monkeypatch.delenv(f"SEERL_{name}")
     assert main(["serve", str(BUNDLE), *args]) == 2
     assert words in capsys.readouterr().err
