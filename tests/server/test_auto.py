@@ -274,7 +274,7 @@ def test_a_policy_without_a_strategy_gets_the_default_answer(server):
     ("args", "words"),
     [
         (["--token", "same", "--feedback-token", "same"], "must differ from the admin token"),
-        (["--default", "auto"], "needs a feedback token"),
+        (["--default", "auto"], "need a feedback token"),
     ],
 )
 def test_serve_refuses_a_feedback_setup_that_cannot_work(args, words, capsys, monkeypatch):
