@@ -80,47 +80,36 @@ identities (addresses) held by one adversary, and a majority of lying clients.
 
 from __future__ import annotations
 
-import bisect
 import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
-from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 
+from seerl.arm_stats import (
+    CLIENT_VAR_RATIO,
+    CLIENT_Z,
+    CVAR_MIN_SERVED,
+    CVAR_SE_SCALE,
+    MIN_CLIENTS_TO_TRIM,
+    NORMAL_CVAR10,
+    Z95,
+    Arm,
+    ArmPrior,
+    View,
+    capped_weights,
+    check_prior,
+    clip_range,
+    empirical_cvar,
+    finite,
+    pooled_prior_std,
+    std_scale,
+    winsorise,
+)
+
 RANK_BY = ("mean", "cvar10")
-CVAR_LEVEL = 0.1
-# CVaR₀.₁ of N(μ, σ²) is μ − NORMAL_CVAR10·σ (≈ 1.755)
-NORMAL_CVAR10 = NormalDist().pdf(NormalDist().inv_cdf(CVAR_LEVEL)) / CVAR_LEVEL
-# The empirical CVaR₀.₁ of n normal returns has an asymptotic sd of ≈ 1.93·σ/√n (its influence
-# function is min(x − VaR, 0)/0.1 + VaR); 2 rounds it up.
-CVAR_SE_SCALE = 2.0
-Z95 = 1.96
-MIN_OWN_STD_EPISODES = 5  # below this many episodes an arm's own std is too noisy to use
-# An arm's own std of 0 (a prior of identical returns, CartPole's 500.0 ± 0) says nothing of the
-# next episode and reads as the pooled std. A std just above 0 (one odd return among identical
-# ones) would still make the arm look certain for ever, so an own std is floored at this fraction
-# of the pooled std: an arm that really is steadier than the others keeps most of that benefit.
-STD_FLOOR = 0.1
-CVAR_MIN_SERVED = 10  # served returns an arm needs before their empirical CVaR counts
-# Reports from several clients (see the module docstring)
-CLIP_STD_RETURNS = 3.0  # beyond the prior's extreme returns, in pooled stds
-CLIP_STD_SUMMARY = 6.0  # around a prior known only as (n, mean, std), in stds
-CLIENT_Z = 2.0  # a client's mean may sit this many of its own standard errors off the median
-CLIENT_VAR_RATIO = 4.0  # a client's variance counts up to this multiple of the median one
-MIN_CLIENTS_TO_TRIM = 3  # clients an arm needs before a median says which one is off
-
-
-@dataclass(frozen=True)
-class ArmPrior:
-    """What the decision measured of one candidate before serving: its D (+ F) episodes."""
-
-    episodes: int
-    mean: float
-    std: float  # sample std (ddof = 1), 0 for one episode
-    returns: tuple[float, ...] | None = None  # per-episode returns when known (an exact cvar10)
 
 
 @dataclass(frozen=True)
@@ -136,188 +125,6 @@ class _Estimate:
     @property
     def lcb(self) -> float:
         return self.mean - Z95 * self.se
-
-
-@dataclass(frozen=True)
-class _View:
-    """An arm's (n, mean, M2) over prior + served as the estimates use them, and its part of the
-    check's ``observed``; ``plain`` when it is the arm's own Welford over every served return."""
-
-    count: float
-    mean: float
-    m2: float
-    observed: float
-    plain: bool = True
-    cvar_weight: float = 0.0  # Σ w_c over the clients whose CVaR counts (robust view only)
-    served_cvar: float = 0.0
-
-    @property
-    def std(self) -> float:
-        return math.sqrt(self.m2 / (self.count - 1)) if self.count > 1 else 0.0
-
-
-class _Clients:
-    """The served returns of each client on one arm: n, mean, M2 (Welford), the returns sorted
-    and their empirical CVaR₀.₁ (NaN below CVAR_MIN_SERVED returns); row i is client i, in
-    arrays that grow by doubling (``n`` etc. are the filled rows)."""
-
-    def __init__(self) -> None:
-        self.index: dict[str, int] = {}
-        self.ordered: list[list[float]] = []
-        self._rows = np.zeros((4, 0))  # n, mean, m2, cvar by client
-        self._stale: set[int] = set()  # rows whose cvar is out of date
-
-    def __len__(self) -> int:
-        return len(self.ordered)
-
-    @property
-    def n(self) -> np.ndarray:
-        return self._rows[0, : len(self)]
-
-    @property
-    def mean(self) -> np.ndarray:
-        return self._rows[1, : len(self)]
-
-    @property
-    def m2(self) -> np.ndarray:
-        return self._rows[2, : len(self)]
-
-    @property
-    def cvar(self) -> np.ndarray:
-        for i in self._stale:  # computed when asked: most arms never need them
-            self._rows[3, i] = _empirical_cvar(self.ordered[i])
-        self._stale.clear()
-        return self._rows[3, : len(self)]
-
-    def add(self, client: str, value: float) -> None:
-        i = self.index.setdefault(client, len(self))
-        if i == len(self):
-            if i == self._rows.shape[1]:
-                grown = np.zeros((4, max(8, 2 * i)))
-                grown[:, :i] = self._rows
-                grown[3, i:] = math.nan
-                self._rows = grown
-            self.ordered.append([])
-        rows = self._rows
-        n = rows[0, i] + 1.0
-        mean = float(rows[1, i])
-        delta = value - mean
-        mean += delta / n
-        rows[0, i], rows[1, i] = n, mean
-        rows[2, i] += delta * (value - mean)
-        bisect.insort(self.ordered[i], value)
-        if n >= CVAR_MIN_SERVED:
-            self._stale.add(i)
-
-
-class _Arm:
-    """Mutable per-arm bookkeeping; read and written under the bandit's lock."""
-
-    def __init__(self, prior: ArmPrior) -> None:
-        self.prior = prior
-        self.count = prior.episodes
-        self.mean = float(prior.mean)
-        self.m2 = float(prior.std) ** 2 * (prior.episodes - 1)
-        self.served: list[float] = []  # reported returns, in order
-        self.served_sorted: list[float] = []
-        self.served_total = 0.0
-        # prior + served returns, sorted; None when the prior's returns are not known
-        self.all_sorted = None if prior.returns is None else sorted(map(float, prior.returns))
-        self.prior_cvar = (
-            None if prior.returns is None else _empirical_cvar(sorted(map(float, prior.returns)))
-        )
-        self.in_flight = 0
-        self.clients = _Clients()
-        self.view: _View | None = None  # cached; None after a change
-
-    @property
-    def std(self) -> float:
-        return math.sqrt(self.m2 / (self.count - 1)) if self.count > 1 else 0.0
-
-    def add(self, value: float, client: str) -> None:
-        self.served.append(value)
-        bisect.insort(self.served_sorted, value)
-        self.served_total += value
-        self.count += 1
-        delta = value - self.mean
-        self.mean += delta / self.count
-        self.m2 += delta * (value - self.mean)
-        if self.all_sorted is not None:
-            bisect.insort(self.all_sorted, value)
-        self.clients.add(client, value)
-        self.view = None
-
-    def plain_view(self) -> _View:
-        return _View(self.count, self.mean, self.m2, self.served_total)
-
-
-def _scale(episodes: float, std: float, pooled: float) -> float:
-    """The std an arm's standard error and normal CVaR use (see the module docstring)."""
-    if episodes >= MIN_OWN_STD_EPISODES and std > 0.0:
-        return max(std, STD_FLOOR * pooled)
-    return pooled
-
-
-def _empirical_cvar(ordered: Sequence[float]) -> float:
-    """Mean of the worst ⌈10 %⌉ of ``ordered`` (sorted ascending)."""
-    k = -(-len(ordered) // 10)
-    return math.fsum(ordered[:k]) / k
-
-
-def _pooled_prior_std(priors: Sequence[ArmPrior]) -> float:
-    dof = sum(p.episodes - 1 for p in priors)
-    m2 = math.fsum(float(p.std) ** 2 * (p.episodes - 1) for p in priors)
-    return math.sqrt(m2 / dof) if dof > 0 else 0.0
-
-
-def clip_range(priors: Sequence[ArmPrior]) -> tuple[float, float]:
-    """The plausible range of a return given the priors, [lo, hi]: robust mode clips client means
-    and CVaRs to it (see the module docstring)."""
-    pooled = _pooled_prior_std(priors)
-    floor = max(abs(float(p.mean)) for p in priors)
-    lo, hi = math.inf, -math.inf
-    for p in priors:
-        if p.returns is not None:
-            margin = max(CLIP_STD_RETURNS * pooled, floor)
-            lo, hi = min(lo, min(p.returns) - margin), max(hi, max(p.returns) + margin)
-        else:
-            margin = max(CLIP_STD_SUMMARY * max(float(p.std), pooled), floor)
-            lo, hi = min(lo, p.mean - margin), max(hi, p.mean + margin)
-    if not hi > lo:  # every prior return 0
-        lo, hi = lo - 1.0, hi + 1.0
-    return float(lo), float(hi)
-
-
-def _capped_weights(n: np.ndarray, zeros: int) -> np.ndarray:
-    """min(n_c, max(1, median of the others' n)) for each client c of an arm, the others being
-    its other clients and ``zeros`` clients with 0 returns on it; n_c when there are no others."""
-    k = n.size
-    size = zeros + k - 1  # the others of each client
-    if size == 0:
-        return n.copy()
-    order = np.argsort(n, kind="stable")
-    ordered = n[order]
-    skip = zeros + np.arange(k)  # where each client sits among zeros + ordered
-
-    def at(i: int) -> np.ndarray:
-        """Element i of zeros + ordered without the client's own entry, for every client."""
-        j = np.where(i < skip, i, i + 1) - zeros
-        return np.where(j < 0, 0.0, ordered[np.clip(j, 0, k - 1)])
-
-    half = size // 2
-    others = at(half) if size % 2 else (at(half - 1) + at(half)) / 2.0
-    weights = np.empty(k)
-    weights[order] = np.minimum(ordered, np.maximum(1.0, others))
-    return weights
-
-
-def _winsorise(values: np.ndarray, radii: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """Each value pulled to within its radius of the values' median (when there are ≥ 3), then
-    into [lo, hi]."""
-    if values.size >= MIN_CLIENTS_TO_TRIM:
-        centre = float(np.median(values))
-        values = np.clip(values, centre - radii, centre + radii)
-    return np.clip(values, lo, hi)
 
 
 class ConservativeBandit:
@@ -347,18 +154,18 @@ class ConservativeBandit:
         if rank_by not in RANK_BY:
             raise ValueError(f"rank_by must be one of {RANK_BY}, got {rank_by!r}")
         for i, prior in enumerate(priors):
-            _check_prior(i, prior)
+            check_prior(i, prior)
         self.alpha = float(alpha)
         self.rank_by = rank_by
         self.baseline = baseline
         self.robust = bool(robust)
         self.clip = clip_range(priors) if self.robust else None
-        pooled = _pooled_prior_std(priors)
+        pooled = pooled_prior_std(priors)
         # the noise a client's mean is judged against; a prior without spread says nothing of it
         self._noise = pooled if pooled > 0.0 else max(abs(float(p.mean)) for p in priors) / 3.0
         if not self._noise > 0.0:
             self._noise = 1.0
-        self._arms = [_Arm(prior) for prior in priors]
+        self._arms = [Arm(prior) for prior in priors]
         self._clients: set[str] = set()
         self._rng = np.random.default_rng(seed)
         self._lock = threading.Lock()
@@ -386,7 +193,7 @@ class ConservativeBandit:
         (the server passes the client's address)."""
         with self._lock:
             self._check_in_flight(arm, "report")
-            value = _finite(value)
+            value = finite(value)
             self._arms[arm].in_flight -= 1
             self._add(arm, value, client)
 
@@ -401,7 +208,7 @@ class ConservativeBandit:
         ``client``: served, never in flight."""
         with self._lock:
             self._check_arm(arm)
-            self._add(arm, _finite(value), client)
+            self._add(arm, finite(value), client)
 
     @property
     def leader(self) -> int:
@@ -490,7 +297,7 @@ class ConservativeBandit:
             pooled = 1.0
         estimates = []
         for arm, view in zip(self._arms, views, strict=True):
-            scale = _scale(view.count, view.std, pooled)
+            scale = std_scale(view.count, view.std, pooled)
             se = scale / math.sqrt(view.count)
             cvar = self._cvar10(arm, view, scale, pooled)
             if self.rank_by == "cvar10":
@@ -500,12 +307,12 @@ class ConservativeBandit:
             estimates.append(_Estimate(view.mean, se, stat, stat_se, cvar))
         return estimates
 
-    def _view(self, arm: _Arm) -> _View:
+    def _view(self, arm: Arm) -> View:
         if arm.view is None:
             arm.view = self._robust_view(arm) if self.robust else arm.plain_view()
         return arm.view
 
-    def _robust_view(self, arm: _Arm) -> _View:
+    def _robust_view(self, arm: Arm) -> View:
         """The arm's view over its clients (see the module docstring)."""
         if len(arm.clients) == 0 or len(self._clients) == 1 or self.clip is None:
             return arm.plain_view()  # one client: nothing to tell a lie from the truth by
@@ -513,7 +320,7 @@ class ConservativeBandit:
         prior = arm.prior
         n = arm.clients.n
         k = n.size
-        weights = _capped_weights(n, len(self._clients) - k)
+        weights = capped_weights(n, len(self._clients) - k)
 
         # a client's variance: at most the largest a distribution on [lo, hi] has, and 4x the
         # median client's
@@ -533,7 +340,7 @@ class ConservativeBandit:
         if k < MIN_CLIENTS_TO_TRIM:  # too few for a median: judged by the prior
             reach = CLIENT_Z * noise * np.sqrt(1.0 / n + 1.0 / prior.episodes)
             means = np.clip(means, prior.mean - reach, prior.mean + reach)
-        means = _winsorise(means, radii, lo, hi)
+        means = winsorise(means, radii, lo, hi)
         total = float(np.sum(weights))
         served_mean = float(np.sum(weights * means)) / total
         served_m2 = within + float(np.sum(weights * (means - served_mean) ** 2))
@@ -543,14 +350,14 @@ class ConservativeBandit:
         cvar_weight = float(np.sum(weights[tail]))
         served_cvar = 0.0
         if cvar_weight > 0.0:
-            cvars = _winsorise(cvars[tail], CVAR_SE_SCALE * radii[tail], lo, hi)
+            cvars = winsorise(cvars[tail], CVAR_SE_SCALE * radii[tail], lo, hi)
             served_cvar = float(np.sum(weights[tail] * cvars)) / cvar_weight
 
         n0, mean0 = float(prior.episodes), float(prior.mean)
         m2_0 = float(prior.std) ** 2 * (prior.episodes - 1)
         count = n0 + total
         delta = served_mean - mean0
-        return _View(
+        return View(
             count=count,
             mean=mean0 + delta * total / count,
             m2=m2_0 + served_m2 + delta * delta * n0 * total / count,
@@ -561,15 +368,15 @@ class ConservativeBandit:
         )
 
     @staticmethod
-    def _cvar10(arm: _Arm, view: _View, scale: float, pooled: float) -> float:
+    def _cvar10(arm: Arm, view: View, scale: float, pooled: float) -> float:
         prior = arm.prior
         if view.plain:
             if arm.all_sorted is not None:
-                return _empirical_cvar(arm.all_sorted)
+                return empirical_cvar(arm.all_sorted)
             if len(arm.served) < CVAR_MIN_SERVED:
                 return arm.mean - NORMAL_CVAR10 * scale
-            prior_cvar = prior.mean - NORMAL_CVAR10 * _scale(prior.episodes, prior.std, pooled)
-            served_cvar = _empirical_cvar(arm.served_sorted)
+            prior_cvar = prior.mean - NORMAL_CVAR10 * std_scale(prior.episodes, prior.std, pooled)
+            served_cvar = empirical_cvar(arm.served_sorted)
             weight = prior.episodes / arm.count
             return weight * prior_cvar + (1.0 - weight) * served_cvar
         if arm.prior_cvar is not None:
@@ -579,7 +386,7 @@ class ConservativeBandit:
         else:
             if view.cvar_weight == 0.0:
                 return view.mean - NORMAL_CVAR10 * scale
-            prior_cvar = prior.mean - NORMAL_CVAR10 * _scale(prior.episodes, prior.std, pooled)
+            prior_cvar = prior.mean - NORMAL_CVAR10 * std_scale(prior.episodes, prior.std, pooled)
         weight = prior.episodes / (prior.episodes + view.cvar_weight)
         return weight * prior_cvar + (1.0 - weight) * view.served_cvar
 
@@ -591,29 +398,3 @@ class ConservativeBandit:
         self._check_arm(arm)
         if self._arms[arm].in_flight == 0:
             raise ValueError(f"cannot {what} arm {arm}: it has no episode in flight")
-
-
-def _check_prior(index: int, prior: ArmPrior) -> None:
-    if prior.episodes < 1:
-        raise ValueError(f"arm {index}: a prior needs at least 1 episode, got {prior.episodes}")
-    if not (math.isfinite(prior.mean) and math.isfinite(prior.std)):
-        raise ValueError(
-            f"arm {index}: the prior's mean and std must be finite, got {prior.mean}, {prior.std}"
-        )
-    if prior.std < 0:
-        raise ValueError(f"arm {index}: the prior's std must be >= 0, got {prior.std}")
-    if prior.returns is not None:
-        if len(prior.returns) != prior.episodes:
-            raise ValueError(
-                f"arm {index}: the prior has {len(prior.returns)} returns for "
-                f"{prior.episodes} episodes"
-            )
-        if not all(math.isfinite(r) for r in prior.returns):
-            raise ValueError(f"arm {index}: the prior's returns must all be finite")
-
-
-def _finite(value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"a return must be finite, got {value}")
-    return value

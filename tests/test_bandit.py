@@ -501,7 +501,7 @@ def test_state_counts_clients_and_restore_takes_them() -> None:
 
 
 def test_clip_range_from_the_priors() -> None:
-    from seerl.bandit import clip_range
+    from seerl.arm_stats import clip_range
 
     known = ArmPrior(3, 10.0, 10.0, (0.0, 10.0, 20.0))
     summary = ArmPrior(5, 20.0, 30.0)
@@ -517,7 +517,7 @@ def test_clip_range_from_the_priors() -> None:
 
 
 def test_capped_weights_match_the_median_of_the_other_clients() -> None:
-    from seerl.bandit import _capped_weights
+    from seerl.arm_stats import capped_weights as _capped_weights
 
     rng = np.random.default_rng(0)
     for _ in range(300):
