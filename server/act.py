@@ -203,7 +203,7 @@ def answer(loaded: ServedEnsemble, query: ActQuery, out: MemberOutputs) -> dict[
     return payload
 
 
-def _is_auto(payload: dict[str, Any], default_answer: str) -> bool:
+def asks_for_auto(payload: dict[str, Any], default_answer: str) -> bool:
     """Whether the body asks for ``auto``: by name, or (under ``--default auto``) by naming
     neither strategy nor members while carrying an episode."""
     strategy = payload.get("strategy")
@@ -224,7 +224,7 @@ async def _auto_payload(
     members replace ``auto``; otherwise the episode is dropped (served as asked, never counted)."""
     body = dict(payload)
     episode = body.pop("episode", None)
-    if not _is_auto(payload, state.settings.default_answer):
+    if not asks_for_auto(payload, state.settings.default_answer):
         if episode is not None:
             check_episode_id(episode)
             auto = state.autos.get(loaded.id)

@@ -19,7 +19,6 @@ its own decision's prior.
 
 from __future__ import annotations
 
-import asyncio
 import math
 import re
 import threading
@@ -266,8 +265,3 @@ class AutoState:
         state["return_bound"] = self.return_bound
         state["episode_ttl_s"] = self.ttl_s
         return state
-
-
-async def run_blocking(fn: Any, *args: Any) -> Any:
-    """A log write (an fsync) off the event loop."""
-    return await asyncio.to_thread(fn, *args)

@@ -15,7 +15,7 @@ import uuid
 from typing import Any
 
 from seerl.served import ServedEnsemble
-from server.act import _is_auto
+from server.act import asks_for_auto
 from server.auto import AutoState, RateLimit
 from server.errors import ApiError
 from server.frame_stack import Declared
@@ -124,7 +124,7 @@ class EpisodeSession:
             )  # fmt: skip
             self.episode, self.opened_on = self._new_id(), None
             return Declared(ack)
-        if "episode" in payload or not _is_auto(
+        if "episode" in payload or not asks_for_auto(
             {**payload, "episode": self.episode}, self.state.settings.default_answer
         ):
             return payload
