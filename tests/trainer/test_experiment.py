@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from seerl.cli import main
-from trainer.experiments.grid import METHODS, RunSpec, load_grid
+from trainer.experiments.grid import METHODS, RunSpec, load_grid, only_envs
 from trainer.experiments.runner import markdown_table, summarize
 
 REPO = Path(__file__).resolve().parents[2]
@@ -130,6 +130,23 @@ def test_a_grid_that_cannot_train_fails_before_any_run(tmp_path, capsys):
     assert main(["experiment", str(path), "--out", str(tmp_path / "out")]) == 2
     assert "rollout" in capsys.readouterr().err
     assert not any((tmp_path / "out").glob("*__*"))
+
+
+def test_env_picks_one_envs_runs_of_a_grid(tmp_path, capsys):
+    path = tmp_path / "grid.toml"
+    path.write_text(
+        BASE.replace('["CartPole-v1"]', '["CartPole-v1", "Acrobot-v1"]')
+        + "[train]\ntimesteps = 100\n"
+    )
+    grid = load_grid(path)
+    picked = only_envs(grid, ["Acrobot-v1"])
+    assert [r.name for r in picked.runs] == [r.name for r in grid.runs if r.env_id == "Acrobot-v1"]
+    assert len(picked.runs) == 2
+    with pytest.raises(ValueError, match="'Pong-v5' is not in the grid"):
+        only_envs(grid, ["Pong-v5"])
+    assert main(["experiment", str(path), "--env", "Pong-v5", "--out", str(tmp_path / "o")]) == 2
+    assert "CartPole-v1" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_summary_is_mean_and_sample_std_over_seeds():

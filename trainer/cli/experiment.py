@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from trainer.experiments.grid import METHODS, SUMMARY, load_grid
+from trainer.experiments.grid import METHODS, SUMMARY, load_grid, only_envs
 from trainer.experiments.runner import run_grid
 
 
@@ -22,6 +22,13 @@ def build_parser(command: str = "experiment") -> argparse.ArgumentParser:
     parser.add_argument(
         "--out", type=Path, default=None, help="output directory (default runs/GRID-NAME)"
     )
+    parser.add_argument(
+        "--env",
+        action="append",
+        default=None,
+        metavar="ENV_ID",
+        help="run only this env's runs of the grid (repeat for several; default: all)",
+    )
     parser.add_argument("--ray", action="store_true", help="run every run as a Ray task (1 CPU)")
     parser.add_argument(
         "--address", default=None, help="Ray cluster to join (auto, HOST:6379); default local Ray"
@@ -36,6 +43,8 @@ def run(command: str, args: argparse.Namespace) -> int:
     if (args.address or args.num_cpus is not None) and not args.ray:
         raise ValueError("--address/--num-cpus only apply with --ray")
     grid = load_grid(args.grid)
+    if args.env:
+        grid = only_envs(grid, args.env)
     out = args.out if args.out is not None else Path("runs") / args.grid.stem
     summary = run_grid(grid, out, use_ray=args.ray, address=args.address, num_cpus=args.num_cpus)
     print(f"summary: {out / (SUMMARY + '.md')}", file=sys.stderr)

@@ -300,6 +300,17 @@ def load_grid(path: str | os.PathLike) -> Grid:
     return Grid(tuple(runs), str(path))
 
 
+def only_envs(grid: Grid, envs: list[str]) -> Grid:
+    """The grid's runs on the named environments alone (each must be one of the grid's)."""
+    known = list(dict.fromkeys(r.env_id for r in grid.runs))
+    unknown = [e for e in envs if e not in known]
+    if unknown:
+        raise ValueError(
+            f"--env {unknown[0]!r} is not in the grid {grid.source}; its envs: {known}"
+        )
+    return Grid(tuple(r for r in grid.runs if r.env_id in envs), grid.source)
+
+
 def check_grid(grid: Grid) -> None:
     """Resolve every run's config once per (env, algo, method): bad grids fail before any run."""
     from trainer.training.train import resolve_config
