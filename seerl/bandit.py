@@ -21,14 +21,25 @@ traffic moves to a better candidate when there is one.
 - **choose().** Draw θᵢ ~ N(statᵢ, seᵢ²) for every arm and take J = argmax θ. The baseline is
   played as is; another J only when the conservative check passes, else the baseline is played::
 
-      observed + Σ_in-flight LCB(arm) + LCB(J) ≥ t·μ̂₀ − α·t·|μ̂₀|
+      observed + Σ_in-flight LCB(arm) + LCB(J) ≥ t·μ̂₀ − α·t·(μ̂₀ − L)
 
   with ``observed`` the sum of the served, reported returns of all arms (priors excluded; with
   several clients each arm's robust served mean × its served count),
   LCB(i) = meanᵢ − 1.96·seᵢ (μ̂₀ itself for an in-flight episode of the baseline), t the number
   of served episodes (reported + in flight) plus this one, and μ̂₀ the baseline's mean over
-  prior + served. The right side is (1 − α)·t·μ̂₀ when μ̂₀ ≥ 0; the |μ̂₀| keeps α a loss allowance
-  when returns are negative.
+  prior + served, and L the **floor**: the return that counts as earning nothing. Wu et al.'s
+  rewards lie in [0, 1]; this is their constraint on returns shifted by L,
+  Σ(R − L) ≥ (1 − α)·t·(μ̂₀ − L), so α is a share of the winner's lead over the floor and the
+  budget does not change when a constant is added to every return.
+
+  - ``floor="worst"``: L is the lowest prior mean among the candidates. The budget is then α of
+    the winner's measured lead over the worst candidate, in the return's own scale.
+  - ``floor=None`` (the default): L = 0, the constraint as (1 − α) × the winner's cumulative return
+    (α·t·|μ̂₀| when μ̂₀ < 0). Its budget vanishes when the winner's mean is near 0, whatever the
+    spread of the returns (E10's LunarLander seed 31: no exploration fitted).
+  - a number: L itself, e.g. a task's known worst return.
+
+  The budget is never negative: L above μ̂₀ counts as μ̂₀.
 
 μ₀ is not known here (Wu et al.'s unknown-baseline case): it is estimated by μ̂₀, and the check
 counts the realised returns of the episodes already reported, using lower confidence bounds only
@@ -110,6 +121,43 @@ from seerl.arm_stats import (
 )
 
 RANK_BY = ("mean", "cvar10")
+FLOOR_RULES = ("worst",)
+
+
+def decision_priors(decision: dict[str, Any]) -> list[tuple[dict[str, Any], ArmPrior]]:
+    """Each row of a decision table (``selection.json``'s ``decision``) with its prior: the
+    decision's episodes of that candidate plus its confirmation's (the F fresh ones)."""
+    confirmations = {r["name"]: r for r in decision.get("confirmation") or []}
+    out = []
+    for row in decision["candidates"]:
+        returns = [float(r) for r in row.get("returns") or []]
+        confirmation = confirmations.get(row["name"])
+        if confirmation is not None:
+            returns += [float(r) for r in confirmation.get("returns") or []]
+        if returns:
+            prior = ArmPrior(
+                len(returns), float(np.mean(returns)), float(np.std(returns)), tuple(returns)
+            )
+        else:  # a manifest summary without the episodes (the bundle's selection.json is absent)
+            prior = ArmPrior(int(row["episodes"]), float(row["mean"]), float(row.get("std") or 0.0))
+        out.append((row, prior))
+    return out
+
+
+def resolve_floor(floor: float | str | None, priors: Sequence[ArmPrior]) -> float | None:
+    """The floor L of the budget: ``"worst"`` is the lowest prior mean, a number is itself,
+    None is no floor (the budget α·t·|μ̂₀|)."""
+    if floor is None:
+        return None
+    if isinstance(floor, str):
+        if floor not in FLOOR_RULES:
+            raise ValueError(f"floor must be a number, None or one of {FLOOR_RULES}, got {floor!r}")
+        return min(float(p.mean) for p in priors)
+    if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not math.isfinite(floor):
+        raise ValueError(
+            f"floor must be a finite number, None or one of {FLOOR_RULES}, got {floor!r}"
+        )
+    return float(floor)
 
 
 @dataclass(frozen=True)
@@ -144,6 +192,7 @@ class ConservativeBandit:
         rank_by: str = "mean",
         seed: int | None = None,
         robust: bool = True,
+        floor: float | str | None = None,
     ) -> None:
         if len(priors) == 0:
             raise ValueError("a conservative bandit needs at least one arm, got none")
@@ -156,6 +205,8 @@ class ConservativeBandit:
         for i, prior in enumerate(priors):
             check_prior(i, prior)
         self.alpha = float(alpha)
+        self.floor_rule = floor
+        self.floor = resolve_floor(floor, priors)
         self.rank_by = rank_by
         self.baseline = baseline
         self.robust = bool(robust)
@@ -246,6 +297,8 @@ class ConservativeBandit:
                 )
             return {
                 "alpha": self.alpha,
+                "floor": self.floor,
+                "floor_rule": self.floor_rule if isinstance(self.floor_rule, str) else None,
                 "rank_by": self.rank_by,
                 "baseline": self.baseline,
                 "leader": leader,
@@ -267,7 +320,8 @@ class ConservativeBandit:
         self._arms[arm].add(value, client)
 
     def _threshold(self, t: int, mu0: float) -> float:
-        return t * mu0 - self.alpha * t * abs(mu0)
+        lead = abs(mu0) if self.floor is None else max(mu0 - self.floor, 0.0)
+        return t * mu0 - self.alpha * t * lead
 
     def _observed(self) -> float:
         return math.fsum(self._view(a).observed for a in self._arms)

@@ -27,9 +27,7 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
-from seerl.bandit import ArmPrior, ConservativeBandit
+from seerl.bandit import ArmPrior, ConservativeBandit, decision_priors
 from seerl.served import ServedEnsemble
 from server.episode_log import AlreadyReported, EpisodeLog, UnknownEpisode
 from server.errors import ApiError
@@ -63,19 +61,6 @@ class AutoCandidate:
     members: tuple[int, ...]
 
 
-def _prior(row: dict[str, Any], confirmation: dict[str, Any] | None) -> ArmPrior:
-    """The decision's episodes of one candidate (plus its confirmation's, the F fresh ones)."""
-    returns = [float(r) for r in row.get("returns") or []]
-    if confirmation is not None:
-        returns += [float(r) for r in confirmation.get("returns") or []]
-    if returns:
-        return ArmPrior(
-            len(returns), float(np.mean(returns)), float(np.std(returns)), tuple(returns)
-        )
-    # a manifest summary without the episodes (the bundle's selection.json is absent)
-    return ArmPrior(int(row["episodes"]), float(row["mean"]), float(row.get("std") or 0.0))
-
-
 def decision_table(loaded: ServedEnsemble) -> tuple[list[AutoCandidate], list[ArmPrior], int]:
     """The candidates ``auto`` can serve from ``loaded`` (those whose members are all loaded),
     their priors and the winner's position; ApiError(422) when the bundle cannot serve ``auto``."""
@@ -87,11 +72,10 @@ def decision_table(loaded: ServedEnsemble) -> tuple[list[AutoCandidate], list[Ar
             "strategy 'auto' needs the bundle's decision table, and this bundle has none: "
             "rebuild it with `seerl select RUN_DIR --decide-episodes D` (D >= 1)",
         )
-    confirmations = {r["name"]: r for r in decision.get("confirmation") or []}
     loaded_members = set(loaded.member_indices)
     candidates: list[AutoCandidate] = []
     priors: list[ArmPrior] = []
-    for row in decision["candidates"]:
+    for row, prior in decision_priors(decision):
         members = tuple(int(m) for m in row["members"])
         if not set(members) <= loaded_members or row["strategy"] not in loaded.strategies:
             continue
@@ -99,7 +83,7 @@ def decision_table(loaded: ServedEnsemble) -> tuple[list[AutoCandidate], list[Ar
             AutoCandidate(len(candidates), str(row["name"]), str(row["kind"]), row["strategy"],
                           members)
         )  # fmt: skip
-        priors.append(_prior(row, confirmations.get(row["name"])))
+        priors.append(prior)
     winner = decision.get("winner", {}).get("name")
     names = [c.name for c in candidates]
     if winner not in names:
@@ -145,13 +129,16 @@ class AutoState:
         alpha: float,
         rank_by: str,
         ttl_s: float,
+        floor: float | str | None = "worst",
         return_bound: float | None,
         seed: int | None = None,
     ) -> None:
         self.bundle = loaded.id
         self.candidates, priors, baseline = decision_table(loaded)
         self.by_name = {c.name: c for c in self.candidates}
-        self.bandit = ConservativeBandit(priors, baseline, alpha=alpha, rank_by=rank_by, seed=seed)
+        self.bandit = ConservativeBandit(
+            priors, baseline, alpha=alpha, rank_by=rank_by, seed=seed, floor=floor
+        )
         self.log = log
         self.ttl_s = ttl_s
         self.origin = uuid.uuid4().hex  # this process, in the events it writes

@@ -29,6 +29,19 @@ def _default(name: str) -> object:
     return _DEFAULTS[name].default
 
 
+def floor_arg(text: str) -> str:
+    """``--auto-floor``: worst, none, or a finite number (kept as text for SEERL_AUTO_FLOOR)."""
+    if text in ("worst", "none"):
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"expected worst, none or a finite number, got {text!r}")
+    return text
+
+
 def build_parser(command: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=f"seerl {command}",
@@ -129,6 +142,15 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         help="auto keeps its cumulative return >= (1 - alpha) x the decision's winner's (0.05)",
     )
     parser.add_argument(
+        "--auto-floor",
+        type=floor_arg,
+        default=None,
+        metavar="worst|none|RETURN",
+        help="the return auto's budget counts as earning nothing: alpha x the winner's lead "
+        "over it may be spent exploring. worst: the lowest mean the decision measured "
+        "(default); none: 0; or a number",
+    )
+    parser.add_argument(
         "--auto-rank-by",
         choices=["mean", "cvar10"],
         default=None,
@@ -190,6 +212,7 @@ def _environment(args: argparse.Namespace) -> dict[str, str]:
         "auto_state": args.auto_state,
         "auto_alpha": args.auto_alpha,
         "auto_rank_by": args.auto_rank_by,
+        "auto_floor": args.auto_floor,
     }
     if args.default == "auto" and args.members is None:  # the candidates span every member
         values["members"] = "all"

@@ -121,6 +121,12 @@ class ServerSettings(BaseSettings):
         description="auto's conservative budget: its cumulative return stays >= (1 - alpha) x "
         "always serving the decision's winner",
     )
+    auto_floor: float | Literal["worst", "none"] = Field(
+        default="worst",
+        description="the return that counts as earning nothing in auto's budget, which is alpha "
+        "x the winner's lead over it: 'worst' (the lowest mean the decision measured), 'none' "
+        "(0: the budget is alpha x the winner's cumulative return) or a number",
+    )
     auto_rank_by: Literal["mean", "cvar10"] = Field(
         default="mean",
         description="what auto ranks candidates by: the mean return, or the mean of the worst "

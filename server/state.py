@@ -77,6 +77,7 @@ def auto_state(state: ServerState, loaded: ServedEnsemble) -> AutoState:
         state.episode_log,
         alpha=settings.auto_alpha,
         rank_by=settings.auto_rank_by,
+        floor=None if settings.auto_floor == "none" else settings.auto_floor,
         ttl_s=settings.auto_episode_ttl_s,
         return_bound=settings.auto_return_bound,
     )

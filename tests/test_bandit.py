@@ -22,6 +22,7 @@ ALPHA = 0.05
 BETTER = (200.0, 150.0, 230.0)  # arm 0 is the baseline, arm 2 is better
 BASELINE_BEST = (200.0, 150.0, 120.0)
 NEGATIVE = (-100.0, -150.0, -60.0)
+NEAR_ZERO = (10.0, -100.0, 60.0)  # the winner's mean near 0, arm 2 better by 50, std 150
 
 
 def drawn_prior(rng: np.random.Generator, mean: float, std: float) -> ArmPrior:
@@ -31,14 +32,18 @@ def drawn_prior(rng: np.random.Generator, mean: float, std: float) -> ArmPrior:
 
 @functools.cache
 def simulate(
-    means: tuple[float, ...], std: float, seed: int, alpha: float = ALPHA
+    means: tuple[float, ...],
+    std: float,
+    seed: int,
+    alpha: float = ALPHA,
+    floor: float | str | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The arms and returns of EPISODES episodes, each reported before the next starts, on
     Gaussian arms whose priors are PRIOR_EPISODES episodes drawn from them; arm 0 is the baseline.
     """
     rng = np.random.default_rng(10_000 + seed)
     priors = [drawn_prior(rng, mean, std) for mean in means]
-    bandit = ConservativeBandit(priors, 0, alpha=alpha, seed=seed)
+    bandit = ConservativeBandit(priors, 0, alpha=alpha, seed=seed, floor=floor)
     arms = np.empty(EPISODES, dtype=np.int64)
     returns = np.empty(EPISODES)
     for k in range(EPISODES):
@@ -168,6 +173,62 @@ def test_negative_returns_keep_the_budget_a_loss_allowance() -> None:
     assert min(slacks) >= 0.0, slacks
     assert sum(m >= 0.0 for m in margins) >= 18, margins
     assert sum(s >= 0.8 for s in shares) >= 18, shares
+
+
+def drawn_floor(means: tuple[float, ...], std: float, seed: int) -> float:
+    """The lowest prior mean of simulate()'s priors: the "worst" floor it runs with."""
+    rng = np.random.default_rng(10_000 + seed)
+    return min(drawn_prior(rng, mean, std).mean for mean in means)
+
+
+def test_the_worst_floor_lets_a_winner_near_zero_explore() -> None:
+    """With the winner's mean near 0 the budget α·t·|μ̂₀| is almost nothing (E10's LunarLander
+    seed 31); α of its lead over the worst candidate is in the return's own scale."""
+    moved = {}
+    for floor in (None, "worst"):
+        shares = [
+            float(np.mean(simulate(NEAR_ZERO, 150.0, seed, floor=floor)[0][-500:] == 2))
+            for seed in SEEDS
+        ]
+        moved[floor] = sum(s >= 0.8 for s in shares)
+        print(f"floor {floor}: last-500 share on the +50 arm", sorted(round(s, 3) for s in shares))
+    assert moved["worst"] >= 18, moved
+    assert moved[None] < moved["worst"], moved
+    slacks = []
+    for seed in SEEDS:
+        floor = drawn_floor(NEAR_ZERO, 150.0, seed)
+        _, returns = simulate(NEAR_ZERO, 150.0, seed, floor="worst")
+        t = np.arange(1, returns.size + 1)
+        line = (1.0 - ALPHA) * t * (NEAR_ZERO[0] - floor)  # Σ(R − L) ≥ (1 − α)·t·(μ₀ − L)
+        slacks.append(float(np.min(np.cumsum(returns - floor) - line + 3.0 * 150.0 * np.sqrt(t))))
+    assert min(slacks) >= 0.0, slacks
+
+
+def test_the_worst_floor_does_not_care_where_zero_is() -> None:
+    """Adding 1,000 to every return leaves the worst floor's choices as they were; the budget
+    without a floor grows with |μ̂₀| and explores otherwise."""
+    shifted = tuple(m + 1000.0 for m in NEAR_ZERO)
+    same = {}
+    for floor in (None, "worst"):
+        same[floor] = [
+            float(np.mean(
+                simulate(NEAR_ZERO, 150.0, seed, floor=floor)[0]
+                == simulate(shifted, 150.0, seed, floor=floor)[0]
+            ))
+            for seed in range(5)
+        ]  # fmt: skip
+    assert min(same["worst"]) >= 0.99, same
+    assert min(same[None]) < 0.9, same
+
+
+def test_the_floor_is_a_number_none_or_worst() -> None:
+    priors = [ArmPrior(20, 5.0, 1.0), ArmPrior(20, -3.0, 1.0)]
+    assert ConservativeBandit(priors, 0, floor="worst").state()["floor"] == -3.0
+    assert ConservativeBandit(priors, 0, floor=-200).state()["floor"] == -200.0
+    assert ConservativeBandit(priors, 0).state()["floor"] is None
+    for bad in ("lowest", math.nan, True):
+        with pytest.raises(ValueError, match="floor must be"):
+            ConservativeBandit(priors, 0, floor=bad)
 
 
 def test_a_flattering_prior_is_explored_within_the_budget() -> None:

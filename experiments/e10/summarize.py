@@ -37,7 +37,7 @@ def bundle_row(fleet: dict, results: Path) -> dict:
     returns = [r for _, r in fleet["episodes"]]
     decision = [c["name"] for c in doc["decision"]["candidates"]]
     every = {n: doc["mean"][candidate_label(n, doc)] for n in decision if candidate_label(n, doc)}
-    oracle = max(every, key=every.get)
+    oracle = max(every, key=lambda n: every[n])
     shares = {
         str(k): {n: served[:k].count(n) / len(served[:k]) for n in sorted(set(served[:k]))}
         for k in (200, 500, 1000)

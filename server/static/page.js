@@ -367,8 +367,9 @@
     }
     $("auto-status").textContent =
       auto.episodes + " episodes reported, " + auto.in_flight + " in flight · ranked by " +
-      auto.rank_by + " · alpha " + auto.alpha + " · conservative margin " + num(auto.margin) +
-      " (>= 0: at least (1 - alpha) x the decision's winner so far)";
+      auto.rank_by + " · alpha " + auto.alpha + " · floor " +
+      (auto.floor === null ? "none (0)" : num(auto.floor)) + " · conservative margin " +
+      num(auto.margin) + " (>= 0: the budget held so far)";
   }
 
   // ------------------------------------------------------------------ start

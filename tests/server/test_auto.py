@@ -14,6 +14,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
+from seerl.bandit import decision_priors
 from seerl.embedded import embedded_bundle
 from tests.servers import ServerProcess
 
@@ -27,6 +28,12 @@ def _serve(state_dir, *args):
         BUNDLE, "--default", "auto", "--feedback-token", FEEDBACK, "--auto-state",
         str(state_dir), *args,
     )  # fmt: skip
+
+
+def worst_prior_mean() -> float:
+    """The default floor of auto's budget: the lowest mean the bundle's decision measured."""
+    decision = json.loads((BUNDLE / "selection.json").read_text())["decision"]
+    return min(prior.mean for _, prior in decision_priors(decision))
 
 
 def _play(
@@ -200,8 +207,9 @@ def test_every_acknowledged_return_survives_a_sigkill(tmp_path):
             before = client.get("/info").json()["auto"]
         os.kill(proc.proc.pid, signal.SIGKILL)  # no shutdown, no flush
         proc.proc.wait(timeout=30)
-    with _serve(tmp_path) as again:
+    with _serve(tmp_path, "--auto-floor", "none") as again:
         after = httpx.get(f"{again.url}/info", timeout=30).json()["auto"]
+    assert after["floor"] is None and before["floor"] == worst_prior_mean()  # the default
     assert after["episodes"] == before["episodes"] == len(acknowledged)
     for old, new in zip(before["arms"], after["arms"], strict=True):
         assert old["name"] == new["name"] and old["episodes"] == new["episodes"]
@@ -275,6 +283,8 @@ def test_a_policy_without_a_strategy_gets_the_default_answer(server):
     [
         (["--token", "same", "--feedback-token", "same"], "must differ from the admin token"),
         (["--default", "auto"], "need a feedback token"),
+        (["--auto-floor", "lowest"], "expected worst, none or a finite number"),
+        (["--auto-floor", "inf"], "expected worst, none or a finite number"),
     ],
 )
 def test_serve_refuses_a_feedback_setup_that_cannot_work(args, words, capsys, monkeypatch):
@@ -283,5 +293,9 @@ def test_serve_refuses_a_feedback_setup_that_cannot_work(args, words, capsys, mo
     for name in ("TOKEN", "FEEDBACK_TOKEN", "DEFAULT_ANSWER", "MEMBERS", "BUNDLE"):
         monkeypatch.setenv(f"SEERL_{name}", "")  # serve sets them: undone after the test
         monkeypatch.delenv(f"SEERL_{name}")
-    assert main(["serve", str(BUNDLE), *args]) == 2
+    try:
+        code = main(["serve", str(BUNDLE), *args])
+    except SystemExit as exc:  # argparse's refusal of a flag's value
+        code = exc.code
+    assert code == 2
     assert words in capsys.readouterr().err
