@@ -377,7 +377,7 @@ def _load_normalization(
     )
 
 
-def _default_members(manifest: Mapping[str, Any]) -> set[int]:
+def default_member_set(manifest: Mapping[str, Any]) -> set[int]:
     """The manifest's ``default_members`` (the decision's), as a set; empty when absent."""
     value = manifest.get("default_members")
     if value is None:
@@ -404,7 +404,7 @@ def load_bundle(path: str | os.PathLike, members: str | Iterable[int] = "selecte
         chosen = list(records)
     elif members == "selected":
         # the decision's members too: the default answer may be one snapshot the QP left out
-        default = _default_members(manifest)
+        default = default_member_set(manifest)
         chosen = [r for r in records if r.get("selected") or int(r["index"]) in default] or list(
             records
         )

@@ -37,6 +37,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "seerl.graph.cli",
         "write the ensemble as one ONNX graph: normalisation, members, strategy, clipping",
     ),
+    "prune": (
+        "seerl.prune",
+        "write a bundle holding only the members it serves (smaller, same answers)",
+    ),
     "serve": ("server.cli", "serve a bundle over HTTP (POST /act) with a per-request strategy"),
     "evaluate": ("clients.cli", "step an environment against a server or a bundle, per strategy"),
     "report": ("clients.cli", "plots of a run: LR schedule, training curve, KL heatmap, weights"),

@@ -27,3 +27,24 @@ def embedded_bundle(name: str = DEFAULT_BUNDLE) -> Path:
             "(regenerate them with scripts/make_embedded_bundles.py)"
         )
     return bundles[name]
+
+
+def bundle_argument(given: str, command: str) -> Path:
+    """The bundle a command line's BUNDLE means: a path (a run directory means its bundle, said on
+    stderr), else the name of an embedded bundle."""
+    import sys
+
+    from seerl.bundle import bundle_dir_of
+
+    path = Path(given)
+    if not path.exists() and given in embedded_bundles():
+        return embedded_bundles()[given]
+    if not path.exists():
+        raise FileNotFoundError(
+            f"BUNDLE {given} does not exist (a bundle directory, a run directory holding one, "
+            f"or an embedded bundle: {sorted(embedded_bundles())})"
+        )
+    path, note = bundle_dir_of(path)
+    if note:
+        print(f"seerl {command}: {note}", file=sys.stderr)
+    return path

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -68,21 +67,6 @@ def _params(text: str | None) -> dict | None:
     return params
 
 
-def _bundle_path(given: str) -> Path:
-    from seerl.bundle import bundle_dir_of
-    from seerl.embedded import embedded_bundles
-
-    path = Path(given)
-    if not path.exists() and given in embedded_bundles():
-        return embedded_bundles()[given]
-    if not path.exists():
-        raise CommandError(f"BUNDLE {given} does not exist")
-    path, note = bundle_dir_of(path)
-    if note:
-        print(f"seerl export: {note}", file=sys.stderr)
-    return path
-
-
 def vote_ties(member_actions: np.ndarray) -> np.ndarray:
     """(N,) whether the members' vote (m, N) ties between two or more actions."""
     counts = np.stack([(member_actions == a).sum(axis=0) for a in member_actions])  # (m, N)
@@ -126,11 +110,12 @@ def _summary(served, data: bytes) -> str:
 
 def run(command: str, args: argparse.Namespace) -> int:
     from seerl.atomic import write_bytes_atomic
+    from seerl.embedded import bundle_argument
     from seerl.graph.export import export_onnx
     from seerl.served import ServedEnsemble
 
     params = _params(args.params)
-    path = _bundle_path(args.bundle)
+    path = bundle_argument(args.bundle, command)
     load = "selected" if args.members is None else args.members
     served = ServedEnsemble.load(path, members=load)
     options = {"strategy": args.strategy, "members": args.members, "params": params}
