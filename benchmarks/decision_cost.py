@@ -31,6 +31,7 @@ import torch  # noqa: E402
 
 from seerl.atomic import write_text_atomic  # noqa: E402
 from seerl.bundle import read_manifest  # noqa: E402
+from trainer.config import TrainRequest  # noqa: E402
 from trainer.selection.select import select_and_export  # noqa: E402
 from trainer.snapshots.store import list_snapshots  # noqa: E402
 from trainer.training.train import resolve_config, train  # noqa: E402
@@ -46,7 +47,7 @@ def measure(name: str) -> dict:
     env_id, algo, timesteps = CASES[name]
     with tempfile.TemporaryDirectory(prefix="decision-bench-") as tmp:
         run_dir = Path(tmp) / "run"
-        config = resolve_config(env_id, algo, timesteps, progress_bar=False)
+        config = resolve_config(TrainRequest(env_id, algo, timesteps, progress_bar=False))
         start = time.perf_counter()
         train(config, run_dir)
         train_s = time.perf_counter() - start

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from trainer.config import TrainRequest
 from trainer.reservoir import FIELDS, Reservoir, decode_sample, encode_sample
 from trainer.snapshots.store import RESERVOIR, list_snapshots, snapshot_dir
 from trainer.training.train import resolve_config, train
@@ -101,14 +102,16 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="seerl-reservoir-") as tmp:
         run_dir = Path(tmp) / "run"
         config = resolve_config(
-            args.env,
-            "a2c",
-            args.timesteps,
-            cycles=2,
-            members=1,
-            seed=args.seed,
-            settings={"reservoir_size": args.k},
-            progress_bar=False,
+            TrainRequest(
+                args.env,
+                "a2c",
+                args.timesteps,
+                cycles=2,
+                members=1,
+                seed=args.seed,
+                settings={"reservoir_size": args.k},
+                progress_bar=False,
+            )
         )
         start = time.perf_counter()
         train(config, run_dir)

@@ -32,6 +32,7 @@ import trainer.envs as envs
 import trainer.reservoir as reservoir
 import trainer.training.callbacks as callbacks
 import trainer.training.train as train_module
+from trainer.config import TrainRequest
 from trainer.learners.registry import get_algo
 from trainer.training.train import resolve_config
 
@@ -89,12 +90,21 @@ def main(argv: list[str] | None = None) -> int:
     args.out = args.out or RESULTS / f"train_breakdown_{args.algo}.json"
     torch.set_num_threads(1)
     config = resolve_config(
-        args.env, args.algo, args.timesteps, cycles=args.cycles, settings={}, progress_bar=False
+        TrainRequest(
+            args.env, args.algo, args.timesteps, cycles=args.cycles, settings={}, progress_bar=False
+        )
     )
     spec = get_algo(config.algo)
     instrument(spec.cls)
     warm = resolve_config(
-        args.env, args.algo, min(args.timesteps, 2_000), cycles=3, settings={}, progress_bar=False
+        TrainRequest(
+            args.env,
+            args.algo,
+            min(args.timesteps, 2_000),
+            cycles=3,
+            settings={},
+            progress_bar=False,
+        )
     )
     train_overhead.plain_run(warm)
     train_overhead.seerl_run(warm)

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from trainer.config import TrainRequest
 from trainer.envs import build_vec_env
 from trainer.learners.algos.rainbow import Rainbow
 from trainer.learners.algos.rainbow_net import project_distribution
@@ -87,10 +88,10 @@ def _settings(network: str) -> dict:
 def real_run(env_id: str, network: str, warmup: int, updates: int, seed: int) -> dict:
     """One plain run (one learner, one cycle, its constant rate) of warmup + updates steps; the
     timers' totals."""
-    config = resolve_config(env_id, "rainbow", warmup + updates, cycles=1, members=1,
+    config = resolve_config(TrainRequest(env_id, "rainbow", warmup + updates, cycles=1, members=1,
                             baseline="independent", selector="last-m", eval_episodes=0,
                             decide_episodes=0, settings=_settings(network), seed=seed,
-                            progress_bar=False)  # fmt: skip
+                            progress_bar=False))  # fmt: skip
     assert config.hyperparameters["learning_starts"] == warmup, "--warmup must be the preset's"
     TIMES.clear()
     with TemporaryDirectory(prefix="seerl-der-") as tmp:
@@ -105,9 +106,9 @@ def real_run(env_id: str, network: str, warmup: int, updates: int, seed: int) ->
 
 def bound(env_id: str, network: str, repeats: int, seed: int) -> dict:
     """Plain torch over the run's own networks: ms per update at batch 32, ms per action."""
-    config = resolve_config(env_id, "rainbow", 2000, cycles=1, members=1, baseline="independent",
+    config = resolve_config(TrainRequest(env_id, "rainbow", 2000, cycles=1, members=1, baseline="independent",
                             settings=_settings(network), selector="last-m", eval_episodes=0,
-                            decide_episodes=0, progress_bar=False, seed=seed)  # fmt: skip
+                            decide_episodes=0, progress_bar=False, seed=seed))  # fmt: skip
     venv = build_vec_env(config.env, n_envs=1, seed=seed)
     kwargs = sb3_kwargs(config.hyperparameters, algo="rainbow", action_space=venv.action_space)
     model = Rainbow(config.policy, venv, learning_rate=1e-4, seed=seed, device="cpu", **kwargs)

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.logger import Logger
 
+from trainer.config import TrainRequest
 from trainer.envs import build_vec_env
 from trainer.learners.record import sb3_kwargs
 from trainer.learners.registry import get_algo
@@ -125,7 +126,7 @@ def case_config(case: str, steps: int | None = None, *, scale: float = 1.0):
     _, env_id, algo, own_steps, cycles, overrides = next(c for c in CASES if c[0] == case)
     steps = int(own_steps * scale) if steps is None else steps
     return resolve_config(
-        env_id, algo, steps, cycles=cycles, settings=overrides, progress_bar=False
+        TrainRequest(env_id, algo, steps, cycles=cycles, settings=overrides, progress_bar=False)
     )
 
 
@@ -135,10 +136,10 @@ def child(side: str, case: str, scale: float, threads: int) -> None:
     config = case_config(case, scale=scale)
     # The first learn() in a process pays for lazy imports and torch's first calls (~2 s).
     overrides = next(c for c in CASES if c[0] == case)[5]
-    warm = resolve_config(
+    warm = resolve_config(TrainRequest(
         config.env_id, config.algo, min(config.timesteps, 2_000), cycles=3, settings=overrides,
         progress_bar=False,
-    )  # fmt: skip
+    ))  # fmt: skip
     SIDES[side](warm)
     print(json.dumps(list(SIDES[side](config))), flush=True)
 
@@ -200,12 +201,14 @@ def main() -> None:
         if wanted is not None and algo not in wanted:
             continue
         config = resolve_config(
-            env_id,
-            algo,
-            int(steps * args.scale),
-            cycles=cycles,
-            settings=overrides,
-            progress_bar=False,
+            TrainRequest(
+                env_id,
+                algo,
+                int(steps * args.scale),
+                cycles=cycles,
+                settings=overrides,
+                progress_bar=False,
+            )
         )
         runs: dict[str, list[tuple[float, float]]] = {side: [] for side in sides}
         for r in range(args.repeats):

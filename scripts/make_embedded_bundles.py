@@ -86,17 +86,20 @@ RECIPE_KEYS = {"--timesteps": "timesteps", "--cycles": "cycles", "--seed": "seed
 def check_run_matches(name: str, run_dir: Path) -> None:
     """Refuse to adopt a run that is not the recipe's: env, learner, T, M, seed and alpha0 (the
     one the recipe resolves to today, by the alpha0 rule) must match."""
+    from trainer.config import TrainRequest
     from trainer.snapshots.store import load_config
     from trainer.training.train import resolve_config
 
     config = load_config(run_dir).to_json()  # reads run directories that still say lr_max
     recipe_args = dict(zip(RECIPES[name][1::2], RECIPES[name][2::2], strict=True))
     today = resolve_config(
-        RECIPES[name][0],
-        recipe_args["--algo"],
-        int(recipe_args["--timesteps"]),
-        cycles=int(recipe_args["--cycles"]),
-        progress_bar=False,
+        TrainRequest(
+            RECIPES[name][0],
+            recipe_args["--algo"],
+            int(recipe_args["--timesteps"]),
+            cycles=int(recipe_args["--cycles"]),
+            progress_bar=False,
+        )
     )
     if not math.isclose(float(config["alpha0"]), float(today.alpha0), rel_tol=1e-9):
         raise SystemExit(

@@ -35,9 +35,9 @@ def test_the_worst_floor_leaves_a_winner_near_zero_where_none_cannot(seed31):
     """E10's seed 31: the winner scores 9.6 and snapshot 2 63.4; without a floor the budget is
     about α·|μ̂₀| an episode and auto barely explores."""
     share = {
-        rule: simulate.summarize_run(
-            seed31, rule, episodes=1000, clients=4, alpha=0.05, repeats=3
-        )["share_on_oracle_median"]["1000"]
+        rule: simulate.summarize_run(seed31, rule, episodes=1000, clients=4, alpha=0.05, repeats=3)[
+            "share_on_oracle_median"
+        ]["1000"]
         for rule in (None, "worst")
     }
     assert share[None] < 0.05 < share["worst"], share

@@ -22,6 +22,60 @@ CYCLIC_GRADIENT_NOISE = "cyclic-gradient-noise"  # the ablation of B3's idea on 
 IMPORTED = "imported"  # seerl import's run directory: nothing trained here
 
 
+@dataclass(frozen=True)
+class TrainRequest:
+    """What a user asks of one training run, before any preset: ``seerl train``'s flags, a grid
+    cell's ``[train]`` table, or a script's keywords. ``trainer.training.train.resolve_config``
+    turns it into a validated :class:`TrainConfig`.
+
+    ``cycles`` None: 5; ``members`` None: min(3, cycles). ``baseline="mixed"`` (B2) takes its
+    learners from ``algos``. ``eval_episodes``, ``decide_episodes``, ``confirm_episodes``:
+    episodes that measure each snapshot, decide between candidates and confirm the winner (None:
+    the env family's defaults; 0: none). ``settings`` (a grid's) lie under ``layers``
+    (``[("--config F", {...}), ("--set", {...})]``), and ``alpha0`` / ``n_envs`` on top.
+    """
+
+    env_id: str
+    algo: str | None
+    timesteps: int
+    cycles: int | None = None
+    alpha0: float | None = None
+    members: int | None = None
+    seed: int = 0
+    n_envs: int | None = None
+    baseline: str = SEERL
+    selector: str = "eval-return"
+    eval_episodes: int | None = None
+    decide_episodes: int | None = None
+    confirm_episodes: int | None = None
+    settings: dict | None = None
+    layers: tuple[tuple[str, dict], ...] = ()
+    tensorboard: bool = False
+    progress_bar: bool = True
+    algos: str | None = None
+
+    def setting_layers(self) -> list[tuple[str, dict]]:
+        """The user's settings as source-labelled layers, later wins: the grid's ``settings``,
+        ``--config``, ``--set``, then the ``--alpha0`` and ``--n-envs`` flags."""
+        flags: list[tuple[str, dict[str, Any]]] = [
+            ("--alpha0", {"alpha0": self.alpha0}),
+            ("--n-envs", {"n_envs": self.n_envs}),
+        ]
+        return [
+            *([("settings", self.settings)] if self.settings else []),
+            *self.layers,
+            *[layer for layer in flags if None not in layer[1].values()],
+        ]
+
+    def episodes(self) -> dict[str, int | None]:
+        """The measuring, deciding and confirming episodes, as TrainConfig's fields."""
+        return {
+            "eval_episodes": self.eval_episodes,
+            "decide_episodes": self.decide_episodes,
+            "confirm_episodes": self.confirm_episodes,
+        }
+
+
 @dataclass
 class TrainConfig:
     """Everything a run needs to be rebuilt or resumed; the resolved preset included."""

@@ -107,16 +107,17 @@ def test_acktr_rate_schedule_drives_kfac():
 
 @pytest.mark.parametrize("algo", ["rainbow", "acer", "acktr"])
 def test_trainer_cycles_snapshots_and_resume(algo, tmp_path):
+    from trainer.config import TrainRequest
     from trainer.snapshots.store import list_snapshots, load_snapshot_model
     from trainer.training.train import resolve_config, train
 
     settings = {k: v for k, v in TINY[algo].items()}
     if algo == "rainbow":
         settings.update(buffer_size=1000)
-    config = resolve_config(
+    config = resolve_config(TrainRequest(
         "CartPole-v1", algo, 600, cycles=2, members=2, n_envs=2, settings=settings,
         progress_bar=False,
-    )  # fmt: skip
+    ))  # fmt: skip
 
     class Stop(Exception):
         pass

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from trainer.config import TrainConfig
+from trainer.config import TrainConfig, TrainRequest
 from trainer.learners.registry import LEARNERS
 from trainer.training.train import resolve_config
 
@@ -47,13 +47,15 @@ def tiny_config(
     for key in ("eval_episodes", "decide_episodes", "confirm_episodes"):
         kwargs.setdefault(key, 2)
     return resolve_config(
-        env_id or default_env(algo),
-        algo,
-        timesteps,
-        cycles=cycles,
-        settings=settings,
-        progress_bar=False,
-        **kwargs,
+        TrainRequest(
+            env_id or default_env(algo),
+            algo,
+            timesteps,
+            cycles=cycles,
+            settings=settings,
+            progress_bar=False,
+            **kwargs,
+        )
     )
 
 

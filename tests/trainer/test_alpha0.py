@@ -9,7 +9,7 @@ import pytest
 
 from seerl.cli import main
 from seerl.lr_schedule import LrSchedule, read_schedule
-from trainer.config import TrainConfig
+from trainer.config import TrainConfig, TrainRequest
 from trainer.seeds import member_seeds, mixed_member_seeds
 from trainer.selection.bundle import run_schedule
 from trainer.snapshots.store import load_config
@@ -28,7 +28,7 @@ def test_alpha0_rule_matches_the_presets_mean_rate(
     env_id: str, algo: str, preset: float, schedule: str
 ) -> None:
     factor = 2.0 if schedule == "constant" else 1.0
-    seerl = resolve_config(env_id, algo, 10_000, progress_bar=False)
+    seerl = resolve_config(TrainRequest(env_id, algo, 10_000, progress_bar=False))
     assert seerl.alpha0 == pytest.approx(factor * preset)
     assert seerl.lr_schedule == schedule
     # Eq. 1's mean over a cycle is alpha0 / 2; the preset's mean over the run is preset
@@ -38,20 +38,26 @@ def test_alpha0_rule_matches_the_presets_mean_rate(
     source = seerl.resolved_settings["alpha0"]["source"]
     assert f"x {factor:g} for Eq. 1" in source
     for baseline in ("independent", "random-perturbation"):  # train at the preset's own rate
-        other = resolve_config(env_id, algo, 10_000, baseline=baseline, progress_bar=False)
+        other = resolve_config(
+            TrainRequest(env_id, algo, 10_000, baseline=baseline, progress_bar=False)
+        )
         assert other.alpha0 == pytest.approx(preset)
 
 
 def test_explicit_alpha0_overrides_the_rule() -> None:
-    config = resolve_config("Pendulum-v1", "sac", 10_000, alpha0=5e-4, progress_bar=False)
+    config = resolve_config(
+        TrainRequest("Pendulum-v1", "sac", 10_000, alpha0=5e-4, progress_bar=False)
+    )
     assert config.alpha0 == 5e-4
     assert config.resolved_settings["alpha0"]["source"] == "--alpha0"
     config = resolve_config(
-        "Pendulum-v1",
-        "sac",
-        10_000,
-        layers=[("--set", {"alpha0": 7e-4})],
-        progress_bar=False,
+        TrainRequest(
+            "Pendulum-v1",
+            "sac",
+            10_000,
+            layers=(("--set", {"alpha0": 7e-4}),),
+            progress_bar=False,
+        )
     )
     assert config.alpha0 == 7e-4
 
@@ -66,7 +72,7 @@ def test_presets_command_prints_the_rule(capsys: pytest.CaptureFixture[str]) -> 
 
 
 def test_a_run_directory_that_says_lr_max_still_loads(tmp_path: Path) -> None:
-    config = resolve_config("CartPole-v1", "a2c", 1000, progress_bar=False).to_json()
+    config = resolve_config(TrainRequest("CartPole-v1", "a2c", 1000, progress_bar=False)).to_json()
     config["lr_max"] = config.pop("alpha0")
     for key in ("eval_episodes", "decide_episodes", "confirm_episodes"):
         config.pop(key)  # written before these existed
@@ -86,20 +92,22 @@ def test_a_bundle_that_says_lr_max_still_draws_its_schedule() -> None:
 
 
 def test_plain_and_b1_on_a_linear_preset_record_what_they_trained() -> None:
-    plain = resolve_config(
+    plain = resolve_config(TrainRequest(
         "LunarLander-v3", "a2c", 10_000, cycles=1, members=1, baseline="independent",
         progress_bar=False,
-    )  # fmt: skip
+    ))  # fmt: skip
     schedule = run_schedule(plain)
     assert schedule is not None and schedule.type == "linear"
     # RL Zoo's alpha0 * progress_remaining over the one run
     assert schedule.rate(1) == pytest.approx(8.3e-4)
     assert schedule.rate(5_001) == pytest.approx(8.3e-4 * 0.5)
-    b1 = resolve_config("LunarLander-v3", "a2c", 10_000, cycles=5, baseline="independent")
+    b1 = resolve_config(
+        TrainRequest("LunarLander-v3", "a2c", 10_000, cycles=5, baseline="independent")
+    )
     assert run_schedule(b1).rate(2_001) == pytest.approx(8.3e-4)  # each member restarts
-    seerl = resolve_config("LunarLander-v3", "a2c", 10_000, progress_bar=False)
+    seerl = resolve_config(TrainRequest("LunarLander-v3", "a2c", 10_000, progress_bar=False))
     assert run_schedule(seerl).type == "cyclic_cosine"
-    constant = resolve_config("Pendulum-v1", "sac", 10_000, baseline="independent")
+    constant = resolve_config(TrainRequest("Pendulum-v1", "sac", 10_000, baseline="independent"))
     assert run_schedule(constant).type == "constant"
 
 

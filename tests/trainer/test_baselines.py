@@ -13,7 +13,7 @@ import pytest
 
 from tests.trainer.helpers import tiny_settings
 from trainer.cli.train import build_parser
-from trainer.config import IMPORTED, SEERL
+from trainer.config import IMPORTED, SEERL, TrainRequest
 from trainer.selection.select import select_and_export
 from trainer.snapshots.store import list_snapshots
 from trainer.training import baselines
@@ -32,7 +32,7 @@ def test_every_record_is_complete_and_only_imports_are_not_trained():
     with pytest.raises(ValueError, match=r"unknown baseline 'b9'; choose from \['none', "):
         get_baseline("b9")
     with pytest.raises(ValueError, match="baseline 'imported' is not trained here"):
-        resolve_config("CartPole-v1", "a2c", 64, baseline=IMPORTED)
+        resolve_config(TrainRequest("CartPole-v1", "a2c", 64, baseline=IMPORTED))
 
 
 def test_a_record_added_alone_is_offered_trained_and_exported(tmp_path, monkeypatch):
@@ -49,11 +49,11 @@ def test_a_record_added_alone_is_offered_trained_and_exported(tmp_path, monkeypa
     assert "constant-rate" in action.choices
     assert "constant-rate = one learner at the constant rate alpha_0" in action.help
 
-    config = resolve_config(
+    config = resolve_config(TrainRequest(
         "CartPole-v1", "a2c", 256, cycles=2, members=1, n_envs=1, baseline="constant-rate",
         settings=tiny_settings("a2c"), progress_bar=False, eval_episodes=1, decide_episodes=0,
         confirm_episodes=0,
-    )  # fmt: skip
+    ))  # fmt: skip
     run_dir = train(config, tmp_path / "run")
     records = list_snapshots(run_dir)
     assert [r["cycle"] for r in records] == [1, 2]

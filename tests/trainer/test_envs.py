@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from seerl.envspec import atari_spec, make_env
+from trainer.config import TrainRequest
 from trainer.envs import default_env_spec, env_family
 from trainer.training.train import resolve_config
 
@@ -34,7 +35,7 @@ def test_ale_ids_are_the_atari_family_and_build(env_id: str) -> None:
 
 
 def test_atari_ids_get_the_atari_preset() -> None:
-    config = resolve_config("PongNoFrameskip-v4", "a2c", 1000, cycles=2, members=1)
+    config = resolve_config(TrainRequest("PongNoFrameskip-v4", "a2c", 1000, cycles=2, members=1))
     assert config.family == "atari" and config.policy == "CnnPolicy" and config.clip_reward
     assert [w["name"] for w in config.env["wrappers"]] == [
         "atari",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -23,13 +24,14 @@ def test_the_shipped_grid_expands_to_every_cell():
 
 
 @pytest.mark.parametrize("method", sorted(METHODS))
-def test_methods_map_onto_train_arguments(method):
+def test_methods_map_onto_train_requests(method):
     spec = RunSpec("CartPole-v1", "ppo", method, 0, 1000, cycles=4, members=2, algos="a2c:3")
-    args = spec.train_arguments()
-    assert args["baseline"] == METHODS[method].baseline
+    request = spec.train_request()
+    assert request.baseline == METHODS[method].baseline
     expected = {"plain": (1, 1), "b2": (None, 2)}.get(method, (4, 2))  # b2: M from its mix
-    assert (args["cycles"], args["members"]) == expected
-    assert args.get("algos") == ("a2c:3" if method == "b2" else None)
+    assert (request.cycles, request.members) == expected
+    assert request.algos == ("a2c:3" if method == "b2" else None)
+    assert request.progress_bar is False
 
 
 def test_the_papers_protocol_keeps_to_the_budget_whatever_train_says(tmp_path):
@@ -41,7 +43,8 @@ def test_the_papers_protocol_keeps_to_the_budget_whatever_train_says(tmp_path):
         + "[train]\ntimesteps = 1000\neval_episodes = 4\ndecide_episodes = 6\n"
     )
     runs = {r.method: r for r in load_grid(path).runs if r.seed == 0}
-    paper, shipped = runs["seerl-paper"].train_arguments(), runs["seerl"].train_arguments()
+    paper = asdict(runs["seerl-paper"].train_request())
+    shipped = asdict(runs["seerl"].train_request())
     assert (paper["selector"], paper["eval_episodes"], paper["decide_episodes"]) == ("qp", 0, 0)
     assert paper["confirm_episodes"] == 0
     assert (shipped["selector"], shipped["eval_episodes"], shipped["decide_episodes"]) == (

@@ -10,6 +10,7 @@ from __future__ import annotations
 import pytest
 
 from tests.trainer.helpers import tiny_config
+from trainer.config import TrainRequest
 from trainer.seeds import member_seeds, mixed_member_seeds
 from trainer.snapshots.store import REPLAY, list_snapshots, load_snapshot_model, snapshot_dir
 from trainer.training.mixed import member_config
@@ -63,10 +64,10 @@ def test_b2_records(tmp_path):
         "a2c": {"n_steps": 32, "lr_schedule": "linear"},
         "acktr": {"n_steps": 32},
     }
-    config = resolve_config(
+    config = resolve_config(TrainRequest(
         "CartPole-v1", "mixed", 192, baseline="mixed", algos="a2c:2,acktr:1", seed=3,
         n_envs=1, settings=settings, progress_bar=False,
-    )  # fmt: skip
+    ))  # fmt: skip
     run_dir = tmp_path / "run"
     train(config, run_dir)
     records = list_snapshots(run_dir)

@@ -18,6 +18,7 @@ from tests.trainer.mixed_runs import (
     train_mixed_cartpole,
     train_mixed_pendulum,
 )
+from trainer.config import TrainRequest
 from trainer.learners.error_terms import evaluate_snapshot
 from trainer.learners.registry import export_policy
 from trainer.reservoir import Reservoir
@@ -96,10 +97,10 @@ def test_members_split_the_budget_with_spawned_seeds():
     settings = {"a2c": {"n_steps": 8}, "acktr": {"n_steps": 8}, "reservoir_size": 64}
 
     def config(seed: int):
-        return resolve_config(
+        return resolve_config(TrainRequest(
             "CartPole-v1", None, 1000, baseline="mixed", algos="a2c:2,acktr:1", seed=seed,
             n_envs=1, settings=settings, progress_bar=False,
-        )  # fmt: skip
+        ))  # fmt: skip
 
     first, second = config(0), config(1)
     assert (first.algo, first.cycles, first.members, first.reservoir_size) == ("mixed", 3, 3, 64)

@@ -17,7 +17,7 @@ from stable_baselines3.common.sb2_compat.rmsprop_tf_like import RMSpropTFLike
 
 from seerl.cli import main
 from tests.trainer.helpers import read_progress
-from trainer.config import TrainConfig
+from trainer.config import TrainConfig, TrainRequest
 from trainer.envs import default_env_spec, env_family
 from trainer.learners.record import ACTIVATION_FNS, sb3_kwargs
 from trainer.learners.registry import LEARNERS
@@ -363,19 +363,19 @@ def test_seerl_run_cycles_the_zoo_rate_and_holds_clip_range(tmp_path, capsys):
         assert float(row["train/learning_rate"]) == pytest.approx(lr)
         assert float(row["train/clip_range"]) == pytest.approx(0.2)
     # The run's config resolves again to the same JSON (the grid runner's resume test).
-    again = resolve_config(
+    again = resolve_config(TrainRequest(
         "CartPole-v1", "ppo", 1024, cycles=2, members=1,
-        layers=[("--set", {"n_epochs": 2})], progress_bar=False,
-    )  # fmt: skip
+        layers=(("--set", {"n_epochs": 2}),), progress_bar=False,
+    ))  # fmt: skip
     assert json.loads((out / "config.json").read_text()) == again.to_json()
     assert TrainConfig.from_json(again.to_json()) == again
 
 
 def test_plain_run_follows_the_zoo_linear_schedule(tmp_path):
-    config = resolve_config(
+    config = resolve_config(TrainRequest(
         "CartPole-v1", "ppo", 1024, cycles=1, members=1, baseline="independent",
         settings={"n_epochs": 2}, progress_bar=False,
-    )  # fmt: skip
+    ))  # fmt: skip
     train(config, tmp_path / "run")
     rows = read_progress(tmp_path / "run")
     assert len(rows) >= 3

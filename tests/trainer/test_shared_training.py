@@ -49,8 +49,7 @@ def test_the_papers_protocol_takes_the_shipped_runs_snapshots_and_they_are_its_o
     assert selection["selector"] == "qp" and selection.get("decision") is None
     # the same snapshots as the paper's protocol trained on its own, bit for bit
     alone = tmp_path / "alone"
-    train(resolve_config(SPEC.env_id, SPEC.algo, SPEC.timesteps, **paper_spec.train_arguments()),
-          alone)  # fmt: skip
+    train(resolve_config(paper_spec.train_request()), alone)
     a, b = _weights(derived), _weights(alone)
     assert len(a) == len(b) == 4
     for k, (wa, wb) in enumerate(zip(a, b, strict=True)):

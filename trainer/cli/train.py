@@ -303,6 +303,7 @@ def run(command: str, args: argparse.Namespace) -> int:
 
     from seerl.bundle import read_manifest
     from seerl.selection_table import format_selection_table
+    from trainer.config import TrainRequest
     from trainer.selection.select import select_and_export
     from trainer.snapshots.store import load_config
     from trainer.training.train import resolve_config, train
@@ -330,23 +331,25 @@ def run(command: str, args: argparse.Namespace) -> int:
         epsilon = check_epsilon(args.epsilon)
         _check_out(run_dir, args.force)
         config = resolve_config(
-            args.env_id,
-            args.algo,
-            args.timesteps,
-            cycles=args.cycles,
-            alpha0=args.alpha0,
-            members=args.members,
-            seed=args.seed,
-            n_envs=args.n_envs,
-            baseline=args.baseline,
-            selector=args.selector,
-            eval_episodes=args.eval_episodes,
-            decide_episodes=args.decide_episodes,
-            confirm_episodes=args.confirm_episodes,
-            layers=parse_setting_layers(args.config, args.set),
-            tensorboard=args.tensorboard,
-            progress_bar=not args.no_progress,
-            algos=args.algos,
+            TrainRequest(
+                args.env_id,
+                args.algo,
+                args.timesteps,
+                cycles=args.cycles,
+                alpha0=args.alpha0,
+                members=args.members,
+                seed=args.seed,
+                n_envs=args.n_envs,
+                baseline=args.baseline,
+                selector=args.selector,
+                eval_episodes=args.eval_episodes,
+                decide_episodes=args.decide_episodes,
+                confirm_episodes=args.confirm_episodes,
+                layers=tuple(parse_setting_layers(args.config, args.set)),
+                tensorboard=args.tensorboard,
+                progress_bar=not args.no_progress,
+                algos=args.algos,
+            )
         )
         config.epsilon = epsilon  # the run's selection setting, saved in its config.json
         config.rank_by = args.rank_by or config.rank_by  # the decision's, saved there too

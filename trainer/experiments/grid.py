@@ -55,6 +55,7 @@ from trainer.config import (
     MIXED,
     RANDOM_PERTURBATION,
     SEERL,
+    TrainRequest,
 )
 from trainer.experiments.shared_training import can_share, derive_run
 
@@ -157,45 +158,28 @@ class RunSpec:
         env = self.env_id.replace("/", "_")
         return f"{env}__{self.algo}__{self.method}__seed{self.seed}"
 
-    def train_arguments(self) -> dict[str, Any]:
-        """Keyword arguments of :func:`trainer.training.train.resolve_config` (besides env, algo, T)."""
+    def train_request(self) -> TrainRequest:
+        """What the run asks of :func:`trainer.training.train.resolve_config`."""
         method = METHODS[self.method]
         single = method.single
         if method.several_learners:  # B2: M and the rates come from the mix
-            return {
-                "cycles": None,
-                "members": self.members,
-                "alpha0": None,
-                "seed": self.seed,
-                "n_envs": self.n_envs,
-                "baseline": method.baseline,
-                "selector": self.selector,
-                "settings": self.settings,
-                "progress_bar": False,
-                "algos": self.algos,
-                **self.episode_arguments(),
-            }
-        return {
-            "cycles": 1 if single else self.cycles,
-            "members": 1 if single else self.members or min(3, self.cycles),
-            "alpha0": self.alpha0,
-            "seed": self.seed,
-            "n_envs": self.n_envs,
-            "baseline": method.baseline,
-            "selector": "last-m" if single else self.selector,
-            "settings": self.settings,
-            "progress_bar": False,
-            **self.episode_arguments(),
-            **method.protocol,
-        }
-
-    def episode_arguments(self) -> dict[str, int | None]:
-        """The measuring, deciding and confirming episodes, as seerl train takes them."""
-        return {
-            "eval_episodes": self.eval_episodes,
-            "decide_episodes": self.decide_episodes,
-            "confirm_episodes": self.confirm_episodes,
-        }
+            return TrainRequest(
+                self.env_id, self.algo, self.timesteps, members=self.members, seed=self.seed,
+                n_envs=self.n_envs, baseline=method.baseline, selector=self.selector,
+                eval_episodes=self.eval_episodes, decide_episodes=self.decide_episodes,
+                confirm_episodes=self.confirm_episodes, settings=self.settings,
+                progress_bar=False, algos=self.algos,
+            )  # fmt: skip
+        request = TrainRequest(
+            self.env_id, self.algo, self.timesteps,
+            cycles=1 if single else self.cycles,
+            members=1 if single else self.members or min(3, self.cycles),
+            alpha0=self.alpha0, seed=self.seed, n_envs=self.n_envs, baseline=method.baseline,
+            selector="last-m" if single else self.selector,
+            eval_episodes=self.eval_episodes, decide_episodes=self.decide_episodes,
+            confirm_episodes=self.confirm_episodes, settings=self.settings, progress_bar=False,
+        )  # fmt: skip
+        return replace(request, **method.protocol)  # the method's own protocol, whatever [train]
 
 
 @dataclass(frozen=True)
@@ -322,7 +306,7 @@ def check_grid(grid: Grid) -> None:
             continue
         seen.add(key)
         try:
-            resolve_config(spec.env_id, spec.algo, spec.timesteps, **spec.train_arguments())
+            resolve_config(spec.train_request())
         except ValueError as exc:
             raise ValueError(f"grid run {spec.name}: {exc}") from exc
 
@@ -363,7 +347,7 @@ def run_one(spec: RunSpec, run_dir: str) -> dict:
     if done is not None:
         return done
     start = time.monotonic()
-    config = resolve_config(spec.env_id, spec.algo, spec.timesteps, **spec.train_arguments())
+    config = resolve_config(spec.train_request())
     resume = False
     if (root / CONFIG_FILE).is_file():
         previous = json.loads((root / CONFIG_FILE).read_text())

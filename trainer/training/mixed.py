@@ -32,7 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from seerl.envspec import make_env
-from trainer.config import INDEPENDENT, MIXED, TrainConfig
+from trainer.config import INDEPENDENT, MIXED, TrainConfig, TrainRequest
 from trainer.envs import default_env_spec, env_family
 from trainer.learners.registry import LEARNERS, check_algo_fits, get_algo
 from trainer.presets.resolve import merge
@@ -121,32 +121,24 @@ def split_mixed_settings(settings: dict, algos: list[str]) -> tuple[dict, dict[s
     return shared, own
 
 
-def resolve_mixed_config(
-    env_id: str,
-    algos: str | None,
-    timesteps: int,
-    *,
-    algo: str | None = None,
-    cycles: int | None = None,
-    alpha0: float | None = None,
-    members: int | None = None,
-    seed: int = 0,
-    n_envs: int | None = None,
-    selector: str = "qp",
-    settings: dict | None = None,
-    tensorboard: bool = False,
-    progress_bar: bool = True,
-) -> TrainConfig:
+def resolve_mixed_config(request: TrainRequest) -> TrainConfig:
     """The TrainConfig of a B2 run; every bad argument fails here, before anything is written.
 
     Each member's own config (its preset, budget and seed) is resolved with
     :func:`trainer.training.learner_config.resolve_learner_config` and kept in ``member_configs``.
+    The request's ``settings`` and ``layers`` merge into one table, which
+    :func:`split_mixed_settings` splits into the shared settings and each learner's own.
     """
+    algos, algo, timesteps = request.algos, request.algo, request.timesteps
+    cycles, members, seed, n_envs = request.cycles, request.members, request.seed, request.n_envs
+    merged = dict(request.settings or {})
+    for _source, layer in request.layers:  # --config then --set: each member resolves its own
+        merged = merge(merged, layer)
     if algos is None:
         raise ValueError(f"--baseline mixed needs --algos, e.g. --algos {ALGOS_EXAMPLE}")
     if algo not in (None, "mixed"):
         raise ValueError(f"--baseline mixed takes its learners from --algos; drop --algo {algo}")
-    if alpha0 is not None:
+    if request.alpha0 is not None:
         raise ValueError(
             "--alpha0 does not apply to --baseline mixed: each member keeps its preset's rate "
             "(set one learner's with --set ALGO.alpha0=...)"
@@ -168,7 +160,8 @@ def resolve_mixed_config(
         raise ValueError(
             f"--members must be in [1, {m_total}] (the members of --algos), got {members}"
         )
-    shared, own = split_mixed_settings(dict(settings or {}), names)
+    shared, own = split_mixed_settings(merged, names)
+    env_id = request.env_id
     env = make_env(default_env_spec(env_id, env_family(env_id)))
     try:
         for entry in entries:
@@ -184,30 +177,19 @@ def resolve_mixed_config(
     configs: list[TrainConfig] = []
     for k, name in enumerate(names):
         budget = ends[k] - (ends[k - 1] if k else 0)
+        member = TrainRequest(
+            request.env_id, name, budget, cycles=1, members=1, seed=seeds[k], n_envs=n_envs,
+            baseline=INDEPENDENT, selector="last-m", settings=merge(shared, own.get(name, {})),
+            tensorboard=request.tensorboard, progress_bar=request.progress_bar,
+        )  # fmt: skip
         try:
-            configs.append(
-                resolve_learner_config(
-                    env_id,
-                    name,
-                    budget,
-                    cycles=1,
-                    members=1,
-                    seed=seeds[k],
-                    n_envs=n_envs,
-                    baseline=INDEPENDENT,
-                    cyclic_rate=False,
-                    selector="last-m",
-                    settings=merge(shared, own.get(name, {})),
-                    tensorboard=tensorboard,
-                    progress_bar=progress_bar,
-                )
-            )
+            configs.append(resolve_learner_config(member, cyclic_rate=False))
         except ValueError as exc:
             raise ValueError(f"--algos member {k + 1} ({name}, {budget} env steps): {exc}") from exc
     first = configs[0]
     reservoir_size = int(shared.get("reservoir_size", TrainConfig.reservoir_size))
     return TrainConfig(
-        env_id=env_id,
+        env_id=request.env_id,
         algo="mixed",
         timesteps=int(timesteps),
         cycles=m_total,
@@ -216,13 +198,13 @@ def resolve_mixed_config(
         seed=int(seed),
         n_envs=n_envs,
         baseline=MIXED,
-        selector=selector,
+        selector=request.selector,
         env=first.env,
         family=first.family,
         reservoir_size=reservoir_size,
         logs_per_cycle=first.logs_per_cycle,
-        tensorboard=tensorboard,
-        progress_bar=progress_bar,
+        tensorboard=request.tensorboard,
+        progress_bar=request.progress_bar,
         algos=format_algos(entries),
         member_configs=[c.to_json() for c in configs],
     )

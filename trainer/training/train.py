@@ -10,12 +10,9 @@ steps and M snapshots).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
-from trainer.config import TrainConfig
-from trainer.presets.resolve import Layer, merge
+from trainer.config import TrainConfig, TrainRequest
 from trainer.reservoir import Reservoir
 from trainer.snapshots.measure import check_episode_counts, check_measured_selector
 from trainer.snapshots.store import RESERVOIR, clean_partial, list_snapshots, snapshot_dir
@@ -25,73 +22,32 @@ from trainer.training.learning import SnapshotHook
 from trainer.training.mixed import resolve_mixed_config
 
 
-def resolve_config(
-    env_id: str,
-    algo: str,
-    timesteps: int,
-    *,
-    cycles: int | None = None,
-    alpha0: float | None = None,
-    members: int | None = None,
-    seed: int = 0,
-    n_envs: int | None = None,
-    baseline: str = "none",
-    selector: str = "eval-return",
-    eval_episodes: int | None = None,
-    decide_episodes: int | None = None,
-    confirm_episodes: int | None = None,
-    settings: dict | None = None,
-    layers: Sequence[Layer] = (),
-    tensorboard: bool = False,
-    progress_bar: bool = True,
-    algos: str | None = None,
-) -> TrainConfig:
-    """RL Zoo's entry of ``env_id`` (else the project's preset) <- ``settings`` <- ``layers``
-    (``[("--config F", {...}), ("--set", {...})]``) <- ``alpha0`` / ``n_envs``
-    (:func:`trainer.presets.resolve.resolve_settings`; the table of sources lands in config.json).
-
-    ``cycles`` None: 5; ``members`` None: min(3, cycles). ``baseline="mixed"`` (B2) takes its
-    learners from ``algos`` (``trainer.training.mixed``), and its cycles are the members of ``algos``.
-    ``eval_episodes``, ``decide_episodes``, ``confirm_episodes``: episodes that measure each
-    snapshot, decide between candidates and confirm the winner (None: the env family's
-    defaults, ``trainer.snapshots.measure``; 0: none).
+def resolve_config(request: TrainRequest) -> TrainConfig:
+    """RL Zoo's entry of the env (else the project's preset) <- the request's setting layers
+    (:meth:`TrainRequest.setting_layers`; :func:`trainer.presets.resolve.resolve_settings`, the
+    table of sources lands in config.json), validated into a TrainConfig: every bad argument
+    fails here, before anything is written. A B2 request (``baseline="mixed"``) resolves each of
+    its ``algos`` on its own (``trainer.training.mixed``).
     """
-    check_episode_counts(
-        eval_episodes=eval_episodes,
-        decide_episodes=decide_episodes,
-        confirm_episodes=confirm_episodes,
-    )
-    check_measured_selector(selector, eval_episodes)
-    episodes: dict[str, Any] = {
-        "eval_episodes": eval_episodes,
-        "decide_episodes": decide_episodes,
-        "confirm_episodes": confirm_episodes,
-    }
-    record = get_baseline(baseline)
+    check_episode_counts(**request.episodes())
+    check_measured_selector(request.selector, request.eval_episodes)
+    record = get_baseline(request.baseline)
     if record.train is None:
         raise ValueError(
-            f"baseline {baseline!r} is not trained here; choose from {list(trained())}"
+            f"baseline {request.baseline!r} is not trained here; choose from {list(trained())}"
         )
-    if algos is not None and not record.several_learners:
+    if request.algos is not None and not record.several_learners:
         raise ValueError(
-            f"--algos only applies with --baseline mixed (B2); got --baseline {baseline}"
+            f"--algos only applies with --baseline mixed (B2); got --baseline {request.baseline}"
         )
     if record.several_learners:
-        merged = dict(settings or {})
-        for _source, layer in layers:  # --config then --set: each member resolves its own sources
-            merged = merge(merged, layer)
-        mixed = resolve_mixed_config(
-            env_id, algos, timesteps, algo=algo, cycles=cycles,
-            alpha0=alpha0, members=members, seed=seed, n_envs=n_envs, selector=selector,
-            settings=merged, tensorboard=tensorboard, progress_bar=progress_bar,
-        )  # fmt: skip
-        return dataclasses.replace(mixed, **episodes)
-    return resolve_learner_config(
-        env_id, algo, timesteps, cycles=cycles, alpha0=alpha0, members=members, seed=seed,
-        n_envs=n_envs, baseline=baseline, cyclic_rate=record.cyclic_rate, selector=selector,
-        settings=settings, layers=layers,
-        tensorboard=tensorboard, progress_bar=progress_bar, episodes=episodes,
-    )  # fmt: skip
+        return dataclasses.replace(
+            resolve_mixed_config(request),
+            eval_episodes=request.eval_episodes,
+            decide_episodes=request.decide_episodes,
+            confirm_episodes=request.confirm_episodes,
+        )
+    return resolve_learner_config(request, cyclic_rate=record.cyclic_rate)
 
 
 def train(
