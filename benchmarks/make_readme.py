@@ -413,6 +413,29 @@ def der_section() -> str:
     return "\n".join(out) + "\n"
 
 
+def wire_section() -> str:
+    """msgspec against json + msgpack-python, ``results/wire_codecs.json``."""
+    data = _load("wire_codecs.json")
+    out = ["## The wire codecs (`wire_codecs.py`)", ""]
+    if data is None:
+        return "\n".join(out) + "\n" + _missing("wire_codecs.json")
+    versions = data["versions"]
+    out += [
+        f"`seerl.wire` (msgspec {versions['msgspec']}) against the standard library's `json` "
+        f"with msgpack-python {'.'.join(map(str, versions['msgpack']))}, the codecs the server "
+        "and the clients wrote by hand before; median µs of 7 repeats, one thread, the same "
+        "Python values out of both.",
+        "",
+        "| case | json + msgpack-python µs | seerl.wire µs | speed-up |",
+        "|---|---:|---:|---:|",
+    ]
+    for name, r in data["cases"].items():
+        out.append(
+            f"| {name} | {r['stdlib_us']:.1f} | {r['msgspec_us']:.1f} | {r['speedup']:.2f}× |"
+        )
+    return "\n".join(out) + "\n"
+
+
 def render() -> str:
     parts = [
         "# Benchmarks",
@@ -425,6 +448,7 @@ def render() -> str:
         serve_section(),
         backends_section(),
         client_loop_section(),
+        wire_section(),
         cnn_section(),
         control_rate_section(),
         training_section(),

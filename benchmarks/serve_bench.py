@@ -44,7 +44,7 @@ from seerl.atomic import write_json_atomic  # noqa: E402
 from seerl.bundle_write import write_bundle  # noqa: E402
 from seerl.policies import MemberPolicy, PolicySpec  # noqa: E402
 from seerl.spaces import BoxSpace, DiscreteSpace, space_to_json  # noqa: E402
-from server.codecs import MSGPACK  # noqa: E402
+from seerl.wire import MSGPACK  # noqa: E402
 
 sys.path.insert(0, str(REPO / "benchmarks"))
 from loadgen import Server, http_request, measured_load, one_request  # noqa: E402

@@ -43,7 +43,7 @@ from loadgen import Server, http_request, measured_load, one_request  # noqa: E4
 from seerl.arrays import array_to_map  # noqa: E402
 from seerl.atomic import write_json_atomic  # noqa: E402
 from seerl.envspec import make_env  # noqa: E402
-from server.codecs import MSGPACK  # noqa: E402
+from seerl.wire import MSGPACK  # noqa: E402
 
 RESULTS = HERE / "results" / "serve_cnn.json"
 TRAIN_STEPS = 8000

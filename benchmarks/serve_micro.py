@@ -14,12 +14,12 @@ import torch
 from seerl.arrays import array_to_map
 from seerl.bundle import load_bundle
 from seerl.policies import build_member
-from server.codecs import JSON, MSGPACK, decode, encode
+from seerl.wire import JSON, MSGPACK, decode_object, encode
 
 PENDULUM_OBS = [0.6, -0.8, 0.3]
 
 
-def _time_us(fn, iters: int, repeats: int = 7) -> float:
+def time_us(fn, iters: int, repeats: int = 7) -> float:
     for _ in range(max(10, iters // 10)):
         fn()
     runs = []
@@ -68,10 +68,10 @@ def stacked_forward_micro(bundle: Path) -> dict:
         torch.testing.assert_close(vmapped(params, buffers, obs), loop_out)
         torch.testing.assert_close(ensemble(obs).action, loop_out, atol=1e-5, rtol=1e-5)
         result = {
-            "loop_us": _time_us(lambda: [m(obs) for m in members], 2000),
-            "vmap_us": _time_us(lambda: vmapped(params, buffers, obs), 2000),
-            "baddbmm_us": _time_us(lambda: ensemble(obs), 2000),
-            "one_member_us": _time_us(lambda: members[0](obs), 2000),
+            "loop_us": time_us(lambda: [m(obs) for m in members], 2000),
+            "vmap_us": time_us(lambda: vmapped(params, buffers, obs), 2000),
+            "baddbmm_us": time_us(lambda: ensemble(obs), 2000),
+            "one_member_us": time_us(lambda: members[0](obs), 2000),
             "baddbmm_cold_cache_us": _cold_us(lambda: ensemble(obs)),
         }
     return result
@@ -88,11 +88,11 @@ def codec_micro(bundle: Path) -> dict:
 
     def via_json() -> None:
         body = json.dumps({"observation": obs.tolist()}).encode()
-        parse_act(decode(body, JSON), loaded, max_batch=1024)
+        parse_act(decode_object(body, JSON), loaded, max_batch=1024)
 
     def via_msgpack() -> None:
         body = msgpack.packb({"observation": array_to_map(obs)}, use_bin_type=True)
-        parse_act(decode(body, MSGPACK), loaded, max_batch=1024)
+        parse_act(decode_object(body, MSGPACK), loaded, max_batch=1024)
 
     json_bytes = len(json.dumps({"observation": obs.tolist()}))
     mp_bytes = len(msgpack.packb({"observation": array_to_map(obs)}, use_bin_type=True))
@@ -104,10 +104,10 @@ def codec_micro(bundle: Path) -> dict:
         "bundle": "x",
     }
     return {
-        "json_us": _time_us(via_json, 30),
-        "msgpack_us": _time_us(via_msgpack, 300),
+        "json_us": time_us(via_json, 30),
+        "msgpack_us": time_us(via_msgpack, 300),
         "json_bytes": json_bytes,
         "msgpack_bytes": mp_bytes,
-        "reply_json_us": _time_us(lambda: encode(reply, JSON), 3000),
-        "reply_msgpack_us": _time_us(lambda: encode(reply, MSGPACK), 3000),
+        "reply_json_us": time_us(lambda: encode(reply, JSON), 3000),
+        "reply_msgpack_us": time_us(lambda: encode(reply, MSGPACK), 3000),
     }

@@ -19,7 +19,6 @@ from typing import TYPE_CHECKING, Any
 
 import httpx
 
-from clients.codec import CODECS, encode
 from clients.wire import (
     EXPORT_TIMEOUT_S,
     RETRY_STATUS,
@@ -37,6 +36,7 @@ from clients.wire import (
     parse_answer,
     report_body,
 )
+from seerl.wire import CODECS, encode
 
 # the client's whole surface in one import (the shared pieces live in clients.wire)
 __all__ = [

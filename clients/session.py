@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from clients.codec import decode, encode
 from clients.wire import (
     API_KEY_HEADER,
     ActBatchResult,
@@ -17,6 +16,7 @@ from clients.wire import (
     error_message,
     parse_answer,
 )
+from seerl.wire import decode, encode
 
 if TYPE_CHECKING:
     from typing import Unpack
@@ -28,13 +28,13 @@ def _ws_uri(client: _Base) -> tuple[str, dict[str, str]]:
 
 
 def _answer(reply: str | bytes, batched: bool) -> ActResult | ActBatchResult:
-    payload = decode(reply, "json" if isinstance(reply, str) else "msgpack")
+    payload = decode(reply, "json" if isinstance(reply, str) else "msgpack", copy=True)
     return parse_answer(payload, batched=batched)
 
 
 def _declared(reply: str | bytes) -> dict:
     """The server's answer to a frame-stack declaration; its refusal as a SeerlError."""
-    payload = decode(reply, "json" if isinstance(reply, str) else "msgpack")
+    payload = decode(reply, "json" if isinstance(reply, str) else "msgpack", copy=True)
     if not isinstance(payload, dict) or "frame_stack" not in payload:
         status = payload.get("status") if isinstance(payload, dict) else None
         raise SeerlError(error_message(payload), int(status) if status else None, payload)

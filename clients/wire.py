@@ -16,9 +16,9 @@ from typing import TYPE_CHECKING, Any
 import httpx
 import numpy as np
 
-from clients.codec import CODECS, Codec, check_codec, decode_response
 from seerl.act_contract import ACT_OPTIONS, ActOption, ActOptions, act_options, wire_value
 from seerl.served import ActBatchResult, ActResult
+from seerl.wire import CODECS, Codec, check_codec, decode_response
 
 if TYPE_CHECKING:
     from typing import Unpack

@@ -16,8 +16,8 @@ from starlette.types import Message, Receive, Scope, Send
 
 from seerl import __version__
 from seerl.bundle import BundleError
+from seerl.wire import CodecError, error_body
 from server.batching import DirectForwarder, MicroBatcher
-from server.codecs import CodecError, error_body
 from server.errors import ApiError
 from server.limits import InFlight, LimitsMiddleware
 from server.metrics import ServerMetrics

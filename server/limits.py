@@ -20,7 +20,7 @@ import time
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
-from server.codecs import error_body
+from seerl.wire import error_body
 from server.errors import ApiError
 from server.metrics import ServerMetrics
 

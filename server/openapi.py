@@ -27,8 +27,8 @@ from seerl.graph.strategies import GRAPH_KERNELS
 from seerl.served import ServedEnsemble
 from seerl.spaces import BoxSpace, Space
 from seerl.strategies import STRATEGIES
+from seerl.wire import JSON, MSGPACK
 from server.auto import AUTO, EPISODE_PATTERN
-from server.codecs import JSON, MSGPACK
 from server.schemas import ActRequest, ActResponse, ErrorResponse
 from server.settings import ServerSettings
 from server.state import ServerState

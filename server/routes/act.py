@@ -16,8 +16,8 @@ from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
+from seerl.wire import JSON, MSGPACK, CodecError, decode_object, encode, error_body, media_type
 from server.act import run_act
-from server.codecs import JSON, MSGPACK, CodecError, decode, encode, error_body, media_type
 from server.episodes import EpisodeSession
 from server.errors import ApiError
 from server.frame_stack import Declared, SessionFrames
@@ -55,14 +55,14 @@ async def handle_act(
         check_api_key(state, api_key)
         codec = media_type(content_type)
         if limits is None:  # HTTP: admitted by the middleware
-            result = await run_act(state, decode(raw, codec), transport, client)
+            result = await run_act(state, decode_object(raw, codec), transport, client)
         else:
             refusal = limits.body_refusal(len(raw), transport) or limits.busy_refusal(transport)
             if refusal is not None:
                 raise refusal
             limits.in_flight.act += 1
             try:
-                payload = decode(raw, codec)
+                payload = decode_object(raw, codec)
                 if prepare is not None:
                     prepared = await prepare(payload)
                     if isinstance(prepared, Declared):

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Request
 from pydantic import ValidationError
 
 from seerl.bundle import MANIFEST, BundleError
-from server.codecs import decode, media_type
+from seerl.wire import decode_object, media_type
 from server.errors import ApiError
 from server.schemas import ErrorResponse, ReloadRequest, ReloadResponse, error_message
 from server.state import State, check_bearer
@@ -56,7 +56,7 @@ async def reload(request: Request, state: State) -> ReloadResponse:
     )
     codec = media_type(request.headers.get("content-type"))
     try:
-        body = ReloadRequest.model_validate(decode(await request.body(), codec))
+        body = ReloadRequest.model_validate(decode_object(await request.body(), codec))
     except ValidationError as exc:
         msg = error_message(exc.errors())
         raise ApiError(422, f"expected {{'bundle': '<path on the server>'}}: {msg}") from None

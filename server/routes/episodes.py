@@ -8,8 +8,8 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Request
 from pydantic import BaseModel, ConfigDict, Field
 
+from seerl.wire import decode_object, media_type
 from server.auto import EPISODE_PATTERN, check_episode_id
-from server.codecs import decode, media_type
 from server.episodes import report_episode
 from server.schemas import ErrorResponse
 from server.state import State, current_bundle
@@ -76,7 +76,9 @@ async def report(
     check_episode_id(episode)
     loaded = current_bundle(state)
     raw = await request.body()
-    body = decode(raw, media_type(request.headers.get("content-type"))) if raw.strip() else None
+    body = (
+        decode_object(raw, media_type(request.headers.get("content-type"))) if raw.strip() else None
+    )
     ack = await report_episode(
         state,
         loaded,

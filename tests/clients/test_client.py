@@ -13,10 +13,9 @@ import httpx
 import numpy as np
 import pytest
 
-from clients import codec
 from clients.client import AsyncSeerlClient, SeerlClient, SeerlError, SeerlUnavailable
 from clients.local import LocalEnsemble
-from server import codecs as server_codecs
+from seerl import wire
 
 URL = "http://seerl.test"
 
@@ -31,24 +30,20 @@ URL = "http://seerl.test"
     ],
 )
 def test_msgpack_arrays_round_trip_with_dtype_and_shape(array: np.ndarray) -> None:
-    body = codec.encode({"observations": array, "seed": 3}, "msgpack")
-    back = codec.decode(body, "msgpack")
+    body = wire.encode({"observations": array, "seed": 3}, "msgpack")
+    back = wire.decode(body, "msgpack")
     assert back["seed"] == 3
     np.testing.assert_array_equal(back["observations"], array)
     assert back["observations"].dtype == array.dtype.newbyteorder("<")
     assert back["observations"].shape == array.shape
 
 
-def test_msgpack_matches_the_server_codec() -> None:
+def test_msgpack_frames_reach_the_server_as_sent() -> None:
     frame = np.random.default_rng(0).integers(0, 256, (4, 84, 84), dtype=np.uint8)
-    decoded = server_codecs.decode(
-        codec.encode({"observation": frame}, "msgpack"), server_codecs.MSGPACK
-    )
+    decoded = wire.decode_object(wire.encode({"observation": frame}, "msgpack"), wire.MSGPACK)
     np.testing.assert_array_equal(decoded["observation"], frame)
-    answer = server_codecs.encode(
-        {"actions": np.array([1.0, -2.0], np.float32)}, server_codecs.MSGPACK
-    )
-    np.testing.assert_array_equal(codec.decode(answer, "msgpack")["actions"], [1.0, -2.0])
+    answer = wire.encode({"actions": np.array([1.0, -2.0], np.float32)}, wire.MSGPACK)
+    np.testing.assert_array_equal(wire.decode(answer, "msgpack")["actions"], [1.0, -2.0])
 
 
 def fake_server(
@@ -65,7 +60,7 @@ def fake_server(
         if request.url.path == "/info":
             return httpx.Response(200, json=local.info())
         kind = "msgpack" if "msgpack" in request.headers.get("content-type", "") else "json"
-        body = codec.decode(request.content, kind)
+        body = wire.decode(request.content, kind)
         key = "observations" if "observations" in body else "observation"
         opts = {
             k: body[k]
@@ -92,8 +87,8 @@ def fake_server(
             payload["member_actions"] = (
                 batched.member_actions if key == "observations" else batched.member_actions[:, 0]
             )
-        content = codec.encode(payload, kind)
-        return httpx.Response(200, content=content, headers={"content-type": codec.CODECS[kind]})
+        content = wire.encode(payload, kind)
+        return httpx.Response(200, content=content, headers={"content-type": wire.CODECS[kind]})
 
     return handler
 
@@ -115,7 +110,7 @@ def test_act_and_act_batch_give_the_in_process_answer(local: LocalEnsemble, kind
     assert batch.member_actions.shape == (3, 2, 1) and batch.members == [2, 3, 4]
     one = client.act(obs[0], members=[3])
     assert one.action.shape == (1,) and one.members == [3] and one.agreement == pytest.approx(1.0)
-    assert calls[0].headers["content-type"] == codec.CODECS[kind]
+    assert calls[0].headers["content-type"] == wire.CODECS[kind]
     assert client.info()["bundle"] == local.bundle.id
 
 

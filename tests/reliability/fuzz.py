@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 from schemathesis.generation import GenerationMode
 
 import tests.schemathesis_msgpack  # noqa: F401  registers the msgpack serializer
-from server.codecs import MSGPACK, CodecError, decode
+from seerl.wire import MSGPACK, CodecError, decode_object
 from tests.server.conftest import pack_array
 
 # --- schemathesis --------------------------------------------------------------------------------
@@ -126,7 +126,7 @@ act_bodies = st.fixed_dictionaries(
 def _decodes_cleanly(body: bytes) -> str | None:
     """decode() either returns a dict or raises CodecError; anything else is a bug."""
     try:
-        payload = decode(body, MSGPACK)
+        payload = decode_object(body, MSGPACK)
     except CodecError as exc:
         return None if 400 <= exc.status < 500 else f"CodecError status {exc.status}"
     except Exception as exc:  # the finding this fuzz exists for

@@ -17,8 +17,8 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
+from seerl.wire import JSON, MSGPACK
 from server.app import create_app
-from server.codecs import JSON, MSGPACK
 from server.settings import ServerSettings
 from tests.server.conftest import observations, pack_array
 
