@@ -53,3 +53,20 @@ def test_the_command_writes_its_rows(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert [r["floor_rule"] for r in rows] == ["none", "worst"]
     assert all(r["repeats"] == 2 and r["run"] == "LunarLander-v3__a2c__seerl__seed31" for r in rows)
+
+
+def test_the_tail_rule_picks_by_the_decision_episodes_and_judges_on_the_report_ones():
+    import rank_by
+
+    doc = json.loads((E10 / "results" / "LunarLander-v3__a2c__seerl__seed32.json").read_text())
+    row = rank_by.run_row(doc)
+    candidates = doc["decision"]["candidates"]
+    best_tail = max(candidates, key=lambda c: rank_by.cvar(c["returns"]))["name"]
+    assert row["cvar10"]["winner"] == best_tail != row["mean"]["winner"] == doc["decision"][
+        "winner"]["name"]  # fmt: skip
+    report = doc["returns"][rank_by.candidate_label(best_tail, doc)]
+    assert row["cvar10"]["report_cvar10"] == pytest.approx(
+        sum(sorted(report)[:10]) / 10
+    )  # the worst 10 of 100
+    totals = rank_by.paired([row, row], "report_cvar10")
+    assert totals["cvar10_better"] + totals["mean_better"] + totals["equal"] == 2
