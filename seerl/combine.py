@@ -20,7 +20,7 @@ from seerl.ensemble import StackedEnsemble
 from seerl.policies import HEADS
 from seerl.strategies import Strategy, aggregate_checked
 from seerl.strategies.agreement import agreement_checked
-from seerl.strategies.checks import check_bounds, check_weights
+from seerl.strategies.checks import check_bounds
 
 SAMPLING_STREAM = 1
 
@@ -114,7 +114,7 @@ def combine(
     rows: np.ndarray,
     strategy: Strategy,
     params: Mapping[str, Any],
-    weights: np.ndarray,
+    weights: np.ndarray | None,
     low: np.ndarray | None = None,
     high: np.ndarray | None = None,
     deterministic: bool = True,
@@ -128,14 +128,16 @@ def combine(
     ``strategy.resolve_params`` returned them (``seerl.served.ServedEnsemble.resolve`` does
     both, once per request): neither is looked up or checked again here. ``head``: the head
     type of every member of the forward, or one per member (the ensemble's ``heads``; only
-    sampled actions need it). ``weights`` are the selection weights of those rows.
+    sampled actions need it). ``weights`` are the selection weights of those rows as
+    ``seerl.strategies.checks.check_weights`` returns them ((m,) float64 >= 0, or None), checked
+    once by the caller (``ServedEnsemble`` at load).
     ``checked_bounds``: ``check_bounds(low, high, action_shape)`` computed once by a caller that
     combines often (the server, per bundle). ``row_seeds`` (deterministic only): one seed per
     observation instead of ``seed``, row n answering exactly as a one-row call with seed
     ``row_seeds[n]`` (the episode evaluator batches paired episodes with it).
 
     The member outputs come from this package's own forward, so their shapes and dtypes are known;
-    only what can vary per call is checked (weights, bounds, finite actions), once, and the
+    only what can vary per call is checked (bounds, finite actions), once, and the
     strategy and agreement kernels then run without re-checking (``aggregate_checked``). The
     result is the one ``aggregate_batch``/``agreement_batch`` give (tested).
     """
@@ -159,7 +161,7 @@ def combine(
             rng=np.random.default_rng(stream),
         )
         member_actions, tie_seed = sampled[rows], seed
-    checked_weights = check_weights(weights, len(rows))
+    checked_weights = weights
     if kind == "discrete":
         probs = None
         if strategy.needs_probs:

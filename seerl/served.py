@@ -50,7 +50,7 @@ from seerl.ensemble import StackedEnsemble, action_kind
 from seerl.resolved import ResolvedRequest
 from seerl.spaces import BoxSpace, Space, check_observations
 from seerl.strategies import STRATEGIES, Strategy, strategies_for
-from seerl.strategies.checks import check_bounds
+from seerl.strategies.checks import check_bounds, check_weights
 
 if TYPE_CHECKING:
     from typing import Unpack  # Python 3.11; only an annotation here, so 3.10 imports the module
@@ -125,7 +125,7 @@ class ServedEnsemble:
     kind: str  # "discrete" | "continuous"
     member_indices: tuple[int, ...]  # snapshot indices, in stack order
     position: dict[int, int]  # snapshot index -> row of the stack
-    weights: np.ndarray  # (m,) selection weights from the manifest
+    weights: np.ndarray  # (m,) selection weights from the manifest, float64 >= 0 (checked once)
     low: np.ndarray | None  # action bounds (action_shape), continuous only
     high: np.ndarray | None
     strategies: tuple[str, ...]  # strategies valid for the action space
@@ -191,7 +191,7 @@ class ServedEnsemble:
             kind=kind,
             member_indices=tuple(bundle.member_indices),
             position={idx: k for k, idx in enumerate(bundle.member_indices)},
-            weights=np.asarray(bundle.weights, dtype=np.float64),
+            weights=check_weights(bundle.weights, len(loaded)),  # type: ignore[arg-type]
             low=low,
             high=high,
             strategies=tuple(strategies_for(kind)),
@@ -322,7 +322,7 @@ class ServedEnsemble:
             rows=np.arange(len(rows)),
             strategy=request.strategy,
             params=request.params,
-            weights=self.weights[rows],
+            weights=self.weights[rows],  # checked at load
             low=self.low,
             high=self.high,
             deterministic=deterministic,

@@ -174,8 +174,6 @@ def test_what_can_vary_is_still_checked() -> None:
         kind="continuous", head="gaussian", action_shape=(1,), rows=np.arange(M), low=-np.ones(1),
         high=np.ones(1),
     )  # fmt: skip
-    with pytest.raises(ValueError, match="weights must be >= 0"):
-        combine(out, **resolved("weighted_average"), weights=np.array([1, -1, 1, 1, 1.0]), **common)
     bad = MemberOutputs(out.action.copy(), None, out.mean, out.log_std)
     bad.action[2, 0, 0] = np.nan
     with pytest.raises(ValueError, match="non-finite"):

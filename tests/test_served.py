@@ -237,3 +237,14 @@ def test_resolve_checks_a_request_once_into_one_record() -> None:
     ]:
         with pytest.raises(ValueError, match=message):
             served.resolve(strategy, members, {"bins": 0})  # the strategy and members first
+
+
+def test_selection_weights_are_checked_once_at_load(tmp_path):
+    from tests.factories import make_bundle
+
+    path = make_bundle(tmp_path / "b", "squashed_gaussian")
+    manifest = json.loads((path / "manifest.json").read_text())
+    manifest["members"][3]["weight"] = -0.5
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match="weights must be >= 0"):
+        ServedEnsemble.load(path)
