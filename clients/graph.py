@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from clients.wire import SeerlError
 from seerl.act_contract import ActOptions, act_options
-from seerl.graph.runtime import OnnxPolicy
+from seerl.graph.onnx_policy import OnnxPolicy
 from seerl.served import ActBatchResult, ActResult
 
 if TYPE_CHECKING:

@@ -75,7 +75,7 @@ def load(
     ``POST /admin/reload`` through :meth:`Runtime.load`. Anything that keeps the bundle from
     serving is a :class:`BundleError` (a 422 on reload, "cannot serve" at start), never an
     exception of another type. ``backend`` "onnx": the fused forward is exported to ONNX and run
-    by ONNX Runtime with ``threads`` intra-op threads (``seerl.graph.runtime.with_onnx_forward``).
+    by ONNX Runtime with ``threads`` intra-op threads (``seerl.graph.onnx_policy.with_onnx_forward``).
     """
     try:
         bundle = load_bundle(path, members)
@@ -92,7 +92,7 @@ def load(
     except Exception as exc:  # an unsupported action space, a strategy that does not fit
         raise BundleError(str(exc) or type(exc).__name__) from exc
     if backend == "onnx":
-        from seerl.graph.runtime import with_onnx_forward
+        from seerl.graph.onnx_policy import with_onnx_forward
 
         try:
             loaded = with_onnx_forward(loaded, threads)

@@ -78,7 +78,7 @@ def check_graph(served, data: bytes, n: int = CHECK_OBSERVATIONS, seed: int = 0)
     """Largest |graph - served ensemble| over n random observations (0 for discrete actions,
     whose answers must be equal, vote ties included: without a seed both give a tie to the
     smallest tied action); ValueError when they disagree."""
-    from seerl.graph.runtime import OnnxPolicy
+    from seerl.graph.onnx_policy import OnnxPolicy
     from seerl.spaces import sample_observations
 
     policy = OnnxPolicy(data)

@@ -12,7 +12,7 @@ import pytest
 from seerl.cli import main
 from seerl.embedded import embedded_bundle
 from seerl.graph import strategies as graph_strategies
-from seerl.graph.runtime import OnnxPolicy
+from seerl.graph.onnx_policy import OnnxPolicy
 from seerl.served import ServedEnsemble
 from seerl.spaces import sample_observations
 from seerl.strategies import STRATEGIES

@@ -18,7 +18,7 @@ import pytest
 
 from seerl.graph.cli import vote_ties
 from seerl.graph.export import GRAPH_FORMAT, export_onnx
-from seerl.graph.runtime import OnnxPolicy
+from seerl.graph.onnx_policy import OnnxPolicy
 from seerl.served import ServedEnsemble
 from seerl.spaces import sample_observations
 from seerl.strategies import strategies_for

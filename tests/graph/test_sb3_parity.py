@@ -15,7 +15,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from seerl.cli import main
-from seerl.graph.runtime import OnnxPolicy
+from seerl.graph.onnx_policy import OnnxPolicy
 from tests.trainer.sb3_models import CPU, env_observations, train_normalized_ppo
 
 

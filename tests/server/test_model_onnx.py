@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from seerl.graph.cli import vote_ties
-from seerl.graph.runtime import OnnxPolicy
+from seerl.graph.onnx_policy import OnnxPolicy
 from seerl.spaces import sample_observations
 from seerl.strategies import strategies_for
 from tests.server.conftest import serve_in_process
