@@ -46,7 +46,7 @@ def _body(batch: int) -> bytes:
 
 def forward_micro(bundle: Path) -> dict:
     """Median µs of the fused forward alone, torch vs ONNX Runtime, batch 1 and 32 (1 thread)."""
-    from seerl.graph.runtime import OnnxForward
+    from seerl.graph.onnx_policy import OnnxForward
     from seerl.served import ServedEnsemble
 
     torch.set_num_threads(1)
