@@ -56,6 +56,8 @@ def bundle_row(fleet: dict, results: Path) -> dict:
         "regret_vs_oracle": sum(every[oracle] - every[c] for c in served),
         "regret_vs_winner": sum(every[fleet["winner"]] - every[c] for c in served),
         "margin": (fleet.get("after") or {}).get("margin"),
+        # the budget's floor (docs/auto.md); fleets run before it existed had none
+        "floor": (fleet.get("after") or {}).get("floor_rule") or "none",
         "episodes": len(served),
     }
 
@@ -72,14 +74,15 @@ def main(argv: list[str] | None = None) -> int:
     fleets = [f for path in args.fleet for f in json.loads(path.read_text())["fleet"]]
     rows = [bundle_row(f, args.results) for f in fleets]
     args.out.write_text(json.dumps({"bundles": rows}, indent=1) + "\n")
-    print("| run | decision's winner (report mean) | oracle (report mean) | auto, episodes "
-          "500-1,000 | share on the oracle after 200 / 500 / 1,000 | regret vs oracle | "
-          "vs winner |\n|---|---|---|---:|---|---:|---:|")  # fmt: skip
+    print("| run | floor | decision's winner (report mean) | oracle (report mean) | auto, "
+          "episodes 500-1,000 | share on the oracle after 200 / 500 / 1,000 | regret vs oracle | "
+          "vs winner | margin |\n|---|---|---|---|---:|---|---:|---:|---:|")  # fmt: skip
     for r in rows:
         share = " / ".join(f"{r['shares'][k].get(r['oracle'], 0.0):.2f}" for k in r["shares"])
-        print(f"| {r['run']} | {r['winner']} ({r['winner_report_mean']:.1f}) | {r['oracle']} "
-              f"({r['oracle_report_mean']:.1f}) | {r['auto_mean_500_1000']:.1f} | {share} | "
-              f"{r['regret_vs_oracle']:.0f} | {r['regret_vs_winner']:.0f} |")  # fmt: skip
+        margin = "—" if r["margin"] is None else f"{r['margin']:.1f}"
+        print(f"| {r['run']} | {r['floor']} | {r['winner']} ({r['winner_report_mean']:.1f}) | "
+              f"{r['oracle']} ({r['oracle_report_mean']:.1f}) | {r['auto_mean_500_1000']:.1f} | "
+              f"{share} | {r['regret_vs_oracle']:.0f} | {r['regret_vs_winner']:.0f} | {margin} |")  # fmt: skip
     return 0
 
 
