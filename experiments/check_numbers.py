@@ -106,6 +106,22 @@ def e9_minutes(docs: list[dict]) -> Iterator[tuple[str | None, float]]:
                 yield doc["spec"]["env_id"], doc[key] / 60
 
 
+def e10_report_stds(docs: list[dict]) -> Iterator[tuple[str | None, float]]:
+    """E10 quotes the spread of one episode's return: each policy's std over its report episodes."""
+    for doc in docs:
+        for returns in doc["returns"].values():
+            if len(returns) > 1:
+                yield doc["spec"]["env_id"], statistics.stdev(returns)
+
+
+E10_ALLOW = {
+    200.0: "a checkpoint of the fleet: the share after 200, 500 and 1,000 episodes",
+    500.0: "a checkpoint of the fleet, and the start of its late window (episodes 500-1,000)",
+    700000.0: "the first reset seed of the fleet's episodes",
+    800000.0: "the first reset seed of the report episodes",
+}
+
+
 E9_ALLOW = {
     2019: "the year of DER's paper",
     600_000: "first report reset seed",
@@ -156,6 +172,19 @@ WRITEUPS = (
         json=("experiments/e9/summary.json", "experiments/e9/results/*.json"),
         allow=E9_ALLOW,
         derive=(e9_minutes,),
+    ),
+    Writeup(
+        "e10",
+        texts=(("experiments/e10/README.md", None),),
+        json=(
+            "experiments/e10/summary.json",
+            "experiments/e10/results/LunarLander*.json",
+            "experiments/e10/results/rank_by.json",
+            "experiments/e10/results/simulated-*.json",
+            "benchmarks/results/auto.json",
+        ),  # fmt: skip
+        allow=E10_ALLOW,
+        derive=(e10_report_stds,),
     ),
 )
 

@@ -160,10 +160,21 @@ def main(argv: list[str] | None = None) -> int:
                 f" | {shares} | {r['regret_vs_oracle_median']:.0f} | {r['margin_stated_min']:.0f}"
                 f" ({r['margin_stated_below_zero']}/{r['repeats']} < 0) |"
             )
+    totals = {}
+    for rule in args.floor:
+        mine = [r for r in rows if r["floor_rule"] == rule]
+        late = [r["late_mean_median"] - r["winner_report_mean"] for r in mine
+                if r["late_mean_median"] is not None]  # fmt: skip
+        totals[rule] = {
+            "regret_vs_oracle_median_sum": sum(r["regret_vs_oracle_median"] for r in mine),
+            "late_minus_winner_mean": statistics.fmean(late) if late else None,
+            "runs": len(mine),
+        }
+        print(f"{rule}: summed median regret {totals[rule]['regret_vs_oracle_median_sum']:.0f}")
     if args.out is not None:
         payload = {
             "episodes": args.episodes, "clients": args.clients, "alpha": args.alpha,
-            "repeats": args.repeats, "rows": rows,
+            "repeats": args.repeats, "rows": rows, "totals": totals,
         }  # fmt: skip
         tmp = args.out.with_suffix(".tmp")
         tmp.write_text(json.dumps(payload, indent=1) + "\n")
