@@ -182,7 +182,7 @@ WRITEUPS = (
             "experiments/e10/results/rank_by.json",
             "experiments/e10/results/simulated-*.json",
             "benchmarks/results/auto.json",
-        ),  # fmt: skip
+        ),
         allow=E10_ALLOW,
         derive=(e10_report_stds,),
     ),
