@@ -122,6 +122,13 @@ E10_ALLOW = {
 }
 
 
+def e9_qp_weights(docs: list[dict]) -> Iterator[tuple[str | None, float]]:
+    """E9 quotes the QP's weights (``selection.w``), which the selection's diagnostics keep."""
+    for doc in docs:
+        for w in (doc.get("selection") or {}).get("w") or []:
+            yield doc["spec"]["env_id"], float(w)
+
+
 E9_ALLOW = {
     2019: "the year of DER's paper",
     600_000: "first report reset seed",
@@ -171,7 +178,7 @@ WRITEUPS = (
         texts=(("experiments/e9/README.md", None), ("README.md", r"Atari 100k")),
         json=("experiments/e9/summary.json", "experiments/e9/results/*.json"),
         allow=E9_ALLOW,
-        derive=(e9_minutes,),
+        derive=(e9_minutes, e9_qp_weights),
     ),
     Writeup(
         "e10",
