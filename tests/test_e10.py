@@ -9,12 +9,14 @@ from pathlib import Path
 
 import pytest
 
+from tests.scripts import load_script
+
 REPO = Path(__file__).resolve().parents[1]
 E10 = REPO / "experiments" / "e10"
 SEED31 = E10 / "results" / "LunarLander-v3__a2c__seerl__seed31.json"
 
-sys.path.insert(0, str(E10))
-import simulate  # noqa: E402
+simulate = load_script("experiments/e10/simulate.py", "e10_simulate")
+rank_by = load_script("experiments/e10/rank_by.py", "e10_rank_by")
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +58,6 @@ def test_the_command_writes_its_rows(tmp_path):
 
 
 def test_the_tail_rule_picks_by_the_decision_episodes_and_judges_on_the_report_ones():
-    import rank_by
-
     doc = json.loads((E10 / "results" / "LunarLander-v3__a2c__seerl__seed32.json").read_text())
     row = rank_by.run_row(doc)
     candidates = doc["decision"]["candidates"]

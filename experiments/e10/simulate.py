@@ -20,6 +20,7 @@ floor's own, Σ (R − L) − (1 − α)·t·(μ_winner − L), μ_winner the wi
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import statistics
 import sys
@@ -31,8 +32,12 @@ import numpy as np
 from seerl.bandit import ConservativeBandit, decision_priors
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-from summarize import candidate_label  # noqa: E402
+# the table's own label rule, loaded by path: other experiments have a summarize.py too
+_SPEC = importlib.util.spec_from_file_location("e10_summarize", HERE / "summarize.py")
+assert _SPEC is not None and _SPEC.loader is not None
+_SUMMARIZE = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(_SUMMARIZE)
+candidate_label = _SUMMARIZE.candidate_label
 
 CHECKPOINTS = (200, 500, 1000)
 
