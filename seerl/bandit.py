@@ -124,26 +124,6 @@ RANK_BY = ("mean", "cvar10")
 FLOOR_RULES = ("worst",)
 
 
-def decision_priors(decision: dict[str, Any]) -> list[tuple[dict[str, Any], ArmPrior]]:
-    """Each row of a decision table (``selection.json``'s ``decision``) with its prior: the
-    decision's episodes of that candidate plus its confirmation's (the F fresh ones)."""
-    confirmations = {r["name"]: r for r in decision.get("confirmation") or []}
-    out = []
-    for row in decision["candidates"]:
-        returns = [float(r) for r in row.get("returns") or []]
-        confirmation = confirmations.get(row["name"])
-        if confirmation is not None:
-            returns += [float(r) for r in confirmation.get("returns") or []]
-        if returns:
-            prior = ArmPrior(
-                len(returns), float(np.mean(returns)), float(np.std(returns)), tuple(returns)
-            )
-        else:  # a manifest summary without the episodes (the bundle's selection.json is absent)
-            prior = ArmPrior(int(row["episodes"]), float(row["mean"]), float(row.get("std") or 0.0))
-        out.append((row, prior))
-    return out
-
-
 def resolve_floor(floor: float | str | None, priors: Sequence[ArmPrior]) -> float | None:
     """The floor L of the budget: ``"worst"`` is the lowest prior mean, a number is itself,
     None is no floor (the budget α·t·|μ̂₀|)."""

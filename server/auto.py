@@ -27,7 +27,8 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
-from seerl.bandit import ArmPrior, ConservativeBandit, decision_priors
+from seerl.arm_stats import decision_priors
+from seerl.bandit import ArmPrior, ConservativeBandit
 from seerl.served import ServedEnsemble
 from server.episode_log import AlreadyReported, EpisodeLog, UnknownEpisode
 from server.errors import ApiError

@@ -16,9 +16,9 @@ often each rule's winner has the better report tail.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import statistics
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -27,12 +27,8 @@ from seerl.atomic import write_json_atomic
 from seerl.tail import cvar, rank_value
 
 HERE = Path(__file__).resolve().parent
-# the table's own label rule, loaded by path: other experiments have a summarize.py too
-_SPEC = importlib.util.spec_from_file_location("e10_summarize", HERE / "summarize.py")
-assert _SPEC is not None and _SPEC.loader is not None
-_SUMMARIZE = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(_SUMMARIZE)
-candidate_label = _SUMMARIZE.candidate_label
+sys.path.insert(0, str(HERE))
+from e10_labels import candidate_label  # noqa: E402
 
 BOOTSTRAP = 20_000
 

@@ -20,7 +20,6 @@ floor's own, Σ (R − L) − (1 − α)·t·(μ_winner − L), μ_winner the wi
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import statistics
 import sys
@@ -29,15 +28,12 @@ from pathlib import Path
 
 import numpy as np
 
-from seerl.bandit import ConservativeBandit, decision_priors
+from seerl.arm_stats import decision_priors
+from seerl.bandit import ConservativeBandit
 
 HERE = Path(__file__).resolve().parent
-# the table's own label rule, loaded by path: other experiments have a summarize.py too
-_SPEC = importlib.util.spec_from_file_location("e10_summarize", HERE / "summarize.py")
-assert _SPEC is not None and _SPEC.loader is not None
-_SUMMARIZE = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(_SUMMARIZE)
-candidate_label = _SUMMARIZE.candidate_label
+sys.path.insert(0, str(HERE))
+from e10_labels import candidate_label  # noqa: E402
 
 CHECKPOINTS = (200, 500, 1000)
 

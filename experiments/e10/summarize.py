@@ -16,18 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-
-
-def candidate_label(name: str, doc: dict) -> str | None:
-    """The evaluate_runs label of a decision candidate's name ("snapshot 3", "soft_vote", ...)."""
-    if name.startswith("snapshot "):
-        return f"member/{name.split()[1]}"
-    if name == "weight average":
-        return next((k for k in doc["mean"] if k.startswith("weight-average/")), None)
-    return f"ensemble/{name}"
+sys.path.insert(0, str(HERE))
+from e10_labels import candidate_label  # noqa: E402
 
 
 def bundle_row(fleet: dict, results: Path) -> dict:

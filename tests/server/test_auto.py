@@ -14,7 +14,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from seerl.bandit import decision_priors
+from seerl.arm_stats import decision_priors
 from seerl.embedded import embedded_bundle
 from tests.servers import ServerProcess
 
